@@ -1,0 +1,275 @@
+r"""Planar guide paths for the sensor point E: lines, circular arcs and clothoids.
+
+A path is parametrised by its arc length $s$ (m). Each segment contributes a heading change
+and a curvature $\kappa(s) = d\theta_p/ds$ (1/m, positive for a left turn). Segments are
+joined with continuous heading; the path starts at ``(x0, y0)`` with heading ``heading0``.
+Beyond either end the path continues as a straight line (so that the point A, which trails
+E, has a well-defined reference before the first segment).
+
+Every number is an array leaf: a path can be swept with ``jax.vmap`` and differentiated with
+``jax.grad``. Only the sequence of segment kinds and an arc's turn direction are structure.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Literal
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ._checks import as_float, check_positive, check_value
+from ._types import Array, Scalar, ScalarLike, Vector2
+
+# Gauss-Legendre rule on [0, 1], composite over panels, for the clothoid position integral.
+_GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(12)
+_GL_PANELS = 8
+
+
+def _e(theta):
+    return jnp.stack([jnp.cos(theta), jnp.sin(theta)], axis=-1)
+
+
+def _chord(theta0, kappa, u):
+    r"""$\int_0^u e(\theta_0 + \kappa w)\,dw = u\,\mathrm{sinc}(\kappa u/2)\,e(\theta_0 + \kappa u/2)$.
+
+    Exact for lines ($\kappa = 0$) and arcs, and well conditioned for small $\kappa u$.
+    """
+    half = 0.5 * kappa * u
+    return u * jnp.sinc(half / jnp.pi) * _e(theta0 + half)
+
+
+class AbstractSegment(eqx.Module):
+    """A piece of guide path with local arc length ``u`` in ``[0, length]``."""
+
+    length: eqx.AbstractVar[Array]  # arc length of the segment (m)
+
+    @abc.abstractmethod
+    def curvature(self, u) -> Scalar:
+        """Curvature at local arc length ``u`` (1/m)."""
+
+    @abc.abstractmethod
+    def heading_change(self, u) -> Scalar:
+        """Heading change from the segment start to ``u`` (rad)."""
+
+    @abc.abstractmethod
+    def displacement(self, theta0, u) -> Vector2:
+        """Position at ``u`` relative to the segment start, given the start heading (m)."""
+
+
+class Line(AbstractSegment):
+    """A straight segment of the given ``length`` (m)."""
+
+    length: Array
+
+    def __init__(self, length: ScalarLike):
+        self.length = as_float(length)
+
+    def __check_init__(self):
+        check_positive("Line", "length", self.length)
+
+    def curvature(self, u):
+        return jnp.zeros_like(u)
+
+    def heading_change(self, u):
+        return jnp.zeros_like(u)
+
+    def displacement(self, theta0, u):
+        return _chord(theta0, 0.0, u)
+
+
+class Arc(AbstractSegment):
+    """A circular arc of ``radius`` (m) turning through ``angle`` (rad) to the left or right."""
+
+    radius: Array
+    angle: Array
+    turn: Literal["left", "right"] = eqx.field(static=True)
+
+    def __init__(self, radius: ScalarLike, angle: ScalarLike, turn: Literal["left", "right"]):
+        if turn not in ("left", "right"):
+            raise ValueError(f"Arc.turn must be 'left' or 'right', got {turn!r}")
+        self.radius = as_float(radius)
+        self.angle = as_float(angle)
+        self.turn = turn
+
+    def __check_init__(self):
+        check_positive("Arc", "radius", self.radius)
+        check_value("Arc", "angle", self.angle, low=0.0, high=2 * np.pi)
+
+    @property
+    def sign(self) -> float:
+        return 1.0 if self.turn == "left" else -1.0
+
+    @property
+    def length(self):
+        return self.radius * self.angle
+
+    @property
+    def kappa(self):
+        return self.sign / self.radius
+
+    def curvature(self, u):
+        return jnp.full_like(u, self.kappa)
+
+    def heading_change(self, u):
+        return self.kappa * u
+
+    def displacement(self, theta0, u):
+        return _chord(theta0, self.kappa, u)
+
+
+class Clothoid(AbstractSegment):
+    """A clothoid (Euler spiral): curvature linear in arc length from ``kappa0`` to ``kappa1``.
+
+    Used as a transition between lines and arcs, it makes the curvature, and so the
+    robot's accelerations and torques, continuous (the paper's path has jumps instead).
+    """
+
+    length: Array
+    kappa0: Array
+    kappa1: Array
+
+    def __init__(self, length: ScalarLike, kappa0: ScalarLike, kappa1: ScalarLike):
+        self.length = as_float(length)
+        self.kappa0 = as_float(kappa0)
+        self.kappa1 = as_float(kappa1)
+
+    def __check_init__(self):
+        check_positive("Clothoid", "length", self.length)
+        check_value("Clothoid", "kappa0", self.kappa0)
+        check_value("Clothoid", "kappa1", self.kappa1)
+
+    def curvature(self, u):
+        return self.kappa0 + (self.kappa1 - self.kappa0) * u / self.length
+
+    def heading_change(self, u):
+        return self.kappa0 * u + 0.5 * (self.kappa1 - self.kappa0) * u**2 / self.length
+
+    def displacement(self, theta0, u):
+        # Composite Gauss-Legendre quadrature of e(theta(w)) over [0, u].
+        edges = jnp.linspace(0.0, 1.0, _GL_PANELS + 1)
+        lo, hi = edges[:-1, None], edges[1:, None]
+        tau = lo + (hi - lo) * (0.5 * (jnp.asarray(_GL_NODES) + 1.0))  # (panels, nodes)
+        w = (hi - lo) * 0.5 * jnp.asarray(_GL_WEIGHTS)
+        theta = theta0 + self.heading_change(u * tau)
+        return u * jnp.sum(w[..., None] * _e(theta), axis=(0, 1))
+
+
+class Path(eqx.Module):
+    """A guide path: segments joined with continuous heading.
+
+    **Arguments:**
+
+    - `segments`: a non-empty sequence of `Line`, `Arc` and `Clothoid`.
+    - `x0`, `y0`: start point (m); `heading0`: start heading (rad).
+
+    Queries take the arc length ``s`` (m) of the path: `heading`, `curvature`, `position`.
+    """
+
+    segments: tuple[AbstractSegment, ...]
+    x0: Array
+    y0: Array
+    heading0: Array
+
+    def __init__(self, segments, x0: ScalarLike = 0.0, y0: ScalarLike = 0.0,
+                 heading0: ScalarLike = 0.0):
+        segments = tuple(segments)
+        if len(segments) == 0:
+            raise ValueError("Path.segments must hold at least one segment (got an empty path)")
+        for i, seg in enumerate(segments):
+            if not isinstance(seg, AbstractSegment):
+                raise ValueError(
+                    f"Path.segments[{i}] must be a Line, Arc or Clothoid, got {type(seg).__name__}"
+                )
+        self.segments = segments
+        self.x0 = as_float(x0)
+        self.y0 = as_float(y0)
+        self.heading0 = as_float(heading0)
+
+    def __check_init__(self):
+        check_value("Path", "x0", self.x0)
+        check_value("Path", "y0", self.y0)
+        check_value("Path", "heading0", self.heading0)
+
+    # -- cumulative quantities (recomputed on the fly: a handful of segments) --------------
+    def _starts(self):
+        lengths = jnp.stack([seg.length for seg in self.segments])
+        starts = jnp.concatenate([jnp.zeros(1), jnp.cumsum(lengths)[:-1]])
+        return starts, lengths
+
+    def _start_poses(self):
+        theta = self.heading0
+        p = jnp.stack([self.x0, self.y0])
+        thetas, points = [], []
+        for seg in self.segments:
+            thetas.append(theta)
+            points.append(p)
+            p = p + seg.displacement(theta, seg.length)
+            theta = theta + seg.heading_change(seg.length)
+        return jnp.stack(thetas), jnp.stack(points), theta, p
+
+    @property
+    def length(self) -> Scalar:
+        """Total arc length (m)."""
+        return sum(seg.length for seg in self.segments)
+
+    @property
+    def boundaries(self) -> Array:
+        """Arc lengths of the segment joins, including 0 and the total length (m)."""
+        starts, lengths = self._starts()
+        return jnp.concatenate([starts, (starts[-1] + lengths[-1])[None]])
+
+    def _locate(self, s):
+        starts, lengths = self._starts()
+        n = len(self.segments)
+        idx = jnp.clip(jnp.sum(s >= starts[1:]), 0, n - 1) if n > 1 else jnp.asarray(0)
+        u = jnp.clip(s - starts[idx], 0.0, lengths[idx])
+        return idx, u
+
+    def _select(self, idx, values):
+        return jnp.stack(values)[idx]
+
+    def heading(self, s) -> Scalar:
+        """Heading of the path at arc length ``s`` (rad)."""
+        s = as_float(s)
+        idx, u = self._locate(s)
+        thetas, _, _, _ = self._start_poses()
+        return thetas[idx] + self._select(idx, [seg.heading_change(u) for seg in self.segments])
+
+    def curvature(self, s) -> Scalar:
+        """Curvature at arc length ``s`` (1/m); zero on the straight extensions."""
+        s = as_float(s)
+        idx, u = self._locate(s)
+        kappa = self._select(idx, [seg.curvature(u) for seg in self.segments])
+        inside = (s >= 0.0) & (s <= self.length)
+        return jnp.where(inside, kappa, 0.0)
+
+    def position(self, s) -> Vector2:
+        """Position ``(x, y)`` of the path point at arc length ``s`` (m)."""
+        s = as_float(s)
+        idx, u = self._locate(s)
+        thetas, points, _, _ = self._start_poses()
+        disp = self._select(idx, [seg.displacement(thetas[idx], u) for seg in self.segments])
+        heading = thetas[idx] + self._select(idx, [seg.heading_change(u) for seg in self.segments])
+        overshoot = s - jnp.clip(s, 0.0, self.length)
+        return points[idx] + disp + overshoot * _e(heading)
+
+
+def paper_path(
+    R1: ScalarLike = 2.0,
+    R2: ScalarLike = 3.0,
+    S1: ScalarLike = 1.75,
+    S2: ScalarLike = 6.439,
+    S3: ScalarLike = 8.0,
+) -> Path:
+    """The paper's guide path (MODELS.md section 1): line S1, left arc A1 of radius R1 through
+    90 deg, line S2, right arc A2 of radius R2 through 90 deg, line S3. Lengths in m.
+
+    S2 = 6.439 m makes E of the three-wheeled robot enter A2 at t = 22.4 s, as in the paper;
+    S3 = 8 m (the paper needs at least 7.8 m for the run to end on S3).
+    """
+    quarter = np.pi / 2
+    return Path(
+        (Line(S1), Arc(R1, quarter, "left"), Line(S2), Arc(R2, quarter, "right"), Line(S3))
+    )

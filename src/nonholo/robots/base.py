@@ -1,0 +1,79 @@
+r"""The interface every robot implements.
+
+A robot is an `eqx.Module` whose physical parameters are array leaves. Its kinematics is a
+driftless ODE in the distance $\sigma$ travelled by point A (MODELS.md sections 2-3):
+the *geometry state* ``y`` holds the path parameter $s$ of the sensor point E first, then
+whatever the robot integrates. From ``y`` the robot builds its generalised coordinates ``q``;
+rates and accelerations follow by the chain rule (`nonholo.motion`). For the dynamics the
+robot provides its kinetic energy, Pfaffian constraints and generalised forces.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from .._checks import check_positive
+from .._types import Array
+from ..paths import Path
+
+
+class AbstractRobot(eqx.Module):
+    """Base class of the robot models.
+
+    Class attributes (structure, not parameters):
+
+    - `kind`: the robot's name on the command line (``"three_wheel"``, ``"two_wheel"``).
+    - `state_names`: names of the geometry state ``y`` (``y[0]`` is always ``s_E``).
+    - `coordinate_names`: names of the generalised coordinates ``q``.
+    - `wheel_names`: the wheels whose angular speeds `wheel_speeds` returns.
+    """
+
+    kind: ClassVar[str]
+    state_names: ClassVar[tuple[str, ...]]
+    coordinate_names: ClassVar[tuple[str, ...]]
+    wheel_names: ClassVar[tuple[str, ...]] = ("2", "3", "4")
+    positive_fields: ClassVar[tuple[str, ...]] = ()
+
+    def __check_init__(self):
+        for name in self.positive_fields:
+            check_positive(type(self).__name__, name, getattr(self, name))
+
+    # -- kinematics --------------------------------------------------------------------------
+    @abc.abstractmethod
+    def initial_state(self, path: Path, s0) -> Array:
+        """Geometry state with E at arc length ``s0`` of the path and the robot aligned with
+        the path heading there (steering straight)."""
+
+    @abc.abstractmethod
+    def geometry_rhs(self, y: Array, path: Path) -> Array:
+        """dy/dsigma: the kinematic state derivative per metre travelled by A."""
+
+    @abc.abstractmethod
+    def coordinates(self, y: Array, path: Path) -> Array:
+        """Generalised coordinates q from the geometry state."""
+
+    @abc.abstractmethod
+    def wheel_speeds(self, q: Array, qd: Array) -> Array:
+        """Angular speeds of wheels 2, 3 (driven, 2 on the left) and 4 (rad/s)."""
+
+    @abc.abstractmethod
+    def points(self, q: Array) -> dict[str, Array]:
+        """Positions (m) of A, E and wheel 4: keys ``"A"``, ``"E"``, ``"4"``."""
+
+    @abc.abstractmethod
+    def constraints(self, q: Array) -> Array:
+        """Pfaffian no-slip constraint matrix A(q), such that A(q) qd = 0 (shape (nc, nq))."""
+
+
+def e(theta):
+    """Unit vector (cos theta, sin theta)."""
+    return jnp.stack([jnp.cos(theta), jnp.sin(theta)])
+
+
+def n(theta):
+    """Unit normal (-sin theta, cos theta)."""
+    return jnp.stack([-jnp.sin(theta), jnp.cos(theta)])

@@ -1,0 +1,174 @@
+r"""Three-wheeled robot (Robocar C80): rear differential drive, front steered wheel.
+
+Geometry (MODELS.md section 3): A is the midpoint of the rear driving axle (wheels 2 left,
+3 right), $\gamma$ the frame yaw; the steering axis and the centre of the steered ("torsion")
+wheel 4 are at $S = A + l\,e(\gamma)$; the steering angle is $\varphi$; the sensor point
+$E = S + k\,e(\gamma + \varphi)$ rides on the steering assembly and follows the guide path.
+
+Generalised coordinates (MODELS.md section 4), units m and rad:
+$q = [x_A, y_A, \gamma, \alpha_4, \psi, \varphi]$, with $\psi$ the spin of the substitute
+wheel 2z at A ($\alpha_{2,3} = \psi \mp (l_2/r)\gamma$) and $\alpha_4$ the spin of wheel 4.
+
+No-slip (Pfaffian) constraints $A(q)\dot q = 0$:
+
+    x' - r psi' cos(gamma) = 0,           y' - r psi' sin(gamma) = 0
+    x' - l gamma' sin(gamma) - r alpha4' cos(gamma + phi) = 0
+    y' + l gamma' cos(gamma) - r alpha4' sin(gamma + phi) = 0
+
+Kinematics per metre travelled by A, with $\delta = \theta_p(s) - \gamma - \varphi$:
+
+    dgamma/dsigma = tan(phi) / l
+    ds/dsigma     = 1 / (cos(phi) cos(delta))
+    dphi/dsigma   = tan(delta) / (k cos(phi)) - tan(phi) / l
+
+Geometry state ``y = [s_E, x_A, y_A, gamma, alpha4, psi, phi]``.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from .._checks import as_float, check_value
+from .._types import Array
+from ..paths import Path
+from .base import AbstractRobot, e
+
+
+def _f():
+    return eqx.field(converter=as_float)
+
+
+class ThreeWheelRobot(AbstractRobot):
+    """Parameters of the three-wheeled robot (SI units; MODELS.md Table 1 for ``robocar_c80``).
+
+    - `l`: rear axle A -> steering axis / centre of wheel 4 (m)
+    - `h`: A -> centre of gravity of the frame (m) (the paper's l1 in eq. 6)
+    - `l2`: A -> contact point of a driving wheel, half track (m) (the paper's b)
+    - `k`: centre of wheel 4 -> sensor point E (m) (the paper's l3)
+    - `r`: radius of all wheels (m)
+    - `m1`, `m2`, `m4`: frame; each driving wheel; wheel 4 with steering wheel 5 (kg)
+    - `I_x2`: driving wheel about the vertical axis (kg m^2)
+    - `I_x4`: wheel 4 + steering wheel 5 about the steering axis (kg m^2)
+    - `I_z1`: frame yaw inertia (kg m^2)
+    - `I_z2`: spin inertia of wheels 2, 3 and 4 (kg m^2)
+    - `M_o`: steering resistance moment, opposes dphi/dt (N m)
+    - `f`: rolling-resistance lever arm, moment f N per wheel (m)
+    - `mu`: sliding friction coefficient (-)
+    - `i_N`, `i_s`: gear ratios of drive and steering motors (-)
+    - `g`: gravitational acceleration (m/s^2)
+    """
+
+    l: Array = _f()
+    h: Array = _f()
+    l2: Array = _f()
+    k: Array = _f()
+    r: Array = _f()
+    m1: Array = _f()
+    m2: Array = _f()
+    m4: Array = _f()
+    I_x2: Array = _f()
+    I_x4: Array = _f()
+    I_z1: Array = _f()
+    I_z2: Array = _f()
+    M_o: Array = _f()
+    f: Array = _f()
+    mu: Array = _f()
+    i_N: Array = _f()
+    i_s: Array = _f()
+    g: Array = _f()
+
+    kind: ClassVar[str] = "three_wheel"
+    state_names: ClassVar[tuple[str, ...]] = ("s_E", "x_A", "y_A", "gamma", "alpha_4", "psi", "phi")
+    coordinate_names: ClassVar[tuple[str, ...]] = ("x_A", "y_A", "gamma", "alpha_4", "psi", "phi")
+    positive_fields: ClassVar[tuple[str, ...]] = (
+        "l", "h", "l2", "k", "r", "m1", "m2", "m4", "I_x2", "I_x4", "I_z1", "I_z2",
+        "mu", "i_N", "i_s", "g",
+    )
+
+    def __check_init__(self):
+        check_value("ThreeWheelRobot", "M_o", self.M_o, low=0.0, low_open=False)
+        check_value("ThreeWheelRobot", "f", self.f, low=0.0, low_open=False)
+
+    # -- kinematics --------------------------------------------------------------------------
+    def initial_state(self, path: Path, s0) -> Array:
+        s0 = as_float(s0)
+        theta = path.heading(s0)
+        p_A = path.position(s0) - (self.l + self.k) * e(theta)
+        zero = jnp.zeros_like(theta)
+        return jnp.stack([s0, p_A[0], p_A[1], theta, zero, zero, zero])
+
+    def geometry_rhs(self, y: Array, path: Path) -> Array:
+        s, gamma, phi = y[0], y[3], y[6]
+        delta = path.heading(s) - gamma - phi
+        cos_phi = jnp.cos(phi)
+        tan_phi = jnp.tan(phi)
+        gamma_s = tan_phi / self.l
+        return jnp.stack(
+            [
+                1.0 / (cos_phi * jnp.cos(delta)),
+                jnp.cos(gamma),
+                jnp.sin(gamma),
+                gamma_s,
+                1.0 / (self.r * cos_phi),
+                1.0 / self.r + jnp.zeros_like(s),
+                jnp.tan(delta) / (self.k * cos_phi) - gamma_s,
+            ]
+        )
+
+    def coordinates(self, y: Array, path: Path) -> Array:
+        del path
+        return y[1:]
+
+    def wheel_speeds(self, q: Array, qd: Array) -> Array:
+        gamma_d, alpha4_d, psi_d = qd[2], qd[3], qd[4]
+        ratio = self.l2 / self.r
+        return jnp.stack([psi_d - ratio * gamma_d, psi_d + ratio * gamma_d, alpha4_d])
+
+    def points(self, q: Array) -> dict[str, Array]:
+        p_A = q[0:2]
+        gamma, phi = q[2], q[5]
+        p_S = p_A + self.l * e(gamma)
+        return {"A": p_A, "E": p_S + self.k * e(gamma + phi), "4": p_S}
+
+    def constraints(self, q: Array) -> Array:
+        gamma, phi = q[2], q[5]
+        c, s = jnp.cos(gamma), jnp.sin(gamma)
+        cp, sp = jnp.cos(gamma + phi), jnp.sin(gamma + phi)
+        z = jnp.zeros_like(gamma)
+        one = jnp.ones_like(gamma)
+        r, l = self.r, self.l
+        return jnp.stack(
+            [
+                jnp.stack([one, z, z, z, -r * c, z]),
+                jnp.stack([z, one, z, z, -r * s, z]),
+                jnp.stack([one, z, -l * s, -r * cp, z, z]),
+                jnp.stack([z, one, l * c, -r * sp, z, z]),
+            ]
+        )
+
+    # -- closed forms ------------------------------------------------------------------------
+    def steady_circle(self, radius) -> dict[str, Array]:
+        """Steady state with E on a circle of ``radius`` (m): steering angle phi (rad) and
+        frame rate per unit speed of A, dgamma/dsigma (1/m). MODELS.md section 3."""
+        phi = jnp.arcsin(self.l / jnp.sqrt(radius**2 - self.k**2))
+        return {"phi": phi, "gamma_s": jnp.tan(phi) / self.l}
+
+
+def robocar_c80(**overrides) -> ThreeWheelRobot:
+    """The Robocar C80 of the paper's Table 1 (MODELS.md section 3), with optional overrides."""
+    params = dict(
+        l=0.70, h=0.35, l2=0.35, k=0.30, r=0.15,
+        m1=980.0, m2=16.0, m4=24.0,
+        I_x2=6.0, I_x4=10.2, I_z1=108.0, I_z2=2.8,
+        M_o=40.36, f=0.02, mu=0.2, i_N=60.0, i_s=120.0, g=9.81,
+    )  # fmt: skip
+    unknown = set(overrides) - set(params)
+    if unknown:
+        raise ValueError(
+            f"robocar_c80: unknown parameter(s) {sorted(unknown)}; accepted: {sorted(params)}"
+        )
+    params.update(overrides)
+    return ThreeWheelRobot(**params)
