@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import diffrax as dfx
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import optimistix as optx
 
 from ._types import Array, Float
 from .robots.base import AbstractRobot
@@ -20,8 +22,8 @@ from .scenario import Scenario
 
 class SolverSettings(eqx.Module):
     """ODE solver settings, all explicit: relative and absolute tolerances of the adaptive
-    step-size controller, the step budget, and the Runge-Kutta method (default Dopri8, whose
-    8th-order steps keep the step count low at tight tolerances)."""
+    step-size controller, the step budget (per smooth piece of the path), and the Runge-Kutta method (default
+    Dopri8, whose 8th-order steps keep the step count low at tight tolerances)."""
 
     rtol: float
     atol: float
@@ -50,30 +52,66 @@ class GeometrySolution(eqx.Module):
     num_steps: Array
 
 
+def _ok(result):
+    return (result == dfx.RESULTS.successful) | (result == dfx.RESULTS.event_occurred)
+
+
 def solve_geometry(
     robot: AbstractRobot, scenario: Scenario, sigma: Float[Array, " n"], settings: SolverSettings
 ) -> GeometrySolution:
     r"""Integrate $dy/d\sigma$ from $\sigma = 0$ (E at the path start, robot aligned) and
     sample at the non-decreasing distances ``sigma`` (m). ``throw=False``: a failed solve is
-    reported in ``result``, never raised, so one bad run cannot sink a batch."""
+    reported in ``result``, never raised, so one bad run cannot sink a batch.
+
+    The vector field has a kink wherever E crosses a join of segments (the curvature jumps).
+    A Runge-Kutta step across a kink is accurate (the controller shrinks it), but not its
+    derivative with respect to parameters that move the join (an arc's radius), because diffrax
+    stops gradients through the step-size choice. So the solve runs piece by piece: piece ``i``
+    uses only segment ``i``'s heading formula, smooth and continued past its end, and stops on
+    the event $s_E = $ end of segment ``i`` (Newton root find, differentiable by the implicit
+    function theorem); the next piece starts there. No step ever sees a kink, and gradients
+    are exact to the solver tolerance.
+    """
     path = scenario.path
+    n = sigma.shape[0]
     y0 = robot.initial_state(path, 0.0)
-    term = dfx.ODETerm(lambda s, y, args: robot.geometry_rhs(y, path))
+    # Piece i ends where E reaches the end of segment i; the last piece (the straight extension)
+    # has no end: its event level lies out of reach.
+    ends = jnp.concatenate([path.boundaries[1:], (path.length + 1e12)[None]])
     # A solve of zero length is ill-posed for diffrax; stretch it to a micrometre.
-    t1 = jnp.maximum(sigma[-1], 1e-6)
-    sol = dfx.diffeqsolve(
-        term,
-        settings.solver,
-        t0=0.0,
-        t1=t1,
-        dt0=None,
-        y0=y0,
-        saveat=dfx.SaveAt(ts=sigma),
-        stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
-        max_steps=settings.max_steps,
-        throw=False,
+    sigma_end = jnp.maximum(sigma[-1], 1e-6)
+    controller = dfx.PIDController(rtol=settings.rtol, atol=settings.atol)
+    finder = optx.Newton(rtol=settings.rtol, atol=settings.atol)
+
+    def piece(carry, xs):
+        y, t0, ys, result, num_steps = carry
+        i, s_end = xs
+        term = dfx.ODETerm(lambda t, y, args: robot.geometry_rhs(y, path.piece_heading(i, y[0])))
+        event = dfx.Event(lambda t, y, args, **kw: y[0] - s_end, root_finder=finder)
+        t1 = jnp.maximum(sigma_end, t0 + 1e-6)
+        sol = dfx.diffeqsolve(
+            term, settings.solver, t0=t0, t1=t1, dt0=None, y0=y,
+            saveat=dfx.SaveAt(subs=[dfx.SubSaveAt(ts=jnp.clip(sigma, t0, t1)),
+                                    dfx.SubSaveAt(t1=True)]),
+            stepsize_controller=controller, event=event, max_steps=settings.max_steps,
+            throw=False,
+        )  # fmt: skip
+        (_, t_stop), (y_samples, y_stop) = sol.ts, sol.ys
+        t_stop = t_stop[0]
+        # Samples after the event are inf in this piece's output: they belong to later pieces.
+        last = i == path.num_pieces - 1
+        mine = (sigma >= t0) & ((sigma < t_stop) | last)
+        ys = jnp.where(mine[:, None], y_samples, ys)
+        result = dfx.RESULTS.where(_ok(result) & ~_ok(sol.result), sol.result, result)
+        return (y_stop[0], t_stop, ys, result, num_steps + sol.stats["num_steps"]), None
+
+    init = (y0, jnp.zeros(()), jnp.full((n, y0.shape[0]), jnp.nan), dfx.RESULTS.successful,
+            jnp.zeros((), dtype=int))  # fmt: skip
+    (_, _, ys, result, num_steps), _ = jax.lax.scan(
+        piece, init, (jnp.arange(path.num_pieces), ends)
     )
-    return GeometrySolution(sigma, sol.ys, sol.result, sol.stats["num_steps"])
+    result = dfx.RESULTS.where(_ok(result), dfx.RESULTS.successful, result)
+    return GeometrySolution(sigma, ys, result, num_steps)
 
 
 def solve_time_domain(
@@ -83,7 +121,9 @@ def solve_time_domain(
     knots declared as jumps of the acceleration. Returns the state at times ``ts``."""
     path, profile = scenario.path, scenario.profile
     y0 = robot.initial_state(path, 0.0)
-    term = dfx.ODETerm(lambda t, y, args: profile.speed(t) * robot.geometry_rhs(y, path))
+    term = dfx.ODETerm(
+        lambda t, y, args: profile.speed(t) * robot.geometry_rhs(y, path.heading(y[0]))
+    )
     sol = dfx.diffeqsolve(
         term,
         settings.solver,
@@ -99,4 +139,4 @@ def solve_time_domain(
         max_steps=settings.max_steps,
         throw=False,
     )
-    return GeometrySolution(profile.distance(ts), sol.ys, sol.result, sol.stats["num_steps"])
+    return GeometrySolution(jax.vmap(profile.distance)(ts), sol.ys, sol.result, sol.stats["num_steps"])

@@ -107,8 +107,8 @@ class Motion(eqx.Module):
 
 def _sample(robot: AbstractRobot, scenario: Scenario, y, v, a):
     path = scenario.path
-    rhs = lambda y: robot.geometry_rhs(y, path)
-    obs = lambda y: jnp.concatenate([y[:1], robot.coordinates(y, path)])
+    rhs = lambda y: robot.geometry_rhs(y, path.heading(y[0]))
+    obs = lambda y: jnp.concatenate([y[:1], robot.coordinates(y, path.heading(y[0]))])
     first = lambda y: jax.jvp(obs, (y,), (rhs(y),))[1]
     f = rhs(y)
     z, z1 = jax.jvp(obs, (y,), (f,))

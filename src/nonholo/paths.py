@@ -237,6 +237,23 @@ class Path(eqx.Module):
         thetas, _, _, _ = self._start_poses()
         return thetas[idx] + self._select(idx, [seg.heading_change(u) for seg in self.segments])
 
+    @property
+    def num_pieces(self) -> int:
+        """Number of smooth pieces: the segments and the straight extension past the end."""
+        return len(self.segments) + 1
+
+    def piece_heading(self, i, s) -> Scalar:
+        """Heading at ``s`` by the formula of piece ``i`` alone (``i`` may be traced), continued
+        analytically past the piece's ends: segment ``i`` for ``i < len(segments)``, else the
+        straight extension. Within its piece it equals `heading`; it is smooth in ``s``, which
+        is what a Runge-Kutta step that overshoots a join needs (`nonholo.geometry`)."""
+        s = as_float(s)
+        thetas, _, theta_end, _ = self._start_poses()
+        starts, _ = self._starts()
+        values = [thetas[j] + seg.heading_change(s - starts[j]) for j, seg in
+                  enumerate(self.segments)] + [theta_end + jnp.zeros_like(s)]
+        return jnp.stack(values)[i]
+
     def curvature(self, s) -> Scalar:
         """Curvature at arc length ``s`` (1/m); zero on the straight extensions."""
         s = as_float(s)

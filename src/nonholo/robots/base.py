@@ -49,12 +49,13 @@ class AbstractRobot(eqx.Module):
         the path heading there (steering straight)."""
 
     @abc.abstractmethod
-    def geometry_rhs(self, y: Array, path: Path) -> Array:
-        """dy/dsigma: the kinematic state derivative per metre travelled by A."""
+    def geometry_rhs(self, y: Array, theta_p: Array) -> Array:
+        """dy/dsigma: the kinematic state derivative per metre travelled by A, given the path
+        heading ``theta_p`` at E's arc length ``y[0]``."""
 
     @abc.abstractmethod
-    def coordinates(self, y: Array, path: Path) -> Array:
-        """Generalised coordinates q from the geometry state."""
+    def coordinates(self, y: Array, theta_p: Array) -> Array:
+        """Generalised coordinates q from the geometry state (and the path heading at E)."""
 
     @abc.abstractmethod
     def wheel_speeds(self, q: Array, qd: Array) -> Array:

@@ -100,9 +100,9 @@ class ThreeWheelRobot(AbstractRobot):
         zero = jnp.zeros_like(theta)
         return jnp.stack([s0, p_A[0], p_A[1], theta, zero, zero, zero])
 
-    def geometry_rhs(self, y: Array, path: Path) -> Array:
+    def geometry_rhs(self, y: Array, theta_p: Array) -> Array:
         s, gamma, phi = y[0], y[3], y[6]
-        delta = path.heading(s) - gamma - phi
+        delta = theta_p - gamma - phi
         cos_phi = jnp.cos(phi)
         tan_phi = jnp.tan(phi)
         gamma_s = tan_phi / self.l
@@ -118,8 +118,8 @@ class ThreeWheelRobot(AbstractRobot):
             ]
         )
 
-    def coordinates(self, y: Array, path: Path) -> Array:
-        del path
+    def coordinates(self, y: Array, theta_p: Array) -> Array:
+        del theta_p
         return y[1:]
 
     def wheel_speeds(self, q: Array, qd: Array) -> Array:

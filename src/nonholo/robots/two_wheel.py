@@ -70,8 +70,8 @@ class TwoWheelRobot(AbstractRobot):
     )  # fmt: skip
     positive_fields: ClassVar[tuple[str, ...]] = ("r", "l2", "r2", "l1", "l", "mu", "g")
 
-    def _gamma_s(self, y, path):
-        theta = path.heading(y[0]) - y[3]
+    def _gamma_s(self, y, theta_p):
+        theta = theta_p - y[3]
         return theta, jnp.tan(theta) / self.l1
 
     def initial_state(self, path: Path, s0) -> Array:
@@ -81,9 +81,9 @@ class TwoWheelRobot(AbstractRobot):
         zero = jnp.zeros_like(theta)
         return jnp.stack([s0, p_A[0], p_A[1], theta, zero, zero, zero])
 
-    def geometry_rhs(self, y: Array, path: Path) -> Array:
+    def geometry_rhs(self, y: Array, theta_p: Array) -> Array:
         gamma = y[3]
-        theta, gamma_s = self._gamma_s(y, path)
+        theta, gamma_s = self._gamma_s(y, theta_p)
         return jnp.stack(
             [
                 1.0 / jnp.cos(theta),
@@ -96,8 +96,8 @@ class TwoWheelRobot(AbstractRobot):
             ]
         )
 
-    def coordinates(self, y: Array, path: Path) -> Array:
-        _, gamma_s = self._gamma_s(y, path)
+    def coordinates(self, y: Array, theta_p: Array) -> Array:
+        _, gamma_s = self._gamma_s(y, theta_p)
         beta = -jnp.arctan(self.l * gamma_s)
         return jnp.stack([y[1], y[2], y[3], y[4], y[5], beta, y[6]])
 

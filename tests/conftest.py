@@ -1,0 +1,63 @@
+"""Test configuration: float64 and strict dtype promotion, shared compiled fixtures, and one
+tolerance helper whose failure messages name the physical quantity and its unit."""
+
+import os
+
+os.environ.setdefault("JAX_ENABLE_X64", "1")
+
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+import nonholo as nh  # noqa: E402
+
+
+def assert_close(actual, expected, *, rtol=0.0, atol=0.0, name="value", unit=""):
+    """``|actual - expected| <= atol + rtol |expected|`` elementwise, else a message naming the
+    quantity, its unit, the worst sample and the worst error."""
+    actual = np.asarray(actual, dtype=float)
+    expected = np.broadcast_to(np.asarray(expected, dtype=float), actual.shape)
+    err = np.abs(actual - expected)
+    bound = atol + rtol * np.abs(expected)
+    bad = ~(err <= bound)
+    if np.any(bad):
+        i = np.unravel_index(np.argmax(np.where(bad, err - bound, -np.inf)), err.shape)
+        raise AssertionError(
+            f"{name} [{unit}]: {int(bad.sum())} of {err.size} samples out of tolerance "
+            f"(rtol={rtol:g}, atol={atol:g}); worst at index {tuple(int(j) for j in i)}: "
+            f"got {actual[i]!r}, expected {expected[i]!r}, error {err[i]:.3e}"
+        )
+
+
+TS = np.linspace(0.0, 40.0, 4001)  # the paper's 40 s run, dt = 10 ms
+
+
+@pytest.fixture(scope="session")
+def ts():
+    return jnp.asarray(TS)
+
+
+@pytest.fixture(scope="session")
+def simulate_jit():
+    return eqx.filter_jit(nh.simulate)
+
+
+@pytest.fixture(scope="session")
+def paper_three(simulate_jit, ts):
+    return simulate_jit(nh.robocar_c80(), nh.paper_scenario(), ts, nh.PRECISE)
+
+
+@pytest.fixture(scope="session")
+def paper_two(simulate_jit, ts):
+    return simulate_jit(nh.pioneer_2dx(), nh.paper_scenario(), ts, nh.PRECISE)
+
+
+@pytest.fixture(scope="session", params=["three_wheel", "two_wheel"])
+def paper_run(request, paper_three, paper_two):
+    robot = nh.robot_preset(request.param)
+    return robot, (paper_three if request.param == "three_wheel" else paper_two)

@@ -1,0 +1,206 @@
+"""Kinematics of both robots: invariants, closed forms, the paper's values, an independent
+time-domain integration, vmap and gradients."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import assert_close
+
+import nonholo as nh
+
+
+def test_runs_succeed(paper_run):
+    robot, m = paper_run
+    assert bool(m.ok), f"{robot.kind}: solver result {m.result}"
+    assert int(m.num_steps) < 2000
+
+
+def test_E_stays_on_guide_path(paper_run):
+    robot, m = paper_run
+    on_path = jax.vmap(nh.paper_path().position)(m.s_E)
+    err = jnp.linalg.norm(m.p_E - on_path, axis=1)
+    assert_close(err, 0.0, atol=1e-6, name=f"{robot.kind}: distance of E from the path", unit="m")
+
+
+def test_E_velocity_is_tangent_to_path(paper_run):
+    """The velocity of E (from the coordinates' rates) is along the path with speed ds_E/dt."""
+    robot, m = paper_run
+    path = nh.paper_path()
+    vel_E = jax.vmap(lambda q, qd: jax.jvp(lambda q: robot.points(q)["E"], (q,), (qd,))[1])(
+        m.q, m.qd
+    )
+    tangent = jax.vmap(lambda s: jnp.stack([jnp.cos(path.heading(s)), jnp.sin(path.heading(s))]))(
+        m.s_E
+    )
+    expected = tangent * m.s_E_d[:, None]
+    assert_close(vel_E, expected, atol=1e-8, name=f"{robot.kind}: velocity of E", unit="m/s")
+
+
+def test_no_slip_constraints_hold(paper_run):
+    """A(q) qd = 0 with A written independently of the kinematic ODE (the dynamics uses it)."""
+    robot, m = paper_run
+    res = jax.vmap(lambda q, qd: robot.constraints(q) @ qd)(m.q, m.qd)
+    assert_close(res, 0.0, atol=1e-8, name=f"{robot.kind}: no-slip residual A(q) qd", unit="m/s")
+
+
+def test_starts_and_ends_at_rest(paper_run):
+    robot, m = paper_run
+    for i in (0, -1):
+        assert_close(m.omega[i], 0.0, atol=1e-12, name=f"{robot.kind}: wheel speeds at rest",
+                     unit="rad/s")
+        assert_close(m.qd[i], 0.0, atol=1e-12, name=f"{robot.kind}: rates at rest", unit="SI")
+
+
+def _long_arc_run(robot, R, v=0.8, turn="left"):
+    """Constant speed around 1.9 turns of a circle; returns the motion at the sample where E
+    has gone 1.85 turns (settled) as a 0-d slice, the speed and the path."""
+    path = nh.Path([nh.Line(1.0), nh.Arc(R, 1.9 * np.pi, turn), nh.Arc(R, 1.9 * np.pi, turn),
+                    nh.Line(5.0)])
+    profile = nh.KnotProfile([0.0, 1000.0], [v, v])  # the geometry does not depend on it
+    s_probe = 1.0 + 3.7 * np.pi * R
+    t = jnp.linspace(0.0, s_probe / v, 2001)  # A travels less than E on the circle
+    m = eqx.filter_jit(nh.simulate)(robot, nh.Scenario(path, profile), t, nh.PRECISE)
+    i = int(jnp.argmin(jnp.abs(m.s_E - s_probe)))
+    assert abs(float(m.s_E[i]) - s_probe) < 0.1 * R, "probe sample is not near the arc's end"
+    return jax.tree.map(lambda x: x[i] if eqx.is_array(x) and x.ndim >= 1 else x, m), v, path
+
+
+@pytest.mark.parametrize("R", [1.5, 3.0, 8.0])
+@pytest.mark.parametrize("turn", ["left", "right"])
+def test_steady_state_on_circle_three_wheel(R, turn):
+    robot = nh.robocar_c80()
+    m, v, _ = _long_arc_run(robot, R, turn=turn)
+    sign = 1.0 if turn == "left" else -1.0
+    ref = robot.steady_circle(R)
+    assert_close(m.coord("phi"), sign * ref["phi"], rtol=1e-6, name=f"phi on R={R}", unit="rad")
+    assert_close(m.rate("gamma"), sign * ref["gamma_s"] * v, rtol=1e-6,
+                 name=f"frame rate on R={R}", unit="rad/s")
+    assert_close(m.rate("phi"), 0.0, atol=1e-9, name="steering rate", unit="rad/s")
+
+
+@pytest.mark.parametrize("R", [1.0, 3.0, 8.0])
+def test_steady_state_on_circle_two_wheel(R):
+    robot = nh.pioneer_2dx()
+    m, v, path = _long_arc_run(robot, R)
+    ref = robot.steady_circle(R)
+    assert_close(m.rate("gamma"), ref["gamma_s"] * v, rtol=1e-6, name=f"frame rate on R={R}",
+                 unit="rad/s")
+    theta = path.heading(m.s_E) - m.coord("gamma")
+    assert_close(theta, ref["theta"], rtol=1e-6, name=f"theta on R={R}", unit="rad")
+
+
+# -- the paper's reported values, MODELS.md section 6 -----------------------------------------
+def _at(m, t):
+    return float(m.t.__array__().searchsorted(t))
+
+
+def test_paper_wheel_speeds_on_straights(paper_three):
+    m = paper_three
+    i_slow, i_fast = int(_at(m, 5.5)), int(_at(m, 21.8))  # on S1 at 0.5 m/s, on S2 at 1.0 m/s
+    assert_close(m.omega[i_slow, :2], 3.33, rtol=0.01, name="wheel speed at 0.5 m/s", unit="rad/s")
+    assert_close(m.omega[i_fast, :2], 6.66, rtol=0.01, name="wheel speed at 1.0 m/s", unit="rad/s")
+
+
+def test_paper_peak_frame_rate_and_steering_on_A1(paper_three):
+    m = paper_three
+    on_A1 = (m.t > 6.0) & (m.t < 18.5)
+    i = int(jnp.argmax(jnp.where(on_A1, m.rate("gamma"), -jnp.inf)))
+    assert_close(m.rate("gamma")[i], 0.263, rtol=0.01, name="peak frame rate on A1", unit="rad/s")
+    assert 11.0 < float(m.t[i]) < 13.0, f"peak frame rate at t={float(m.t[i])} s, paper ~12 s"
+    j = int(jnp.argmax(jnp.where(on_A1, m.coord("phi"), -jnp.inf)))
+    assert_close(m.coord("phi")[j], 0.353, rtol=0.01, name="peak steering angle on A1", unit="rad")
+
+
+def test_paper_E_enters_A2_at_22_4_s(paper_three):
+    m = paper_three
+    s_A2 = 1.75 + np.pi + 6.439
+    t_enter = float(m.t[int(jnp.argmax(m.s_E >= s_A2))])
+    assert abs(t_enter - 22.4) <= 0.011, f"E enters A2 at {t_enter} s, paper 22.4 s"
+
+
+def test_paper_two_wheel_frame_rate_plateau(paper_two):
+    m = paper_two
+    plateau = m.rate("gamma")[int(_at(m, 12.0))]
+    assert_close(plateau, 0.251, rtol=0.01, name="two-wheel frame-rate plateau on A1",
+                 unit="rad/s")
+
+
+# -- independent integration in time ----------------------------------------------------------
+@pytest.mark.parametrize("robot", [nh.robocar_c80(), nh.pioneer_2dx()], ids=lambda r: r.kind)
+def test_time_domain_integration_agrees(robot, ts):
+    sc = nh.paper_scenario()
+    geo_t = eqx.filter_jit(nh.solve_time_domain)(robot, sc, ts, nh.PRECISE)
+    sigma = jax.vmap(sc.profile.distance)(ts)
+    geo_s = eqx.filter_jit(nh.solve_geometry)(robot, sc, sigma, nh.PRECISE)
+    assert bool(geo_t.result == geo_s.result)
+    for i, name in enumerate(robot.state_names):
+        assert_close(geo_t.y[:, i], geo_s.y[:, i], atol=1e-6, rtol=1e-6,
+                     name=f"{robot.kind}: {name}, time vs distance domain", unit="SI")
+
+
+# -- batching and gradients -------------------------------------------------------------------
+def _peak_phi(R1, ts):
+    m = nh.simulate(nh.robocar_c80(), nh.paper_scenario(R1=R1), ts, nh.PRECISE)
+    return jnp.max(m.coord("phi"))
+
+
+def test_vmap_over_radii_equals_loop(simulate_jit):
+    ts = jnp.linspace(0.0, 40.0, 201)
+    radii = jnp.linspace(1.5, 5.0, 8)
+    robot = nh.robocar_c80()
+    batched = eqx.filter_jit(
+        jax.vmap(lambda R: nh.simulate(robot, nh.paper_scenario(R1=R), ts, nh.PRECISE))
+    )(radii)
+    for i, R in enumerate(radii):
+        single = simulate_jit(robot, nh.paper_scenario(R1=R), ts, nh.PRECISE)
+        # Batched and single solves round differently, so adaptive steps may differ: agreement
+        # is to the solver tolerance, not to the last bit.
+        assert_close(batched.q[i], single.q, rtol=1e-8, atol=1e-8, name=f"q at R1={float(R)}",
+                     unit="SI")
+        assert_close(batched.omega[i], single.omega, rtol=1e-8, atol=1e-8,
+                     name=f"wheel speeds at R1={float(R)}", unit="rad/s")
+
+
+def test_vmap_over_robot_parameters():
+    ts = jnp.linspace(0.0, 40.0, 101)
+    ls = jnp.array([0.6, 0.7, 0.8])
+    out = jax.vmap(lambda l: nh.simulate(nh.robocar_c80(l=l), nh.paper_scenario(), ts,
+                                         nh.PRECISE).coord("phi"))(ls)
+    assert out.shape == (3, 101)
+    assert bool(jnp.all(jnp.diff(jnp.max(out, axis=1)) > 0)), "longer wheelbase, larger steering"
+
+
+def test_grad_of_peak_steering_angle_matches_finite_differences():
+    """The peak sits where E leaves A1, a kink of phi(t) that moves with R1 (by ~3 s per m);
+    the sampled peak is smooth in R1 only while the kink does not cross a sample, so the
+    finite difference uses a step that keeps the same peak sample on both sides."""
+    ts = jnp.linspace(0.0, 18.5, 1851)  # through A1
+    phis = jax.jit(lambda R: nh.simulate(nh.robocar_c80(), nh.paper_scenario(R1=R), ts,
+                                         nh.PRECISE).coord("phi"))
+    g = jax.grad(lambda R: _peak_phi(R, ts))(2.0)
+    h = 1e-4
+    up, down = phis(2.0 + h), phis(2.0 - h)
+    assert int(jnp.argmax(up)) == int(jnp.argmax(down)), "peak sample moved: reduce h"
+    fd = (jnp.max(up) - jnp.max(down)) / (2 * h)
+    assert_close(g, fd, rtol=1e-5, name="d peak(phi) / d R1", unit="rad/m")
+    assert float(g) < 0, "a larger radius needs less steering"
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: nh.robocar_c80(r=-0.1), r"ThreeWheelRobot\.r must lie in"),
+        (lambda: nh.pioneer_2dx(l1=float("nan")), r"TwoWheelRobot\.l1 must be finite"),
+        (lambda: nh.robocar_c80(wheelbase=1.0), r"unknown parameter\(s\) \['wheelbase'\]"),
+        (lambda: nh.robot_preset("four_wheel"), r"unknown robot 'four_wheel'"),
+        (lambda: nh.simulate(nh.robocar_c80(), nh.paper_scenario(), jnp.array([1.0, 0.5]),
+                             nh.PRECISE), r"t must be strictly increasing"),
+        (lambda: nh.SolverSettings(rtol=0.0, atol=1e-9), r"SolverSettings\.rtol"),
+        (lambda: nh.paper_scenario(R1=-2.0), r"Arc\.radius"),
+    ],
+)
+def test_bad_input_raises(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
