@@ -1,0 +1,101 @@
+"""The ``nonholo`` command line. Bad input exits with status 2 and a one-line reason."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path as FsPath
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Simulate nonholonomic wheeled mobile robots along guide paths.")
+err = Console(stderr=True)
+out = Console()
+
+ROBOT_KINDS = ("three_wheel", "two_wheel")
+
+
+@app.callback()
+def _root() -> None:
+    """nonholo: kinematics and dynamics of nonholonomic wheeled robots (JAX)."""
+
+
+def _fail(message: str) -> None:
+    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    raise typer.Exit(code=2)
+
+
+@app.command()
+def simulate(
+    robot: Annotated[str, typer.Option(help="three_wheel (robocar_c80) or two_wheel (pioneer_2dx)")],
+    out_dir: Annotated[FsPath, typer.Option("--out", help="output folder")],
+    scenario: Annotated[str, typer.Option(help="'paper' or a scenario TOML file")] = "paper",
+    rtol: Annotated[float, typer.Option(help="relative tolerance of the ODE solver")] = 1e-10,
+    atol: Annotated[float, typer.Option(help="absolute tolerance of the ODE solver")] = 1e-10,
+    figures: Annotated[bool, typer.Option(help="write PNG figures")] = True,
+) -> None:
+    """Run one scenario: writes OUT/timeseries.nc and the figures (paper Figs. 5, 6 or 7)."""
+    if robot not in ROBOT_KINDS:
+        _fail(f"--robot: unknown robot {robot!r}; accepted: {', '.join(ROBOT_KINDS)}")
+    for name, value in (("--rtol", rtol), ("--atol", atol)):
+        if not (0.0 < value < 1.0):
+            _fail(f"{name} must lie in (0, 1), got {value!r}")
+
+    with err.status("importing JAX ..."):
+        import equinox as eqx
+        import jax.numpy as jnp
+
+        import nonholo as nh
+        from nonholo.config import ConfigError, load_scenario
+        from nonholo.io import motion_dataset, write_dataset
+
+    try:
+        loaded = load_scenario(scenario)
+    except ConfigError as e:
+        _fail(str(e))
+    model = nh.robot_preset(robot)
+    settings = nh.SolverSettings(rtol=rtol, atol=atol)
+    t = jnp.asarray(loaded.t)
+    start = time.perf_counter()
+    with err.status(f"compiling and solving {robot} on '{loaded.name}' ({t.shape[0]} samples) ..."):
+        motion = eqx.filter_jit(nh.simulate)(model, loaded.scenario, t, settings)
+        motion.t.block_until_ready()
+    elapsed = time.perf_counter() - start
+    status = "ok" if bool(motion.ok) else f"FAILED ({motion.result})"
+    err.print(f"solved in {elapsed:.1f} s (compile included): {int(motion.num_steps)} steps, {status}")
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ds = motion_dataset(motion, model, loaded.name)
+    nc = out_dir / "timeseries.nc"
+    write_dataset(ds, nc)
+    written = [nc]
+    if figures:
+        with err.status("drawing figures ..."):
+            from nonholo import plotting
+
+            fig_path = out_dir / "fig5_path.png"
+            plotting.save(plotting.path_figure(ds, loaded.scenario.path), fig_path)
+            number = 6 if robot == "three_wheel" else 7
+            fig_kin = out_dir / f"fig{number}_kinematics.png"
+            plotting.save(plotting.kinematics_figure(ds), fig_kin)
+            written += [fig_path, fig_kin]
+    for p in written:
+        out.print(str(p))
+    if not bool(motion.ok):
+        err.print("[bold red]the solver failed: outputs are NaN[/]")
+        raise typer.Exit(code=1)
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:  # pragma: no cover
+        err.print("interrupted")
+        sys.exit(130)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
