@@ -7,17 +7,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xarray as xr
-from conftest import assert_close
 
 import nonholo as nh
+from conftest import assert_close
 from nonholo.config import ConfigError, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def _run(*args):
-    return subprocess.run([sys.executable, "-m", "nonholo.cli", *args], capture_output=True,
-                          text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "nonholo.cli", *args], capture_output=True, text=True, timeout=600
+    )
 
 
 @pytest.fixture(scope="module")
@@ -30,16 +31,32 @@ def paper_out(tmp_path_factory):
 
 def test_simulate_writes_timeseries_with_units(paper_out, paper_three):
     ds = xr.open_dataset(paper_out / "timeseries.nc")
-    for name, unit in [("s_E", "m"), ("gamma", "rad"), ("gamma_dot", "rad/s"), ("phi", "rad"),
-                       ("phi_dot", "rad/s"), ("omega_2", "rad/s"), ("omega_3", "rad/s"),
-                       ("omega_4", "rad/s"), ("x_A", "m"), ("y_A", "m"), ("x_E", "m"),
-                       ("y_E", "m"), ("v_A", "m/s")]:
+    for name, unit in [
+        ("s_E", "m"),
+        ("gamma", "rad"),
+        ("gamma_dot", "rad/s"),
+        ("phi", "rad"),
+        ("phi_dot", "rad/s"),
+        ("omega_2", "rad/s"),
+        ("omega_3", "rad/s"),
+        ("omega_4", "rad/s"),
+        ("x_A", "m"),
+        ("y_A", "m"),
+        ("x_E", "m"),
+        ("y_E", "m"),
+        ("v_A", "m/s"),
+    ]:
         assert name in ds, f"{name} missing from timeseries.nc"
         assert ds[name].attrs["units"] == unit, f"{name} units {ds[name].attrs['units']}"
         assert ds[name].dims == ("t",)
     assert ds.sizes["t"] == 4001
-    assert_close(ds.phi.values, np.asarray(paper_three.coord("phi")), atol=1e-12,
-                 name="phi in timeseries.nc vs the Python API", unit="rad")
+    assert_close(
+        ds.phi.values,
+        np.asarray(paper_three.coord("phi")),
+        atol=1e-12,
+        name="phi in timeseries.nc vs the Python API",
+        unit="rad",
+    )
     for fig in ("fig5_path.png", "fig6_kinematics.png"):
         assert (paper_out / fig).stat().st_size > 10_000, f"{fig} missing or empty"
 
@@ -51,10 +68,18 @@ def test_two_wheel_from_scenario_file(tmp_path):
         '{kind = "arc", radius = 1.5, angle_deg = 45.0, turn = "right"}, '
         '{kind = "line", length = 3.0}]\n'
         '[profile]\nkind = "trapezoid"\ncruise_speed = 0.6\naccel = 0.3\ndecel = 0.3\n'
-        'distance = 3.0\n[sampling]\ndt = 0.05\n'
+        "distance = 3.0\n[sampling]\ndt = 0.05\n"
     )
-    proc = _run("simulate", "--robot", "two_wheel", "--scenario", str(scenario), "--out",
-                str(tmp_path / "out"), "--no-figures")
+    proc = _run(
+        "simulate",
+        "--robot",
+        "two_wheel",
+        "--scenario",
+        str(scenario),
+        "--out",
+        str(tmp_path / "out"),
+        "--no-figures",
+    )
     assert proc.returncode == 0, proc.stderr
     ds = xr.open_dataset(tmp_path / "out" / "timeseries.nc")
     assert "phi" not in ds and "omega_4" in ds and ds.attrs["robot"] == "two_wheel"
@@ -87,8 +112,9 @@ def test_bad_scenario_file_names_the_key(tmp_path):
     text = str(info.value)
     assert "path.segments.0.arc.radius" in text and "greater than 0" in text
     assert "profile.knots.v.1" in text
-    proc = _run("simulate", "--robot", "three_wheel", "--scenario", str(bad), "--out",
-                str(tmp_path / "o"))
+    proc = _run(
+        "simulate", "--robot", "three_wheel", "--scenario", str(bad), "--out", str(tmp_path / "o")
+    )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "radius" in proc.stderr
 
@@ -99,6 +125,11 @@ def test_paper_toml_equals_paper_preset():
     s = np.linspace(-1.0, 25.0, 57)
     import jax
 
-    assert_close(jax.vmap(loaded.scenario.path.position)(s), jax.vmap(ref.path.position)(s),
-                 atol=1e-12, name="paper.toml path", unit="m")
+    assert_close(
+        jax.vmap(loaded.scenario.path.position)(s),
+        jax.vmap(ref.path.position)(s),
+        atol=1e-12,
+        name="paper.toml path",
+        unit="m",
+    )
     assert_close(loaded.t, np.linspace(0, 40, 4001), atol=1e-12, name="sample times", unit="s")

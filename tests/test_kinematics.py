@@ -6,9 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_close
 
 import nonholo as nh
+from conftest import assert_close
 
 
 def test_runs_succeed(paper_run):
@@ -48,16 +48,18 @@ def test_no_slip_constraints_hold(paper_run):
 def test_starts_and_ends_at_rest(paper_run):
     robot, m = paper_run
     for i in (0, -1):
-        assert_close(m.omega[i], 0.0, atol=1e-12, name=f"{robot.kind}: wheel speeds at rest",
-                     unit="rad/s")
+        assert_close(
+            m.omega[i], 0.0, atol=1e-12, name=f"{robot.kind}: wheel speeds at rest", unit="rad/s"
+        )
         assert_close(m.qd[i], 0.0, atol=1e-12, name=f"{robot.kind}: rates at rest", unit="SI")
 
 
 def _long_arc_run(robot, R, v=0.8, turn="left"):
     """Constant speed around 1.9 turns of a circle; returns the motion at the sample where E
     has gone 1.85 turns (settled) as a 0-d slice, the speed and the path."""
-    path = nh.Path([nh.Line(1.0), nh.Arc(R, 1.9 * np.pi, turn), nh.Arc(R, 1.9 * np.pi, turn),
-                    nh.Line(5.0)])
+    path = nh.Path(
+        [nh.Line(1.0), nh.Arc(R, 1.9 * np.pi, turn), nh.Arc(R, 1.9 * np.pi, turn), nh.Line(5.0)]
+    )
     profile = nh.KnotProfile([0.0, 1000.0], [v, v])  # the geometry does not depend on it
     s_probe = 1.0 + 3.7 * np.pi * R
     t = jnp.linspace(0.0, s_probe / v, 2001)  # A travels less than E on the circle
@@ -75,8 +77,13 @@ def test_steady_state_on_circle_three_wheel(R, turn):
     sign = 1.0 if turn == "left" else -1.0
     ref = robot.steady_circle(R)
     assert_close(m.coord("phi"), sign * ref["phi"], rtol=1e-6, name=f"phi on R={R}", unit="rad")
-    assert_close(m.rate("gamma"), sign * ref["gamma_s"] * v, rtol=1e-6,
-                 name=f"frame rate on R={R}", unit="rad/s")
+    assert_close(
+        m.rate("gamma"),
+        sign * ref["gamma_s"] * v,
+        rtol=1e-6,
+        name=f"frame rate on R={R}",
+        unit="rad/s",
+    )
     assert_close(m.rate("phi"), 0.0, atol=1e-9, name="steering rate", unit="rad/s")
 
 
@@ -85,8 +92,9 @@ def test_steady_state_on_circle_two_wheel(R):
     robot = nh.pioneer_2dx()
     m, v, path = _long_arc_run(robot, R)
     ref = robot.steady_circle(R)
-    assert_close(m.rate("gamma"), ref["gamma_s"] * v, rtol=1e-6, name=f"frame rate on R={R}",
-                 unit="rad/s")
+    assert_close(
+        m.rate("gamma"), ref["gamma_s"] * v, rtol=1e-6, name=f"frame rate on R={R}", unit="rad/s"
+    )
     theta = path.heading(m.s_E) - m.coord("gamma")
     assert_close(theta, ref["theta"], rtol=1e-6, name=f"theta on R={R}", unit="rad")
 
@@ -123,8 +131,7 @@ def test_paper_E_enters_A2_at_22_4_s(paper_three):
 def test_paper_two_wheel_frame_rate_plateau(paper_two):
     m = paper_two
     plateau = m.rate("gamma")[int(_at(m, 12.0))]
-    assert_close(plateau, 0.251, rtol=0.01, name="two-wheel frame-rate plateau on A1",
-                 unit="rad/s")
+    assert_close(plateau, 0.251, rtol=0.01, name="two-wheel frame-rate plateau on A1", unit="rad/s")
 
 
 # -- independent integration in time ----------------------------------------------------------
@@ -136,8 +143,14 @@ def test_time_domain_integration_agrees(robot, ts):
     geo_s = eqx.filter_jit(nh.solve_geometry)(robot, sc, sigma, nh.PRECISE)
     assert bool(geo_t.result == geo_s.result)
     for i, name in enumerate(robot.state_names):
-        assert_close(geo_t.y[:, i], geo_s.y[:, i], atol=1e-6, rtol=1e-6,
-                     name=f"{robot.kind}: {name}, time vs distance domain", unit="SI")
+        assert_close(
+            geo_t.y[:, i],
+            geo_s.y[:, i],
+            atol=1e-6,
+            rtol=1e-6,
+            name=f"{robot.kind}: {name}, time vs distance domain",
+            unit="SI",
+        )
 
 
 # -- batching and gradients -------------------------------------------------------------------
@@ -157,17 +170,25 @@ def test_vmap_over_radii_equals_loop(simulate_jit):
         single = simulate_jit(robot, nh.paper_scenario(R1=R), ts, nh.PRECISE)
         # Batched and single solves round differently, so adaptive steps may differ: agreement
         # is to the solver tolerance, not to the last bit.
-        assert_close(batched.q[i], single.q, rtol=1e-8, atol=1e-8, name=f"q at R1={float(R)}",
-                     unit="SI")
-        assert_close(batched.omega[i], single.omega, rtol=1e-8, atol=1e-8,
-                     name=f"wheel speeds at R1={float(R)}", unit="rad/s")
+        assert_close(
+            batched.q[i], single.q, rtol=1e-8, atol=1e-8, name=f"q at R1={float(R)}", unit="SI"
+        )
+        assert_close(
+            batched.omega[i],
+            single.omega,
+            rtol=1e-8,
+            atol=1e-8,
+            name=f"wheel speeds at R1={float(R)}",
+            unit="rad/s",
+        )
 
 
 def test_vmap_over_robot_parameters():
     ts = jnp.linspace(0.0, 40.0, 101)
     ls = jnp.array([0.6, 0.7, 0.8])
-    out = jax.vmap(lambda l: nh.simulate(nh.robocar_c80(l=l), nh.paper_scenario(), ts,
-                                         nh.PRECISE).coord("phi"))(ls)
+    out = jax.vmap(
+        lambda l: nh.simulate(nh.robocar_c80(l=l), nh.paper_scenario(), ts, nh.PRECISE).coord("phi")
+    )(ls)
     assert out.shape == (3, 101)
     assert bool(jnp.all(jnp.diff(jnp.max(out, axis=1)) > 0)), "longer wheelbase, larger steering"
 
@@ -177,8 +198,11 @@ def test_grad_of_peak_steering_angle_matches_finite_differences():
     the sampled peak is smooth in R1 only while the kink does not cross a sample, so the
     finite difference uses a step that keeps the same peak sample on both sides."""
     ts = jnp.linspace(0.0, 18.5, 1851)  # through A1
-    phis = jax.jit(lambda R: nh.simulate(nh.robocar_c80(), nh.paper_scenario(R1=R), ts,
-                                         nh.PRECISE).coord("phi"))
+    phis = jax.jit(
+        lambda R: nh.simulate(nh.robocar_c80(), nh.paper_scenario(R1=R), ts, nh.PRECISE).coord(
+            "phi"
+        )
+    )
     g = jax.grad(lambda R: _peak_phi(R, ts))(2.0)
     h = 1e-4
     up, down = phis(2.0 + h), phis(2.0 - h)
@@ -195,8 +219,12 @@ def test_grad_of_peak_steering_angle_matches_finite_differences():
         (lambda: nh.pioneer_2dx(l1=float("nan")), r"TwoWheelRobot\.l1 must be finite"),
         (lambda: nh.robocar_c80(wheelbase=1.0), r"unknown parameter\(s\) \['wheelbase'\]"),
         (lambda: nh.robot_preset("four_wheel"), r"unknown robot 'four_wheel'"),
-        (lambda: nh.simulate(nh.robocar_c80(), nh.paper_scenario(), jnp.array([1.0, 0.5]),
-                             nh.PRECISE), r"t must be strictly increasing"),
+        (
+            lambda: nh.simulate(
+                nh.robocar_c80(), nh.paper_scenario(), jnp.array([1.0, 0.5]), nh.PRECISE
+            ),
+            r"t must be strictly increasing",
+        ),
         (lambda: nh.SolverSettings(rtol=0.0, atol=1e-9), r"SolverSettings\.rtol"),
         (lambda: nh.paper_scenario(R1=-2.0), r"Arc\.radius"),
     ],

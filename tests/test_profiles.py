@@ -2,10 +2,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_close
 from scipy.integrate import quad
 
 import nonholo as nh
+from conftest import assert_close
 
 
 def test_paper_profile_values():
@@ -29,15 +29,25 @@ def test_paper_profile_values():
 def test_distance_is_integral_of_speed_and_speed_of_acceleration(profile):
     T = float(profile.duration)
     for t in np.linspace(0.0, T, 9)[1:]:
-        ref = quad(lambda u: float(profile.speed(u)), 0.0, t, limit=200,
-                   points=list(np.asarray(profile.jump_times)))[0]
+        ref = quad(
+            lambda u: float(profile.speed(u)),
+            0.0,
+            t,
+            limit=200,
+            points=list(np.asarray(profile.jump_times)),
+        )[0]
         assert_close(profile.distance(t), ref, atol=1e-10, name=f"sigma({t:.3f} s)", unit="m")
     # a = dv/dt away from knots (forward-mode autodiff of the closed form)
     knots = np.asarray(profile.jump_times)
     ts = [t for t in np.linspace(0.01, T - 0.01, 23) if np.min(np.abs(knots - t)) > 1e-3]
     dv = jax.vmap(jax.grad(profile.speed))(jnp.asarray(ts))
-    assert_close(jax.vmap(profile.acceleration)(jnp.asarray(ts)), dv, atol=1e-12,
-                 name="acceleration", unit="m/s^2")
+    assert_close(
+        jax.vmap(profile.acceleration)(jnp.asarray(ts)),
+        dv,
+        atol=1e-12,
+        name="acceleration",
+        unit="m/s^2",
+    )
 
 
 def test_trapezoid_covers_its_distance_and_is_differentiable():

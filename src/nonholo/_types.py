@@ -7,4 +7,14 @@ ScalarLike = Float[ArrayLike, ""] | float
 Vector2 = Float[Array, " 2"]
 Series = Float[Array, " n"]
 
-__all__ = ["Array", "ArrayLike", "Bool", "Float", "Int", "Scalar", "ScalarLike", "Series", "Vector2"]
+__all__ = [
+    "Array",
+    "ArrayLike",
+    "Bool",
+    "Float",
+    "Int",
+    "Scalar",
+    "ScalarLike",
+    "Series",
+    "Vector2",
+]

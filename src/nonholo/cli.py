@@ -10,8 +10,11 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  help="Simulate nonholonomic wheeled mobile robots along guide paths.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Simulate nonholonomic wheeled mobile robots along guide paths.",
+)
 err = Console(stderr=True)
 out = Console()
 
@@ -30,7 +33,9 @@ def _fail(message: str) -> None:
 
 @app.command()
 def simulate(
-    robot: Annotated[str, typer.Option(help="three_wheel (robocar_c80) or two_wheel (pioneer_2dx)")],
+    robot: Annotated[
+        str, typer.Option(help="three_wheel (robocar_c80) or two_wheel (pioneer_2dx)")
+    ],
     out_dir: Annotated[FsPath, typer.Option("--out", help="output folder")],
     scenario: Annotated[str, typer.Option(help="'paper' or a scenario TOML file")] = "paper",
     rtol: Annotated[float, typer.Option(help="relative tolerance of the ODE solver")] = 1e-10,
@@ -65,7 +70,9 @@ def simulate(
         motion.t.block_until_ready()
     elapsed = time.perf_counter() - start
     status = "ok" if bool(motion.ok) else f"FAILED ({motion.result})"
-    err.print(f"solved in {elapsed:.1f} s (compile included): {int(motion.num_steps)} steps, {status}")
+    err.print(
+        f"solved in {elapsed:.1f} s (compile included): {int(motion.num_steps)} steps, {status}"
+    )
 
     out_dir.mkdir(parents=True, exist_ok=True)
     ds = motion_dataset(motion, model, loaded.name)

@@ -100,7 +100,9 @@ class KnotProfileSpec(_Model):
     @model_validator(mode="after")
     def _check(self):
         if len(self.t) != len(self.v):
-            raise ValueError(f"t and v must have the same length, got {len(self.t)} and {len(self.v)}")
+            raise ValueError(
+                f"t and v must have the same length, got {len(self.t)} and {len(self.v)}"
+            )
         if np.any(np.diff(self.t) <= 0):
             raise ValueError(f"t must be strictly increasing, got {self.t}")
         if self.t[0] < 0:
@@ -121,8 +123,9 @@ class TrapezoidProfileSpec(_Model):
     dwell: Annotated[float, Field(ge=0)] = 0.0
 
     def build(self):
-        return TrapezoidProfile(self.cruise_speed, self.accel, self.decel, self.distance,
-                                self.t_start, self.dwell)
+        return TrapezoidProfile(
+            self.cruise_speed, self.accel, self.decel, self.distance, self.t_start, self.dwell
+        )
 
 
 ProfileSpec = Annotated[KnotProfileSpec | TrapezoidProfileSpec, Field(discriminator="kind")]

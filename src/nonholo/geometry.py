@@ -22,8 +22,9 @@ from .scenario import Scenario
 
 class SolverSettings(eqx.Module):
     """ODE solver settings, all explicit: relative and absolute tolerances of the adaptive
-    step-size controller, the step budget (per smooth piece of the path), and the Runge-Kutta method (default
-    Dopri8, whose 8th-order steps keep the step count low at tight tolerances)."""
+    step-size controller, the step budget (per smooth piece of the path), and the Runge-Kutta
+    method (default Dopri8, whose 8th-order steps keep the step count low at tight
+    tolerances)."""
 
     rtol: float
     atol: float
@@ -139,4 +140,6 @@ def solve_time_domain(
         max_steps=settings.max_steps,
         throw=False,
     )
-    return GeometrySolution(jax.vmap(profile.distance)(ts), sol.ys, sol.result, sol.stats["num_steps"])
+    return GeometrySolution(
+        jax.vmap(profile.distance)(ts), sol.ys, sol.result, sol.stats["num_steps"]
+    )

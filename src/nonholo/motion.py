@@ -98,8 +98,11 @@ class Motion(eqx.Module):
         for i, w in enumerate(("2", "3", "4")):
             side = {"2": "driven wheel 2 (left)", "3": "driven wheel 3 (right)", "4": "wheel 4"}
             out[f"omega_{w}"] = (self.omega[..., i], "rad/s", f"angular speed of {side[w]}")
-        for key, p, what in (("A", self.p_A, "axle midpoint A"), ("E", self.p_E, "sensor point E"),
-                             ("4", self.p_4, "wheel 4")):
+        for key, p, what in (
+            ("A", self.p_A, "axle midpoint A"),
+            ("E", self.p_E, "sensor point E"),
+            ("4", self.p_4, "wheel 4"),
+        ):
             out[f"x_{key}"] = (p[..., 0], "m", f"x of {what}")
             out[f"y_{key}"] = (p[..., 1], "m", f"y of {what}")
         return out

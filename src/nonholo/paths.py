@@ -32,7 +32,8 @@ def _e(theta):
 
 
 def _chord(theta0, kappa, u):
-    r"""$\int_0^u e(\theta_0 + \kappa w)\,dw = u\,\mathrm{sinc}(\kappa u/2)\,e(\theta_0 + \kappa u/2)$.
+    r"""$\int_0^u e(\theta_0 + \kappa w)\,dw = u\,\mathrm{sinc}(\kappa u/2)
+    \,e(\theta_0 + \kappa u/2)$.
 
     Exact for lines ($\kappa = 0$) and arcs, and well conditioned for small $\kappa u$.
     """
@@ -172,8 +173,9 @@ class Path(eqx.Module):
     y0: Array
     heading0: Array
 
-    def __init__(self, segments, x0: ScalarLike = 0.0, y0: ScalarLike = 0.0,
-                 heading0: ScalarLike = 0.0):
+    def __init__(
+        self, segments, x0: ScalarLike = 0.0, y0: ScalarLike = 0.0, heading0: ScalarLike = 0.0
+    ):
         segments = tuple(segments)
         if len(segments) == 0:
             raise ValueError("Path.segments must hold at least one segment (got an empty path)")
@@ -250,8 +252,9 @@ class Path(eqx.Module):
         s = as_float(s)
         thetas, _, theta_end, _ = self._start_poses()
         starts, _ = self._starts()
-        values = [thetas[j] + seg.heading_change(s - starts[j]) for j, seg in
-                  enumerate(self.segments)] + [theta_end + jnp.zeros_like(s)]
+        values = [
+            thetas[j] + seg.heading_change(s - starts[j]) for j, seg in enumerate(self.segments)
+        ] + [theta_end + jnp.zeros_like(s)]
         return jnp.stack(values)[i]
 
     def curvature(self, s) -> Scalar:
@@ -287,6 +290,4 @@ def paper_path(
     S3 = 8 m (the paper needs at least 7.8 m for the run to end on S3).
     """
     quarter = np.pi / 2
-    return Path(
-        (Line(S1), Arc(R1, quarter, "left"), Line(S2), Arc(R2, quarter, "right"), Line(S3))
-    )
+    return Path((Line(S1), Arc(R1, quarter, "left"), Line(S2), Arc(R2, quarter, "right"), Line(S3)))

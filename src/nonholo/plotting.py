@@ -33,8 +33,9 @@ def path_figure(ds, path=None):
 
 
 def _panels(ds, panels, title):
-    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.2 * len(panels)), sharex=True,
-                             layout="constrained")
+    fig, axes = plt.subplots(
+        len(panels), 1, figsize=(8, 2.2 * len(panels)), sharex=True, layout="constrained"
+    )
     for ax, (names, label) in zip(np.atleast_1d(axes), panels, strict=True):
         for name in names:
             ax.plot(ds.t, ds[name], label=f"{name}")

@@ -15,6 +15,4 @@ def robot_preset(kind: str) -> AbstractRobot:
     try:
         return ROBOTS[kind]()
     except KeyError:
-        raise ValueError(
-            f"unknown robot {kind!r}; accepted: {', '.join(sorted(ROBOTS))}"
-        ) from None
+        raise ValueError(f"unknown robot {kind!r}; accepted: {', '.join(sorted(ROBOTS))}") from None

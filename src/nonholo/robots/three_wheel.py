@@ -84,8 +84,22 @@ class ThreeWheelRobot(AbstractRobot):
     state_names: ClassVar[tuple[str, ...]] = ("s_E", "x_A", "y_A", "gamma", "alpha_4", "psi", "phi")
     coordinate_names: ClassVar[tuple[str, ...]] = ("x_A", "y_A", "gamma", "alpha_4", "psi", "phi")
     positive_fields: ClassVar[tuple[str, ...]] = (
-        "l", "h", "l2", "k", "r", "m1", "m2", "m4", "I_x2", "I_x4", "I_z1", "I_z2",
-        "mu", "i_N", "i_s", "g",
+        "l",
+        "h",
+        "l2",
+        "k",
+        "r",
+        "m1",
+        "m2",
+        "m4",
+        "I_x2",
+        "I_x4",
+        "I_z1",
+        "I_z2",
+        "mu",
+        "i_N",
+        "i_s",
+        "g",
     )
 
     def __check_init__(self):
