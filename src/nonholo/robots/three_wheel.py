@@ -59,6 +59,9 @@ class ThreeWheelRobot(AbstractRobot):
     - `mu`: sliding friction coefficient (-)
     - `i_N`, `i_s`: gear ratios of drive and steering motors (-)
     - `g`: gravitational acceleration (m/s^2)
+    - `sign_width`: width of the smooth sign tanh(x / width) used for the resistances that
+      oppose motion (steering resistance on phi', rolling resistance on the spins) (rad/s);
+      keeps the loads differentiable; 1e-3 rad/s in the preset
     """
 
     l: Array = _f()
@@ -79,6 +82,7 @@ class ThreeWheelRobot(AbstractRobot):
     i_N: Array = _f()
     i_s: Array = _f()
     g: Array = _f()
+    sign_width: Array = _f()
 
     kind: ClassVar[str] = "three_wheel"
     state_names: ClassVar[tuple[str, ...]] = ("s_E", "x_A", "y_A", "gamma", "alpha_4", "psi", "phi")
@@ -163,6 +167,71 @@ class ThreeWheelRobot(AbstractRobot):
             ]
         )
 
+    # -- dynamics (MODELS.md section 4) -------------------------------------------------------
+    actuator_names: ClassVar[tuple[str, ...]] = ("M_n", "M_s")
+    wheel_contacts: ClassVar[tuple[str, ...]] = ("2z", "4")
+
+    def mass_constants(self):
+        """M, K, J of the kinetic energy (kg, kg m, kg m^2)."""
+        M = self.m1 + 2 * self.m2 + self.m4
+        K = self.m1 * self.h + self.m4 * self.l
+        J = (self.I_z1 + 2 * self.I_x2 + 2 * self.I_z2 * (self.l2 / self.r) ** 2
+             + self.m1 * self.h**2 + 2 * self.m2 * self.l2**2 + self.m4 * self.l**2)  # fmt: skip
+        return M, K, J
+
+    def kinetic_energy(self, q: Array, qd: Array) -> Array:
+        r"""$T = \tfrac12 M (x'^2 + y'^2) + K\gamma'(-x'\sin\gamma + y'\cos\gamma)
+        + \tfrac12 J\gamma'^2 + I_{z2}\psi'^2 + \tfrac12 I_{z2}\alpha_4'^2
+        + \tfrac12 I_{x4}(\gamma' + \varphi')^2$ (J)."""
+        gamma = q[2]
+        xd, yd, gd, a4d, psid, phid = qd
+        M, K, J = self.mass_constants()
+        return (0.5 * M * (xd**2 + yd**2) + K * gd * (-xd * jnp.sin(gamma) + yd * jnp.cos(gamma))
+                + 0.5 * J * gd**2 + self.I_z2 * psid**2 + 0.5 * self.I_z2 * a4d**2
+                + 0.5 * self.I_x4 * (gd + phid) ** 2)  # fmt: skip
+
+    def normal_loads(self) -> Array:
+        """Static normal loads on the substitute wheel 2z and on wheel 4 (N)."""
+        return jnp.stack(
+            [(2 * self.m2 + 0.5 * self.m1) * self.g, (self.m4 + 0.5 * self.m1) * self.g]
+        )
+
+    def smooth_sign(self, x):
+        return jnp.tanh(x / self.sign_width)
+
+    def passive_forces(self, q: Array, qd: Array) -> Array:
+        """Rolling resistance f N on the spins psi and alpha4, steering resistance M_o on phi,
+        each opposing its rate (smooth sign). Generalised forces (N m)."""
+        N2, N4 = self.normal_loads()
+        z = jnp.zeros_like(q[0])
+        return jnp.stack([
+            z, z, z,
+            -N4 * self.f * self.smooth_sign(qd[3]),
+            -N2 * self.f * self.smooth_sign(qd[4]),
+            -self.M_o * self.smooth_sign(qd[5]),
+        ])  # fmt: skip
+
+    def actuation(self) -> Array:
+        """B: drive moment M_n acts on psi, steering moment M_s on phi."""
+        B = jnp.zeros((6, 2))
+        return B.at[4, 0].set(1.0).at[5, 1].set(1.0)
+
+    def contact_forces(self, q: Array, lam: Array) -> dict[str, Array]:
+        """Ground forces on 2z and wheel 4 from the multipliers (world frame lambda1..4),
+        split into circumferential (along the wheel) and transverse components (N)."""
+        gamma, phi = q[2], q[5]
+        out = {}
+        for name, (fx, fy), heading in (
+            ("2z", (lam[0], lam[1]), gamma),
+            ("4", (lam[2], lam[3]), gamma + phi),
+        ):
+            c, s = jnp.cos(heading), jnp.sin(heading)
+            out[name] = jnp.stack([fx * c + fy * s, -fx * s + fy * c])
+        return out
+
+    def gear_ratios(self) -> Array:
+        return jnp.stack([self.i_N, self.i_s])
+
     # -- closed forms ------------------------------------------------------------------------
     def steady_circle(self, radius) -> dict[str, Array]:
         """Steady state with E on a circle of ``radius`` (m): steering angle phi (rad) and
@@ -177,7 +246,7 @@ def robocar_c80(**overrides) -> ThreeWheelRobot:
         l=0.70, h=0.35, l2=0.35, k=0.30, r=0.15,
         m1=980.0, m2=16.0, m4=24.0,
         I_x2=6.0, I_x4=10.2, I_z1=108.0, I_z2=2.8,
-        M_o=40.36, f=0.02, mu=0.2, i_N=60.0, i_s=120.0, g=9.81,
+        M_o=40.36, f=0.02, mu=0.2, i_N=60.0, i_s=120.0, g=9.81, sign_width=1e-3,
     )  # fmt: skip
     unknown = set(overrides) - set(params)
     if unknown:

@@ -1,0 +1,79 @@
+r"""Loads along a run: actuator torques, multipliers, wheel-ground friction against mu N.
+
+For each sample of a `Motion` the robot's constrained-Lagrange inverse dynamics
+(`nonholo.lagrange.inverse_dynamics`) gives the actuator moments and the multipliers; the
+multipliers are resolved into circumferential and transverse friction components at each
+wheel contact and compared with the limit mu N (static normal loads). Motor side: moment over
+gear ratio. Power is the actuators' mechanical power; energy its time integral (trapezoid over
+the samples).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ._types import Array, Float
+from .lagrange import inverse_dynamics
+from .motion import Motion
+
+
+class Loads(eqx.Module):
+    """Loads of one run sampled at the motion's times (leading axis ``n``; SI units).
+
+    - `u`: actuator moments (names in `actuator_names`) (N m), shape (n, nu)
+    - `u_motor`: the same at the motors, u / gear ratio (N m)
+    - `lam`: Lagrange multipliers (N), shape (n, nc)
+    - `friction`: per wheel contact (names in `contacts`), circumferential and transverse
+      friction (N), shape (n, nw, 2); `friction_limit` mu N (N), shape (nw,)
+    - `power` (W) and `energy` (J) of the actuators
+    """
+
+    t: Float[Array, " n"]
+    u: Float[Array, "n nu"]
+    u_motor: Float[Array, "n nu"]
+    lam: Float[Array, "n nc"]
+    friction: Float[Array, "n nw 2"]
+    friction_limit: Float[Array, " nw"]
+    power: Float[Array, " n"]
+    energy: Float[Array, " n"]
+    actuator_names: tuple[str, ...] = eqx.field(static=True)
+    contacts: tuple[str, ...] = eqx.field(static=True)
+
+    @property
+    def friction_resultant(self) -> Array:
+        return jnp.linalg.norm(self.friction, axis=-1)
+
+    @property
+    def slip_ratio(self) -> Array:
+        """|friction| / (mu N) per wheel contact; slip starts at 1."""
+        return self.friction_resultant / self.friction_limit
+
+
+def loads(robot, motion: Motion) -> Loads:
+    """Inverse dynamics of ``robot`` along ``motion`` (pure, jittable, vmappable)."""
+    B = robot.actuation()
+
+    def one(q, qd, qdd):
+        u, lam = inverse_dynamics(robot.kinetic_energy, robot.constraints,
+                                  robot.passive_forces, B, q, qd, qdd)  # fmt: skip
+        forces = robot.contact_forces(q, lam)
+        return u, lam, jnp.stack([forces[w] for w in robot.wheel_contacts])
+
+    u, lam, friction = jax.vmap(one)(motion.q, motion.qd, motion.qdd)
+    power = jnp.sum(u * (motion.qd @ B), axis=-1)
+    dt = jnp.diff(motion.t)
+    energy = jnp.concatenate([jnp.zeros(1), jnp.cumsum(0.5 * (power[1:] + power[:-1]) * dt)])
+    return Loads(
+        t=motion.t,
+        u=u,
+        u_motor=u / robot.gear_ratios(),
+        lam=lam,
+        friction=friction,
+        friction_limit=robot.mu * robot.normal_loads(),
+        power=power,
+        energy=energy,
+        actuator_names=robot.actuator_names,
+        contacts=robot.wheel_contacts,
+    )
