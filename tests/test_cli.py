@@ -57,7 +57,16 @@ def test_simulate_writes_timeseries_with_units(paper_out, paper_three):
         name="phi in timeseries.nc vs the Python API",
         unit="rad",
     )
-    for fig in ("fig5_path.png", "fig6_kinematics.png"):
+    for name, unit in [("drive_torque", "N m"), ("drive_motor_torque", "N m"),
+                       ("steer_torque", "N m"), ("lambda_1", "N"), ("lambda_4", "N"),
+                       ("power", "W"), ("energy", "J")] + [
+        (f"{q}_{w}", u) for w in ("2z", "4") for q, u in (("friction_long", "N"),
+        ("friction_lat", "N"), ("friction", "N"), ("friction_limit", "N"), ("slip_ratio", "1"))
+    ]:  # fmt: skip
+        assert name in ds, f"{name} missing from timeseries.nc"
+        assert ds[name].attrs["units"] == unit, f"{name} units {ds[name].attrs['units']}"
+    assert_close(ds.friction_limit_2z.values, 1024.2, atol=0.1, name="mu N of 2z", unit="N")
+    for fig in ("fig5_path.png", "fig6_kinematics.png", "fig8_loads.png"):
         assert (paper_out / fig).stat().st_size > 10_000, f"{fig} missing or empty"
 
 

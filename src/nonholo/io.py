@@ -11,11 +11,15 @@ from . import __version__
 from .motion import Motion
 
 
-def motion_dataset(motion: Motion, robot, scenario_name: str) -> xr.Dataset:
-    """A `Motion` as a dataset on dimension ``t`` (s); units and descriptions in the attrs."""
+def motion_dataset(motion: Motion, robot, scenario_name: str, loads=None) -> xr.Dataset:
+    """A `Motion` (and its `Loads`, if given) as a dataset on dimension ``t`` (s); units and
+    descriptions in each variable's attrs."""
     t = np.asarray(motion.t)
     data = {}
-    for name, (values, units, long_name) in motion.series().items():
+    series = dict(motion.series())
+    if loads is not None:
+        series.update(loads.series())
+    for name, (values, units, long_name) in series.items():
         data[name] = xr.Variable("t", np.asarray(values), {"units": units, "long_name": long_name})
     ds = xr.Dataset(data, coords={"t": xr.Variable("t", t, {"units": "s", "long_name": "time"})})
     params = {f"param_{k}": float(np.asarray(v)) for k, v in _parameters(robot).items()}

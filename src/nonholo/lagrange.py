@@ -32,7 +32,8 @@ from ._types import Array
 
 
 def lagrangian_terms(kinetic_energy: Callable, q: Array, qd: Array, qdd: Array) -> Array:
-    r"""$\frac{d}{dt}\partial T/\partial\dot q - \partial T/\partial q$ along $(q, \dot q, \ddot q)$."""
+    r"""$\frac{d}{dt}\partial T/\partial\dot q - \partial T/\partial q$ along
+    $(q, \dot q, \ddot q)$."""
     dT_dqd = lambda q, qd: jax.grad(kinetic_energy, argnums=1)(q, qd)
     _, ddt = jax.jvp(dT_dqd, (q, qd), (qd, qdd))
     return ddt - jax.grad(kinetic_energy, argnums=0)(q, qd)

@@ -41,6 +41,32 @@ class Loads(eqx.Module):
     actuator_names: tuple[str, ...] = eqx.field(static=True)
     contacts: tuple[str, ...] = eqx.field(static=True)
 
+    def series(self) -> dict[str, tuple[Array, str, str]]:
+        """Named output series ``name -> (values, units, description)`` for ``timeseries.nc``."""
+        names = {"M_n": ("drive_torque", "drive_motor_torque", "drive moment M_n"),
+                 "M_s": ("steer_torque", "steer_motor_torque", "steering moment M_s")}  # fmt: skip
+        out = {}
+        for i, a in enumerate(self.actuator_names):
+            wheel, motor, what = names.get(a, (f"torque_{a}", f"motor_torque_{a}", a))
+            out[wheel] = (self.u[:, i], "N m", f"{what} at the wheel")
+            out[motor] = (self.u_motor[:, i], "N m", f"{what} at the motor (over gear ratio)")
+        for i in range(self.lam.shape[1]):
+            out[f"lambda_{i + 1}"] = (self.lam[:, i], "N", f"Lagrange multiplier {i + 1}")
+        for j, w in enumerate(self.contacts):
+            out[f"friction_long_{w}"] = (self.friction[:, j, 0], "N",
+                                         f"circumferential friction on wheel {w}")  # fmt: skip
+            out[f"friction_lat_{w}"] = (self.friction[:, j, 1], "N",
+                                        f"transverse friction on wheel {w}")  # fmt: skip
+            out[f"friction_{w}"] = (self.friction_resultant[:, j], "N",
+                                    f"resultant friction on wheel {w}")  # fmt: skip
+            out[f"friction_limit_{w}"] = (jnp.broadcast_to(self.friction_limit[j], self.t.shape),
+                                          "N", f"no-slip limit mu N of wheel {w}")  # fmt: skip
+            out[f"slip_ratio_{w}"] = (self.slip_ratio[:, j], "1",
+                                      f"|friction| / (mu N) of wheel {w}; slips at 1")  # fmt: skip
+        out["power"] = (self.power, "W", "mechanical power of the actuators")
+        out["energy"] = (self.energy, "J", "actuator energy since t = 0")
+        return out
+
     @property
     def friction_resultant(self) -> Array:
         return jnp.linalg.norm(self.friction, axis=-1)

@@ -74,3 +74,37 @@ def kinematics_figure(ds):
 def save(fig, path) -> None:
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def loads_figure(ds):
+    """The paper's Fig. 8 (three-wheeled): drive motor torque, multipliers, friction on each
+    wheel against its mu N limit, and the steering torque."""
+    contacts = [
+        v[len("friction_limit_") :] for v in ds.data_vars if v.startswith("friction_limit_")
+    ]
+    lambdas = [v for v in ds.data_vars if v.startswith("lambda_")]
+    n = 3 + len(contacts)
+    fig, axes = plt.subplots(n, 1, figsize=(8, 2.3 * n), sharex=True, layout="constrained")
+    axes[0].plot(ds.t, ds.drive_motor_torque, "C0")
+    axes[0].set_ylabel("M_NS [N m]")
+    axes[0].set_title("drive motor torque (M_n / i_N)")
+    for name in lambdas:
+        axes[1].plot(ds.t, ds[name], label=name)
+    axes[1].set_ylabel("multipliers [N]")
+    axes[1].legend(loc="best", fontsize="small", ncol=len(lambdas))
+    for ax, w in zip(axes[2 : 2 + len(contacts)], contacts, strict=True):
+        ax.plot(ds.t, ds[f"friction_{w}"], "k", label="resultant")
+        ax.plot(ds.t, ds[f"friction_long_{w}"], "C0", lw=0.8, label="circumferential")
+        ax.plot(ds.t, ds[f"friction_lat_{w}"], "C1", lw=0.8, label="transverse")
+        ax.axhline(float(ds[f"friction_limit_{w}"][0]), color="C3", ls="--", label="mu N")
+        ax.set_ylabel(f"wheel {w} [N]")
+        ax.legend(loc="best", fontsize="small", ncol=4)
+    if "steer_torque" in ds:
+        axes[-1].plot(ds.t, ds.steer_torque, "C2")
+        axes[-1].set_ylabel("M_s [N m]")
+        axes[-1].set_title("steering torque at the wheel")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle("Loads (paper Fig. 8)")
+    return fig
