@@ -424,6 +424,11 @@ def main() -> None:
         f"{f'{np.mean(nfev):.0f} / {np.max(nfev)}':>14s}"
     )
     print(f"{'all runs ok':{w}s} {str(bool(ok.all())):>14s} {'True':>14s}")
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        print(f"  JAX runs NOT ok: {bad.size}; first ones (index: R1, R2, factor, steps):")
+        for i in bad[:5]:
+            print(f"    {i}: {R1[i]!r}, {R2[i]!r}, {fac[i]!r}, {steps[i]}")
     print(f"{'peak RSS of the process [GiB]':{w}s} {_peak_rss_gib():>14.2f}")
     print()
     print(

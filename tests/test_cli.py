@@ -92,6 +92,19 @@ def test_two_wheel_from_scenario_file(tmp_path):
     assert proc.returncode == 0, proc.stderr
     ds = xr.open_dataset(tmp_path / "out" / "timeseries.nc")
     assert "phi" not in ds and "omega_4" in ds and ds.attrs["robot"] == "two_wheel"
+    for name in [
+        "wheel_torque_2",
+        "wheel_torque_3",
+        "drive_torque",
+        "drive_motor_torque",
+        "power",
+        "energy",
+    ] + [
+        f"{q}_{w}"
+        for w in ("2", "3", "4")
+        for q in ("friction_long", "friction_lat", "friction", "friction_limit", "slip_ratio")
+    ]:
+        assert name in ds, f"{name} missing from the two-wheeled timeseries.nc"  # fmt: skip
     assert float(ds.gamma.values[-1]) < 0, "a right turn must leave the frame yawed clockwise"
 
 

@@ -4,6 +4,7 @@ energy balance, forward dynamics, the paper's motor torques and limits, gradient
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import nonholo as nh
@@ -17,6 +18,18 @@ loads_jit = eqx.filter_jit(loads)
 @pytest.fixture(scope="module")
 def paper_loads(paper_three):
     return loads_jit(nh.robocar_c80(), paper_three)
+
+
+@pytest.fixture(scope="module")
+def paper_loads_two(paper_two):
+    return loads_jit(nh.pioneer_2dx(), paper_two)
+
+
+@pytest.fixture(scope="module", params=["three_wheel", "two_wheel"])
+def run_and_loads(request, paper_three, paper_two, paper_loads, paper_loads_two):
+    if request.param == "three_wheel":
+        return nh.robocar_c80(), paper_three, paper_loads
+    return nh.pioneer_2dx(), paper_two, paper_loads_two
 
 
 def _closed_form(robot, m):
@@ -45,9 +58,9 @@ def test_engine_matches_closed_form(paper_three, paper_loads):
     assert_close(paper_loads.u[:, 1], M_s, rtol=1e-9, atol=1e-9 * scale_s, name="M_s", unit="N m")
 
 
-def test_energy_balance(paper_three, paper_loads):
+def test_energy_balance(run_and_loads):
     """Actuator power - dissipation = dT/dt (constraint forces do no work)."""
-    robot, m, L = nh.robocar_c80(), paper_three, paper_loads
+    robot, m, L = run_and_loads
     dTdt = jax.vmap(lambda q, qd, qdd: jax.jvp(robot.kinetic_energy, (q, qd), (qd, qdd))[1])(
         m.q, m.qd, m.qdd
     )
@@ -55,18 +68,18 @@ def test_energy_balance(paper_three, paper_loads):
     dissipation = -jnp.sum(passive * m.qd, axis=1)
     scale = float(jnp.max(jnp.abs(L.power)))
     assert_close(L.power - dissipation, dTdt, rtol=1e-6, atol=1e-9 * scale,
-                 name="power balance", unit="W")  # fmt: skip
+                 name=f"{robot.kind}: power balance", unit="W")  # fmt: skip
 
 
-def test_forward_dynamics_returns_kinematic_accelerations(paper_three, paper_loads):
-    robot, m = nh.robocar_c80(), paper_three
+def test_forward_dynamics_returns_kinematic_accelerations(run_and_loads):
+    robot, m, L = run_and_loads
     B = robot.actuation()
     qdd = jax.vmap(
-        lambda q, qd, u: forward_dynamics(robot.kinetic_energy, robot.constraints,
+        lambda q, qd, u: forward_dynamics(robot.kinetic_energy, robot.load_constraints,
                                           robot.passive_forces, B, q, qd, u)[0]
-    )(m.q, m.qd, paper_loads.u)  # fmt: skip
-    assert_close(qdd, m.qdd, atol=1e-9, rtol=1e-9, name="forward-dynamics accelerations",
-                 unit="SI/s^2")  # fmt: skip
+    )(m.q, m.qd, L.u)  # fmt: skip
+    assert_close(qdd, m.qdd, atol=1e-9, rtol=1e-9,
+                 name=f"{robot.kind}: forward-dynamics accelerations", unit="SI/s^2")  # fmt: skip
 
 
 def _mean_between(L, t0, t1, i):
@@ -137,3 +150,60 @@ def test_vmap_over_parameters_without_recompilation():
     b = batched(jnp.array([700.0, 1100.0]), jnp.array([0.4, 0.2]), jnp.array([3.0, 1.8]))
     assert a.shape == b.shape == (2, 2)
     assert bool(jnp.all(a[1] < a[0])), "higher friction coefficient, lower slip ratio"
+
+
+# -- two-wheeled robot ------------------------------------------------------------------------
+def test_two_wheel_straight_constant_speed_torques_equal_rolling_resistance(paper_loads_two):
+    robot, L = nh.pioneer_2dx(), paper_loads_two
+    N2, N3, N4 = robot.normal_loads()
+    # Each wheel overcomes its own rolling moment and half the caster's rolling force.
+    expected = N2 * robot.f + 0.5 * N4 * robot.f * robot.r / robot.r2
+    sel = (L.t > 5.2) & (L.t < 5.9)
+    for i, w in enumerate(("2", "3")):
+        assert_close(L.u[sel, i], expected, rtol=1e-9, name=f"wheel {w} torque on S1",
+                     unit="N m")  # fmt: skip
+
+
+def test_two_wheel_steady_circle_transverse_forces_are_centripetal():
+    robot = nh.pioneer_2dx()
+    R, v = 2.0, 0.6
+    path = nh.Path([nh.Line(0.5), nh.Arc(R, 1.9 * np.pi, "left"), nh.Arc(R, 1.9 * np.pi, "left")])
+    t = jnp.linspace(0.0, 3.6 * np.pi * R / v, 1201)
+    m = eqx.filter_jit(nh.simulate)(robot, nh.Scenario(path, nh.KnotProfile([0.0, 1e3], [v, v])),
+                                    t, nh.PRECISE)  # fmt: skip
+    L = loads_jit(robot, m)
+    i = int(jnp.argmin(jnp.abs(m.s_E - (0.5 + 3.6 * np.pi * R))))
+    beta = m.coord("beta")[i]
+    # Body-lateral ground force: transverse forces of wheels 2, 3 plus the caster's rolling
+    # force, which points along the caster (angle beta to the body axis).
+    lateral = L.friction[i, 0, 1] + L.friction[i, 1, 1] + L.friction[i, 2, 0] * jnp.sin(beta)
+    M, _, _ = robot.mass_constants()
+    centripetal = M * v * m.rate("gamma")[i]
+    assert_close(lateral, centripetal, rtol=1e-6, name="sum of transverse forces on a circle",
+                 unit="N")  # fmt: skip
+    assert_close(m.rate("gamma")[i], v * robot.steady_circle(R)["gamma_s"], rtol=1e-6,
+                 name="steady frame rate", unit="rad/s")  # fmt: skip
+
+
+def test_two_wheel_loads_vmap_over_mass():
+    ts = jnp.linspace(0.0, 40.0, 101)
+
+    def peak(m1):
+        robot = nh.pioneer_2dx(m1=m1)
+        return jnp.max(loads(robot, nh.simulate(robot, nh.paper_scenario(), ts, nh.PRECISE)).drive)
+
+    out = jax.jit(jax.vmap(peak))(jnp.array([5.0, 7.4, 10.0]))
+    assert bool(jnp.all(jnp.diff(out) > 0)), f"heavier body, larger peak drive torque: {out}"
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: nh.pioneer_2dx(h=0.1), r"TwoWheelRobot\.h must lie in \(-l, 0\]"),
+        (lambda: nh.pioneer_2dx(m1=-1.0), r"TwoWheelRobot\.m1 must lie in"),
+        (lambda: nh.robocar_c80(sign_width=0.0), r"ThreeWheelRobot\.sign_width"),
+    ],
+)
+def test_bad_dynamics_parameters_raise(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()

@@ -68,15 +68,11 @@ def simulate(
     with err.status(f"compiling and solving {robot} on '{loaded.name}' ({t.shape[0]} samples) ..."):
         motion = eqx.filter_jit(nh.simulate)(model, loaded.scenario, t, settings)
         motion.t.block_until_ready()
-    run_loads = None
-    if hasattr(model, "kinetic_energy"):
-        from nonholo.loads import loads
+    from nonholo.loads import loads
 
-        with err.status("inverse dynamics ..."):
-            run_loads = eqx.filter_jit(loads)(model, motion)
-            run_loads.u.block_until_ready()
-    else:
-        err.print(f"note: no dynamics model for {robot} yet; writing kinematics only")
+    with err.status("inverse dynamics ..."):
+        run_loads = eqx.filter_jit(loads)(model, motion)
+        run_loads.u.block_until_ready()
     elapsed = time.perf_counter() - start
     status = "ok" if bool(motion.ok) else f"FAILED ({motion.result})"
     err.print(
@@ -98,10 +94,9 @@ def simulate(
             fig_kin = out_dir / f"fig{number}_kinematics.png"
             plotting.save(plotting.kinematics_figure(ds), fig_kin)
             written += [fig_path, fig_kin]
-            if run_loads is not None:
-                fig_loads = out_dir / "fig8_loads.png"
-                plotting.save(plotting.loads_figure(ds), fig_loads)
-                written.append(fig_loads)
+            fig_loads = out_dir / "fig8_loads.png"
+            plotting.save(plotting.loads_figure(ds), fig_loads)
+            written.append(fig_loads)
     for p in written:
         out.print(str(p))
     if not bool(motion.ok):

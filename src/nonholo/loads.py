@@ -27,6 +27,8 @@ class Loads(eqx.Module):
     - `lam`: Lagrange multipliers (N), shape (n, nc)
     - `friction`: per wheel contact (names in `contacts`), circumferential and transverse
       friction (N), shape (n, nw, 2); `friction_limit` mu N (N), shape (nw,)
+    - `drive`: the drive moment (M_n, or the sum of both wheels' for the two-wheeled robot) and
+      `drive_motor` the same at the motor side (N m)
     - `power` (W) and `energy` (J) of the actuators
     """
 
@@ -36,6 +38,8 @@ class Loads(eqx.Module):
     lam: Float[Array, "n nc"]
     friction: Float[Array, "n nw 2"]
     friction_limit: Float[Array, " nw"]
+    drive: Float[Array, " n"]
+    drive_motor: Float[Array, " n"]
     power: Float[Array, " n"]
     energy: Float[Array, " n"]
     actuator_names: tuple[str, ...] = eqx.field(static=True)
@@ -43,13 +47,23 @@ class Loads(eqx.Module):
 
     def series(self) -> dict[str, tuple[Array, str, str]]:
         """Named output series ``name -> (values, units, description)`` for ``timeseries.nc``."""
-        names = {"M_n": ("drive_torque", "drive_motor_torque", "drive moment M_n"),
-                 "M_s": ("steer_torque", "steer_motor_torque", "steering moment M_s")}  # fmt: skip
-        out = {}
+        names = {
+            "M_s": ("steer_torque", "steer_motor_torque", "steering moment M_s"),
+            "tau_2": ("wheel_torque_2", "motor_torque_2", "drive moment of wheel 2"),
+            "tau_3": ("wheel_torque_3", "motor_torque_3", "drive moment of wheel 3"),
+            "tau_beta": ("swivel_torque", None, "aligning moment on the caster swivel"),
+        }
+        out = {
+            "drive_torque": (self.drive, "N m", "drive moment (M_n; two-wheeled: sum of both)"),
+            "drive_motor_torque": (self.drive_motor, "N m", "drive moment at the motor side"),
+        }
         for i, a in enumerate(self.actuator_names):
-            wheel, motor, what = names.get(a, (f"torque_{a}", f"motor_torque_{a}", a))
+            if a not in names:
+                continue
+            wheel, motor, what = names[a]
             out[wheel] = (self.u[:, i], "N m", f"{what} at the wheel")
-            out[motor] = (self.u_motor[:, i], "N m", f"{what} at the motor (over gear ratio)")
+            if motor is not None:
+                out[motor] = (self.u_motor[:, i], "N m", f"{what} at the motor")
         for i in range(self.lam.shape[1]):
             out[f"lambda_{i + 1}"] = (self.lam[:, i], "N", f"Lagrange multiplier {i + 1}")
         for j, w in enumerate(self.contacts):
@@ -82,7 +96,7 @@ def loads(robot, motion: Motion) -> Loads:
     B = robot.actuation()
 
     def one(q, qd, qdd):
-        u, lam = inverse_dynamics(robot.kinetic_energy, robot.constraints,
+        u, lam = inverse_dynamics(robot.kinetic_energy, robot.load_constraints,
                                   robot.passive_forces, B, q, qd, qdd)  # fmt: skip
         forces = robot.contact_forces(q, lam)
         return u, lam, jnp.stack([forces[w] for w in robot.wheel_contacts])
@@ -95,6 +109,8 @@ def loads(robot, motion: Motion) -> Loads:
         t=motion.t,
         u=u,
         u_motor=u / robot.gear_ratios(),
+        drive=robot.drive_torque(u),
+        drive_motor=robot.drive_torque(u) / robot.gear_ratios()[0],
         lam=lam,
         friction=friction,
         friction_limit=robot.mu * robot.normal_loads(),

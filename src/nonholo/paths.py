@@ -282,12 +282,40 @@ def paper_path(
     S1: ScalarLike = 1.75,
     S2: ScalarLike = 6.439,
     S3: ScalarLike = 8.0,
+    transition: ScalarLike | None = None,
 ) -> Path:
     """The paper's guide path (MODELS.md section 1): line S1, left arc A1 of radius R1 through
     90 deg, line S2, right arc A2 of radius R2 through 90 deg, line S3. Lengths in m.
 
     S2 = 6.439 m makes E of the three-wheeled robot enter A2 at t = 22.4 s, as in the paper;
     S3 = 8 m (the paper needs at least 7.8 m for the run to end on S3).
+
+    ``transition`` (m), if given, puts a clothoid of that length on each side of both arcs,
+    curvature ramping from 0 to 1/R and back; each arc is shortened so that it still turns
+    through 90 deg in total (not in the paper: it makes the curvature, and so the robot's
+    accelerations and torques, continuous at the joins).
     """
     quarter = np.pi / 2
-    return Path((Line(S1), Arc(R1, quarter, "left"), Line(S2), Arc(R2, quarter, "right"), Line(S3)))
+    if transition is None:
+        return Path(
+            (Line(S1), Arc(R1, quarter, "left"), Line(S2), Arc(R2, quarter, "right"), Line(S3))
+        )
+    check_positive("paper_path", "transition", transition)
+    segs = [Line(S1)]
+    for R, turn, after in ((R1, "left", S2), (R2, "right", S3)):
+        kappa = (1.0 if turn == "left" else -1.0) / as_float(R)
+        angle = quarter - jnp.abs(kappa) * transition  # the two clothoids turn kappa L / 2 each
+        if not _is_traced(angle) and float(angle) <= 0.0:
+            raise ValueError(
+                f"paper_path.transition must be shorter than R pi / 2 = {float(R) * quarter:.4g}"
+                f" m for the arc of radius {float(R):g} m, got {float(transition):g}"
+            )
+        segs += [Clothoid(transition, 0.0, kappa), Arc(R, angle, turn),
+                 Clothoid(transition, kappa, 0.0), Line(after)]  # fmt: skip
+    return Path(segs)
+
+
+def _is_traced(x) -> bool:
+    import jax
+
+    return isinstance(x, jax.core.Tracer)

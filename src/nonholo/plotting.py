@@ -87,7 +87,11 @@ def loads_figure(ds):
     fig, axes = plt.subplots(n, 1, figsize=(8, 2.3 * n), sharex=True, layout="constrained")
     axes[0].plot(ds.t, ds.drive_motor_torque, "C0")
     axes[0].set_ylabel("M_NS [N m]")
-    axes[0].set_title("drive motor torque (M_n / i_N)")
+    axes[0].set_title(
+        "drive motor torque (M_n / i_N)"
+        if "steer_torque" in ds
+        else "drive motor torque, both wheels"
+    )
     for name in lambdas:
         axes[1].plot(ds.t, ds[name], label=name)
     axes[1].set_ylabel("multipliers [N]")
@@ -103,6 +107,11 @@ def loads_figure(ds):
         axes[-1].plot(ds.t, ds.steer_torque, "C2")
         axes[-1].set_ylabel("M_s [N m]")
         axes[-1].set_title("steering torque at the wheel")
+    else:
+        for name in ("wheel_torque_2", "wheel_torque_3"):
+            axes[-1].plot(ds.t, ds[name], label=name)
+        axes[-1].set_ylabel("wheel torque [N m]")
+        axes[-1].legend(loc="best", fontsize="small")
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("t [s]")

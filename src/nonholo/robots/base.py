@@ -69,6 +69,47 @@ class AbstractRobot(eqx.Module):
     def constraints(self, q: Array) -> Array:
         """Pfaffian no-slip constraint matrix A(q), such that A(q) qd = 0 (shape (nc, nq))."""
 
+    # -- dynamics (the constrained-Lagrange engine, `nonholo.lagrange`, uses these) ------------
+    actuator_names: ClassVar[tuple[str, ...]]
+    wheel_contacts: ClassVar[tuple[str, ...]]
+    sign_width: eqx.AbstractVar[Array]
+
+    @abc.abstractmethod
+    def kinetic_energy(self, q: Array, qd: Array) -> Array:
+        """Kinetic energy T(q, qd) (J)."""
+
+    @abc.abstractmethod
+    def load_constraints(self, q: Array) -> Array:
+        """The rows of A(q) whose multipliers are ground forces (shape (nc', nq))."""
+
+    @abc.abstractmethod
+    def passive_forces(self, q: Array, qd: Array) -> Array:
+        """Generalised resistance forces Q(q, qd) (rolling, steering) (N m or N)."""
+
+    @abc.abstractmethod
+    def actuation(self) -> Array:
+        """Actuator map B (nq, nu): column j is the generalised force of unit moment j."""
+
+    @abc.abstractmethod
+    def contact_forces(self, q: Array, lam: Array) -> dict[str, Array]:
+        """Per wheel contact: (circumferential, transverse) ground force from the multipliers."""
+
+    @abc.abstractmethod
+    def normal_loads(self) -> Array:
+        """Static normal load of each wheel contact, in `wheel_contacts` order (N)."""
+
+    @abc.abstractmethod
+    def gear_ratios(self) -> Array:
+        """Gear ratio of each actuator (motor moment = moment / ratio)."""
+
+    @abc.abstractmethod
+    def drive_torque(self, u: Array) -> Array:
+        """The robot's drive moment from the actuator moments (N m)."""
+
+    def smooth_sign(self, x):
+        """tanh(x / sign_width): the sign of a rate, smooth so that loads are differentiable."""
+        return jnp.tanh(x / self.sign_width)
+
 
 def e(theta):
     """Unit vector (cos theta, sin theta)."""

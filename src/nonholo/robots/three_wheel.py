@@ -88,23 +88,9 @@ class ThreeWheelRobot(AbstractRobot):
     state_names: ClassVar[tuple[str, ...]] = ("s_E", "x_A", "y_A", "gamma", "alpha_4", "psi", "phi")
     coordinate_names: ClassVar[tuple[str, ...]] = ("x_A", "y_A", "gamma", "alpha_4", "psi", "phi")
     positive_fields: ClassVar[tuple[str, ...]] = (
-        "l",
-        "h",
-        "l2",
-        "k",
-        "r",
-        "m1",
-        "m2",
-        "m4",
-        "I_x2",
-        "I_x4",
-        "I_z1",
-        "I_z2",
-        "mu",
-        "i_N",
-        "i_s",
-        "g",
-    )
+        "l", "h", "l2", "k", "r", "m1", "m2", "m4", "I_x2", "I_x4", "I_z1", "I_z2",
+        "mu", "i_N", "i_s", "g", "sign_width",
+    )  # fmt: skip
 
     def __check_init__(self):
         check_value("ThreeWheelRobot", "M_o", self.M_o, low=0.0, low_open=False)
@@ -196,9 +182,6 @@ class ThreeWheelRobot(AbstractRobot):
             [(2 * self.m2 + 0.5 * self.m1) * self.g, (self.m4 + 0.5 * self.m1) * self.g]
         )
 
-    def smooth_sign(self, x):
-        return jnp.tanh(x / self.sign_width)
-
     def passive_forces(self, q: Array, qd: Array) -> Array:
         """Rolling resistance f N on the spins psi and alpha4, steering resistance M_o on phi,
         each opposing its rate (smooth sign). Generalised forces (N m)."""
@@ -231,6 +214,14 @@ class ThreeWheelRobot(AbstractRobot):
 
     def gear_ratios(self) -> Array:
         return jnp.stack([self.i_N, self.i_s])
+
+    def load_constraints(self, q: Array) -> Array:
+        """All four no-slip constraints carry force."""
+        return self.constraints(q)
+
+    def drive_torque(self, u: Array) -> Array:
+        """The drive moment M_n (N m)."""
+        return u[..., 0]
 
     # -- closed forms ------------------------------------------------------------------------
     def steady_circle(self, radius) -> dict[str, Array]:

@@ -51,6 +51,18 @@ class TwoWheelRobot(AbstractRobot):
     - `l`: A -> contact point of the trailing wheel, behind the axle (m)
     - `mu`: sliding friction coefficient (-)
     - `g`: gravitational acceleration (m/s^2)
+
+    Mass properties (dynamics; not in the paper, see `pioneer_2dx`):
+
+    - `m1`: body (kg), centre of gravity at `h` ahead of A on the body axis (m; negative:
+      behind the axle, between axle and caster, -l < h <= 0)
+    - `m2`: each driving wheel with its gearmotor's moving parts (kg); `m4`: caster (kg)
+    - `I_z1`: body yaw inertia about its centre of gravity (kg m^2)
+    - `I_x2`: a driving wheel about the vertical axis; `I_z2`: its spin inertia (kg m^2)
+    - `I_x4`: caster assembly about the swivel axis; `I_z4`: caster wheel spin (kg m^2)
+    - `f`: rolling-resistance lever arm, moment f N per wheel (m)
+    - `i_N`: gear ratio of each drive motor (-)
+    - `sign_width`: width of the smooth sign tanh(x / width) of the rolling resistance (rad/s)
     """
 
     r: Array = _f()
@@ -60,6 +72,18 @@ class TwoWheelRobot(AbstractRobot):
     l: Array = _f()
     mu: Array = _f()
     g: Array = _f()
+    m1: Array = _f()
+    h: Array = _f()
+    m2: Array = _f()
+    m4: Array = _f()
+    I_z1: Array = _f()
+    I_x2: Array = _f()
+    I_z2: Array = _f()
+    I_x4: Array = _f()
+    I_z4: Array = _f()
+    f: Array = _f()
+    i_N: Array = _f()
+    sign_width: Array = _f()
 
     kind: ClassVar[str] = "two_wheel"
     state_names: ClassVar[tuple[str, ...]] = (
@@ -68,7 +92,22 @@ class TwoWheelRobot(AbstractRobot):
     coordinate_names: ClassVar[tuple[str, ...]] = (
         "x_A", "y_A", "gamma", "alpha_2", "alpha_3", "beta", "alpha_4",
     )  # fmt: skip
-    positive_fields: ClassVar[tuple[str, ...]] = ("r", "l2", "r2", "l1", "l", "mu", "g")
+    positive_fields: ClassVar[tuple[str, ...]] = (
+        "r", "l2", "r2", "l1", "l", "mu", "g", "m1", "m2", "m4", "I_z1", "I_x2", "I_z2",
+        "I_x4", "I_z4", "i_N", "sign_width",
+    )  # fmt: skip
+
+    def __check_init__(self):
+        check_value("TwoWheelRobot", "f", self.f, low=0.0, low_open=False)
+        try:
+            h, l = float(self.h), float(self.l)
+        except Exception:  # traced: no check
+            return
+        if not (-l < h <= 0.0):
+            raise ValueError(
+                f"TwoWheelRobot.h must lie in (-l, 0] = ({-l:g}, 0] (centre of gravity between "
+                f"the axle and the caster, or the robot tips), got {h:g}"
+            )
 
     def _gamma_s(self, y, theta_p):
         theta = theta_p - y[3]
@@ -125,6 +164,72 @@ class TwoWheelRobot(AbstractRobot):
             ]
         )
 
+    # -- dynamics (beyond the paper; MODELS.md section 5) --------------------------------------
+    #: tau_2, tau_3: drive moments on wheels 2 and 3; tau_beta: the aligning moment on the
+    #: swivel that keeps the caster rolling along its velocity (supplied by its trail).
+    actuator_names: ClassVar[tuple[str, ...]] = ("tau_2", "tau_3", "tau_beta")
+    wheel_contacts: ClassVar[tuple[str, ...]] = ("2", "3", "4")
+
+    def mass_constants(self):
+        """M, K, J of the kinetic energy (kg, kg m, kg m^2); caster mass at C = A - l e."""
+        M = self.m1 + 2 * self.m2 + self.m4
+        K = self.m1 * self.h - self.m4 * self.l
+        J = (self.I_z1 + 2 * self.I_x2 + self.m1 * self.h**2 + 2 * self.m2 * self.l2**2
+             + self.m4 * self.l**2)  # fmt: skip
+        return M, K, J
+
+    def kinetic_energy(self, q: Array, qd: Array) -> Array:
+        r"""$T = \tfrac12 M (x'^2 + y'^2) + K\gamma'(-x'\sin\gamma + y'\cos\gamma)
+        + \tfrac12 J \gamma'^2 + \tfrac12 I_{z2}(\alpha_2'^2 + \alpha_3'^2)
+        + \tfrac12 I_{x4}(\gamma' + \beta')^2 + \tfrac12 I_{z4}\alpha_4'^2$ (J)."""
+        gamma = q[2]
+        xd, yd, gd, a2d, a3d, bd, a4d = qd
+        M, K, J = self.mass_constants()
+        return (0.5 * M * (xd**2 + yd**2) + K * gd * (-xd * jnp.sin(gamma) + yd * jnp.cos(gamma))
+                + 0.5 * J * gd**2 + 0.5 * self.I_z2 * (a2d**2 + a3d**2)
+                + 0.5 * self.I_x4 * (gd + bd) ** 2 + 0.5 * self.I_z4 * a4d**2)  # fmt: skip
+
+    def normal_loads(self) -> Array:
+        """Static normal loads on wheels 2, 3 and the caster 4 (N): the body's weight split
+        between axle and caster by its centre of gravity, plus the wheels' own weights."""
+        body_on_caster = -self.m1 * self.h / self.l
+        axle = self.m1 - body_on_caster
+        return self.g * jnp.stack([0.5 * axle + self.m2, 0.5 * axle + self.m2,
+                                   body_on_caster + self.m4])  # fmt: skip
+
+    def passive_forces(self, q: Array, qd: Array) -> Array:
+        """Rolling resistance f N on the spins of wheels 2, 3, 4, opposing them (N m)."""
+        N2, N3, N4 = self.normal_loads()
+        z = jnp.zeros_like(q[0])
+        sg = self.smooth_sign
+        return jnp.stack([z, z, z, -N2 * self.f * sg(qd[3]), -N3 * self.f * sg(qd[4]), z,
+                          -N4 * self.f * sg(qd[6])])  # fmt: skip
+
+    def actuation(self) -> Array:
+        """B: tau_2 on alpha2, tau_3 on alpha3, tau_beta on beta."""
+        return jnp.zeros((7, 3)).at[3, 0].set(1.0).at[4, 1].set(1.0).at[5, 2].set(1.0)
+
+    def load_constraints(self, q: Array) -> Array:
+        """The constraints that carry force: axle lateral, rolling of wheels 2, 3 and 4. The
+        caster's lateral constraint holds kinematically (beta follows the velocity of C) but
+        an ideal free caster transmits no lateral force; without this the lateral forces of
+        axle and caster would be statically indeterminate."""
+        return self.constraints(q)[:4]
+
+    def contact_forces(self, q: Array, lam: Array) -> dict[str, Array]:
+        """Circumferential and transverse ground forces on wheels 2, 3, 4 (N). The axle's
+        lateral force lambda1 is shared equally by wheels 2 and 3 (equal normal loads)."""
+        z = jnp.zeros_like(lam[0])
+        return {"2": jnp.stack([lam[1], 0.5 * lam[0]]), "3": jnp.stack([lam[2], 0.5 * lam[0]]),
+                "4": jnp.stack([lam[3], z])}  # fmt: skip
+
+    def gear_ratios(self) -> Array:
+        return jnp.stack([self.i_N, self.i_N, jnp.ones_like(self.i_N)])
+
+    def drive_torque(self, u: Array) -> Array:
+        """Total drive moment of both wheels (N m)."""
+        return u[..., 0] + u[..., 1]
+
     def steady_circle(self, radius) -> dict[str, Array]:
         """Steady state with E on a circle of ``radius`` (m): theta (rad) with
         sin(theta) = l1 / R, and dgamma/dsigma = 1 / sqrt(R^2 - l1^2) (1/m)."""
@@ -146,8 +251,23 @@ def pioneer_2dx(**overrides) -> TwoWheelRobot:
       admissible 0.13 .. 0.22 m).
     - l = 0.20 m: axle -> trailing wheel contact.
     - mu = 0.5: rubber tyre on a dry indoor floor (not in the paper).
+
+    Mass properties (not in the paper; a ~9 kg Pioneer 2-DX with its battery):
+
+    - m1 = 7.4 kg body, centre of gravity h = -0.03 m (just behind the axle);
+      m2 = 0.6 kg per driving wheel with gear; m4 = 0.4 kg caster; total 9.0 kg.
+    - I_z1 = m1 (0.44^2 + 0.38^2) / 12 = 0.2084 kg m^2 (a 44 x 38 cm box).
+    - I_z2 = m2 r^2 / 2 = 2.04e-3 kg m^2, I_x2 = m2 r^2 / 4 = 1.02e-3 kg m^2 (solid discs).
+    - I_x4 = 2e-4 kg m^2 (caster fork about the swivel), I_z4 = 0.1 kg (r2)^2 / 2.
+    - f = 0.001 m (rubber on a hard floor), i_N = 38.3 (gearhead), sign width 1e-3 rad/s.
     """
-    params = dict(r=0.0825, l2=0.165, r2=0.0825 / 3.0, l1=0.20, l=0.20, mu=0.5, g=9.81)
+    r = 0.0825
+    params = dict(
+        r=r, l2=0.165, r2=r / 3.0, l1=0.20, l=0.20, mu=0.5, g=9.81,
+        m1=7.4, h=-0.03, m2=0.6, m4=0.4,
+        I_z1=7.4 * (0.44**2 + 0.38**2) / 12.0, I_x2=0.6 * r**2 / 4.0, I_z2=0.6 * r**2 / 2.0,
+        I_x4=2e-4, I_z4=0.1 * (r / 3.0) ** 2 / 2.0, f=0.001, i_N=38.3, sign_width=1e-3,
+    )  # fmt: skip
     unknown = set(overrides) - set(params)
     if unknown:
         raise ValueError(

@@ -1,0 +1,69 @@
+"""Forward dynamics driven by the inverse-dynamics torques keeps E on the path, and clothoid
+transitions make the two-wheeled robot's torques continuous."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import pytest
+
+import nonholo as nh
+from conftest import assert_close
+from nonholo.forward import simulate_forward
+from nonholo.loads import loads
+from nonholo.metrics import peak_rate
+
+SETTINGS = nh.SolverSettings(rtol=1e-8, atol=1e-8, max_steps=100_000)
+TS = jnp.linspace(0.0, 40.0, 401)
+
+
+def test_three_wheel_open_loop_forward_dynamics_stays_on_path():
+    run = eqx.filter_jit(simulate_forward)(nh.robocar_c80(), nh.paper_scenario(), TS, SETTINGS)
+    assert not bool(jnp.any(jnp.isnan(run.q))), f"forward run failed: {run.result}"
+    assert_close(run.drift, 0.0, atol=1e-4, name="open-loop drift of E (three-wheeled)",
+                 unit="m")  # fmt: skip
+    assert_close(run.constraint_residual, 0.0, atol=1e-5, name="no-slip residual, forward run",
+                 unit="m/s")  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("transition", [None, 0.5])
+def test_two_wheel_forward_dynamics_with_pd_on_the_actuated_coordinates(transition):
+    """Open loop, the zero-offset caster's swivel (a double integrator of tiny inertia) drifts
+    (23 cm at 40 s even with clothoids); a light PD term on the actuated coordinates keeps E
+    within micrometres. On the paper path beta' jumps at every line-arc join, which needs an
+    impulsive swivel moment that no sampled torque supplies: the drift is larger there."""
+    robot = nh.pioneer_2dx()
+    sc = nh.Scenario(nh.paper_path(transition=transition), nh.paper_profile())
+    kp, kd = jnp.array([3.0, 3.0, 0.02]), jnp.array([0.35, 0.35, 0.004])
+    run = eqx.filter_jit(simulate_forward)(robot, sc, TS, SETTINGS, kp, kd)
+    bound = 1e-6 if transition else 1e-3
+    assert_close(run.drift, 0.0, atol=bound, name="drift of E with PD (two-wheeled)", unit="m")
+
+
+def test_clothoid_transitions_make_torques_continuous():
+    """Differential torque (tau_3 - tau_2) / 2, which turns the two-wheeled robot: a jump at
+    each line-arc join (its sampled peak rate doubles when the sampling is halved); with
+    0.5 m clothoids its peak rate converges."""
+    robot = nh.pioneer_2dx()
+    f = eqx.filter_jit(lambda sc, ts: loads(robot, nh.simulate(robot, sc, ts, nh.PRECISE)))
+    rates = {}
+    for name, sc in (("joins", nh.paper_scenario()),
+                     ("clothoids", nh.Scenario(nh.paper_path(transition=0.5),
+                                               nh.paper_profile()))):  # fmt: skip
+        for n in (4001, 8001):
+            ts = jnp.linspace(0.0, 40.0, n)
+            L = f(sc, ts)
+            rates[name, n] = float(peak_rate(0.5 * (L.u[:, 1] - L.u[:, 0]), ts))
+    assert rates["joins", 8001] / rates["joins", 4001] > 1.9, rates
+    assert_close(rates["clothoids", 8001], rates["clothoids", 4001], rtol=0.05,
+                 name="peak differential torque rate with clothoids", unit="N m/s")  # fmt: skip
+    assert rates["clothoids", 4001] < 0.05 * rates["joins", 4001], rates
+
+
+def test_paper_path_transition_keeps_the_turns():
+    path = nh.paper_path(transition=0.5)
+    assert_close(path.heading(path.length), 0.0, atol=1e-13, name="final heading", unit="rad")
+    with pytest.raises(ValueError, match=r"paper_path\.transition must be shorter"):
+        nh.paper_path(transition=4.0)
+    g = jax.grad(lambda L: nh.paper_path(transition=L).position(30.0)[1])(0.5)
+    assert bool(jnp.isfinite(g))
