@@ -232,3 +232,25 @@ def test_grad_of_peak_steering_angle_matches_finite_differences():
 def test_bad_input_raises(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+def test_run_that_ends_before_the_last_joins():
+    """Regression: pieces of the path that E never reaches must not be integrated (their
+    heading formula is singular where the robot stands; one such run stalled a whole batch)."""
+    ts = jnp.linspace(0.0, 40.0, 401)
+    profile = nh.KnotProfile([0.0, 5.0, 18.5, 21.5, 30.0, 37.5, 40.0],
+                             0.517284342839558 * jnp.array([0, 0.5, 0.5, 1, 1, 0, 0.0]))  # fmt: skip
+    sc = nh.Scenario(nh.paper_path(R1=2.3100911152445938, R2=4.5923121734257695), profile)
+    m = eqx.filter_jit(nh.simulate)(nh.robocar_c80(), sc, ts,
+                                    nh.SolverSettings(rtol=1e-8, atol=1e-8))  # fmt: skip
+    assert bool(m.ok), m.result
+    assert int(m.num_steps) < 200, f"{int(m.num_steps)} steps"
+    assert float(m.s_E[-1]) < 11.8177, "E should stop before the S2-A2 join"
+
+
+def test_robot_that_never_moves():
+    ts = jnp.linspace(0.0, 5.0, 11)
+    sc = nh.Scenario(nh.paper_path(), nh.KnotProfile([0.0, 5.0], [0.0, 0.0]))
+    m = eqx.filter_jit(nh.simulate)(nh.robocar_c80(), sc, ts, nh.PRECISE)
+    assert bool(m.ok), m.result
+    assert_close(m.qd, 0.0, atol=0.0, name="rates at rest", unit="SI")

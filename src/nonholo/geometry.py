@@ -89,7 +89,9 @@ def solve_geometry(
         i, s_end = xs
         term = dfx.ODETerm(lambda t, y, args: robot.geometry_rhs(y, path.piece_heading(i, y[0])))
         event = dfx.Event(lambda t, y, args, **kw: y[0] - s_end, root_finder=finder)
-        t1 = jnp.maximum(sigma_end, t0 + 1e-6)
+        # Pieces that E does not reach before sigma_end get t1 = t0: diffrax then takes no
+        # step (their heading formula may be singular for the robot where it stands).
+        t1 = jnp.maximum(sigma_end, t0)
         sol = dfx.diffeqsolve(
             term, settings.solver, t0=t0, t1=t1, dt0=None, y0=y,
             saveat=dfx.SaveAt(subs=[dfx.SubSaveAt(ts=jnp.clip(sigma, t0, t1)),
