@@ -238,8 +238,9 @@ def test_run_that_ends_before_the_last_joins():
     """Regression: pieces of the path that E never reaches must not be integrated (their
     heading formula is singular where the robot stands; one such run stalled a whole batch)."""
     ts = jnp.linspace(0.0, 40.0, 401)
-    profile = nh.KnotProfile([0.0, 5.0, 18.5, 21.5, 30.0, 37.5, 40.0],
-                             0.517284342839558 * jnp.array([0, 0.5, 0.5, 1, 1, 0, 0.0]))  # fmt: skip
+    knots = [0.0, 5.0, 18.5, 21.5, 30.0, 37.5, 40.0]
+    speeds = 0.517284342839558 * jnp.array([0, 0.5, 0.5, 1, 1, 0, 0.0])
+    profile = nh.KnotProfile(knots, speeds)
     sc = nh.Scenario(nh.paper_path(R1=2.3100911152445938, R2=4.5923121734257695), profile)
     m = eqx.filter_jit(nh.simulate)(nh.robocar_c80(), sc, ts,
                                     nh.SolverSettings(rtol=1e-8, atol=1e-8))  # fmt: skip

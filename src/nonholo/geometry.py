@@ -57,6 +57,48 @@ def _ok(result):
     return (result == dfx.RESULTS.successful) | (result == dfx.RESULTS.event_occurred)
 
 
+def join_distances(
+    robot: AbstractRobot, scenario: Scenario, sigma_end, settings: SolverSettings
+) -> tuple[Float[Array, " npieces"], dfx.RESULTS, Array]:
+    r"""Distances $\sigma$ travelled by A when E reaches the end of each piece of the path
+    (each segment, then the straight extension), by chained solves: piece ``i`` uses only
+    segment ``i``'s heading formula (smooth, continued past its end) and stops on the event
+    $s_E$ = end of segment ``i`` (Newton root find on the dense output). A piece that E does
+    not reach before ``sigma_end`` gets ``sigma_end + 1`` and takes no step. Returns the
+    distances, the worst solver result and the number of steps."""
+    path = scenario.path
+    y0 = robot.initial_state(path, 0.0)
+    # The last piece (the straight extension) has no end: its event level lies out of reach.
+    ends = jnp.concatenate([path.boundaries[1:], (path.length + 1e12)[None]])
+    controller = dfx.PIDController(rtol=settings.rtol, atol=settings.atol)
+    finder = optx.Newton(rtol=settings.rtol, atol=settings.atol)
+
+    def piece(carry, xs):
+        y, t0, result, num_steps = carry
+        i, s_end = xs
+        term = dfx.ODETerm(lambda t, y, args: robot.geometry_rhs(y, path.piece_heading(i, y[0])))
+        event = dfx.Event(lambda t, y, args, **kw: y[0] - s_end, root_finder=finder)
+        # A piece that E does not reach gets t1 = t0, where diffrax takes no step (its heading
+        # formula may be singular where the robot stands).
+        t1 = jnp.maximum(sigma_end, t0)
+        sol = dfx.diffeqsolve(
+            term, settings.solver, t0=t0, t1=t1, dt0=None, y0=y, saveat=dfx.SaveAt(t1=True),
+            stepsize_controller=controller, event=event, max_steps=settings.max_steps,
+            throw=False,
+        )  # fmt: skip
+        t_stop = sol.ts[-1]
+        reached = sol.result == dfx.RESULTS.event_occurred
+        result = dfx.RESULTS.where(_ok(result) & ~_ok(sol.result), sol.result, result)
+        out = jnp.where(reached, t_stop, sigma_end + 1.0)
+        return (sol.ys[-1], t_stop, result, num_steps + sol.stats["num_steps"]), out
+
+    init = (y0, jnp.zeros(()), dfx.RESULTS.successful, jnp.zeros((), dtype=int))
+    (_, _, result, num_steps), stops = jax.lax.scan(
+        piece, init, (jnp.arange(path.num_pieces), ends)
+    )
+    return stops, result, num_steps
+
+
 def solve_geometry(
     robot: AbstractRobot, scenario: Scenario, sigma: Float[Array, " n"], settings: SolverSettings
 ) -> GeometrySolution:
@@ -66,55 +108,37 @@ def solve_geometry(
 
     The vector field has a kink wherever E crosses a join of segments (the curvature jumps).
     A Runge-Kutta step across a kink is accurate (the controller shrinks it), but not its
-    derivative with respect to parameters that move the join (an arc's radius), because diffrax
-    stops gradients through the step-size choice. So the solve runs piece by piece: piece ``i``
-    uses only segment ``i``'s heading formula, smooth and continued past its end, and stops on
-    the event $s_E = $ end of segment ``i`` (Newton root find, differentiable by the implicit
-    function theorem); the next piece starts there. No step ever sees a kink, and gradients
-    are exact to the solver tolerance.
+    derivative with respect to parameters that move the join (an arc's radius), because
+    diffrax stops gradients through the step-size choice. So a first pass finds where E
+    reaches each join (`join_distances`), and the solve declares those distances as
+    ``jump_ts``: no step straddles a join, and on each side the heading comes from that
+    piece's own smooth formula (chosen by $\sigma$, not by $s_E$, so a stage that lands on
+    the join takes the formula of its own step). The join distances are not differentiated:
+    a join displaced by $\epsilon$ changes the solution by $O(\epsilon^2)$, since the heading
+    is continuous, so the gradients stay exact to the solver tolerance.
     """
     path = scenario.path
-    n = sigma.shape[0]
     y0 = robot.initial_state(path, 0.0)
-    # Piece i ends where E reaches the end of segment i; the last piece (the straight extension)
-    # has no end: its event level lies out of reach.
-    ends = jnp.concatenate([path.boundaries[1:], (path.length + 1e12)[None]])
     # A solve of zero length is ill-posed for diffrax; stretch it to a micrometre.
     sigma_end = jnp.maximum(sigma[-1], 1e-6)
-    controller = dfx.PIDController(rtol=settings.rtol, atol=settings.atol)
-    finder = optx.Newton(rtol=settings.rtol, atol=settings.atol)
+    stops, result1, steps1 = join_distances(robot, scenario, sigma_end, settings)
+    joins = jax.lax.stop_gradient(stops[:-1])
 
-    def piece(carry, xs):
-        y, t0, ys, result, num_steps = carry
-        i, s_end = xs
-        term = dfx.ODETerm(lambda t, y, args: robot.geometry_rhs(y, path.piece_heading(i, y[0])))
-        event = dfx.Event(lambda t, y, args, **kw: y[0] - s_end, root_finder=finder)
-        # Pieces that E does not reach before sigma_end get t1 = t0: diffrax then takes no
-        # step (their heading formula may be singular for the robot where it stands).
-        t1 = jnp.maximum(sigma_end, t0)
-        sol = dfx.diffeqsolve(
-            term, settings.solver, t0=t0, t1=t1, dt0=None, y0=y,
-            saveat=dfx.SaveAt(subs=[dfx.SubSaveAt(ts=jnp.clip(sigma, t0, t1)),
-                                    dfx.SubSaveAt(t1=True)]),
-            stepsize_controller=controller, event=event, max_steps=settings.max_steps,
-            throw=False,
-        )  # fmt: skip
-        (_, t_stop), (y_samples, y_stop) = sol.ts, sol.ys
-        t_stop = t_stop[0]
-        # Samples after the event are inf in this piece's output: they belong to later pieces.
-        last = i == path.num_pieces - 1
-        mine = (sigma >= t0) & ((sigma < t_stop) | last)
-        ys = jnp.where(mine[:, None], y_samples, ys)
-        result = dfx.RESULTS.where(_ok(result) & ~_ok(sol.result), sol.result, result)
-        return (y_stop[0], t_stop, ys, result, num_steps + sol.stats["num_steps"]), None
+    def rhs(s, y, args):
+        piece = jnp.sum(s >= joins)
+        return robot.geometry_rhs(y, path.piece_heading(piece, y[0]))
 
-    init = (y0, jnp.zeros(()), jnp.full((n, y0.shape[0]), jnp.nan), dfx.RESULTS.successful,
-            jnp.zeros((), dtype=int))  # fmt: skip
-    (_, _, ys, result, num_steps), _ = jax.lax.scan(
-        piece, init, (jnp.arange(path.num_pieces), ends)
+    controller = dfx.ClipStepSizeController(
+        dfx.PIDController(rtol=settings.rtol, atol=settings.atol), jump_ts=joins
     )
+    sol = dfx.diffeqsolve(
+        dfx.ODETerm(rhs), settings.solver, t0=0.0, t1=sigma_end, dt0=None, y0=y0,
+        saveat=dfx.SaveAt(ts=sigma), stepsize_controller=controller,
+        max_steps=settings.max_steps, throw=False,
+    )  # fmt: skip
+    result = dfx.RESULTS.where(_ok(result1), sol.result, result1)
     result = dfx.RESULTS.where(_ok(result), dfx.RESULTS.successful, result)
-    return GeometrySolution(sigma, ys, result, num_steps)
+    return GeometrySolution(sigma, sol.ys, result, steps1 + sol.stats["num_steps"])
 
 
 def solve_time_domain(
