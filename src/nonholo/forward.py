@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from ._types import Array, Float
 from .geometry import SolverSettings
 from .lagrange import forward_dynamics, inverse_dynamics
-from .motion import _sample
+from .motion import kinematics_at
 from .scenario import Scenario
 
 
@@ -61,7 +61,7 @@ def simulate_forward(
     def rhs(time, state, args):
         y_ref, q, qd = state
         v, a, _ = profile.evaluate(time)
-        z, zd, zdd = _sample(robot, scenario, y_ref, v, a)
+        z, zd, zdd = kinematics_at(robot, scenario, y_ref, v, a)
         u, _ = inverse_dynamics(robot.kinetic_energy, robot.load_constraints,
                                 robot.passive_forces, B, z[1:], zd[1:], zdd[1:])  # fmt: skip
         if kp is not None:

@@ -108,7 +108,9 @@ class Motion(eqx.Module):
         return out
 
 
-def _sample(robot: AbstractRobot, scenario: Scenario, y, v, a):
+def kinematics_at(robot: AbstractRobot, scenario: Scenario, y, v, a):
+    """Observables z = (s_E, q) at geometry state y and their first and second time
+    derivatives, for speed v and acceleration a of A (one sample)."""
     path = scenario.path
     rhs = lambda y: robot.geometry_rhs(y, path.heading(y[0]))
     obs = lambda y: jnp.concatenate([y[:1], robot.coordinates(y, path.heading(y[0]))])
@@ -126,7 +128,7 @@ def motion_from_geometry(
 ) -> Motion:
     """Build the `Motion` at times ``t`` from a geometry solved at ``sigma(t)``."""
     v, a, sigma = jax.vmap(scenario.profile.evaluate)(t)
-    z, zd, zdd = jax.vmap(lambda y, v, a: _sample(robot, scenario, y, v, a))(geo.y, v, a)
+    z, zd, zdd = jax.vmap(lambda y, v, a: kinematics_at(robot, scenario, y, v, a))(geo.y, v, a)
     q, qd, qdd = z[:, 1:], zd[:, 1:], zdd[:, 1:]
     omega = jax.vmap(robot.wheel_speeds)(q, qd)
     pts = jax.vmap(robot.points)(q)
