@@ -111,6 +111,16 @@ class AbstractRobot(eqx.Module):
         return jnp.tanh(x / self.sign_width)
 
 
+def make_preset(cls, name: str, params: dict, overrides: dict):
+    """Build ``cls(**params)`` with ``overrides`` applied, refusing unknown names."""
+    unknown = set(overrides) - set(params)
+    if unknown:
+        raise ValueError(
+            f"{name}: unknown parameter(s) {sorted(unknown)}; accepted: {sorted(params)}"
+        )
+    return cls(**{**params, **overrides})
+
+
 def e(theta):
     """Unit vector (cos theta, sin theta)."""
     return jnp.stack([jnp.cos(theta), jnp.sin(theta)])

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from .._checks import as_float, check_value
 from .._types import Array
 from ..paths import Path
-from .base import AbstractRobot, e
+from .base import AbstractRobot, e, make_preset
 
 
 def _f():
@@ -239,10 +239,4 @@ def robocar_c80(**overrides) -> ThreeWheelRobot:
         I_x2=6.0, I_x4=10.2, I_z1=108.0, I_z2=2.8,
         M_o=40.36, f=0.02, mu=0.2, i_N=60.0, i_s=120.0, g=9.81, sign_width=1e-3,
     )  # fmt: skip
-    unknown = set(overrides) - set(params)
-    if unknown:
-        raise ValueError(
-            f"robocar_c80: unknown parameter(s) {sorted(unknown)}; accepted: {sorted(params)}"
-        )
-    params.update(overrides)
-    return ThreeWheelRobot(**params)
+    return make_preset(ThreeWheelRobot, "robocar_c80", params, overrides)

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from .._checks import as_float, check_value
 from .._types import Array
 from ..paths import Path
-from .base import AbstractRobot, e
+from .base import AbstractRobot, e, make_preset
 
 
 def _f():
@@ -268,10 +268,4 @@ def pioneer_2dx(**overrides) -> TwoWheelRobot:
         I_z1=7.4 * (0.44**2 + 0.38**2) / 12.0, I_x2=0.6 * r**2 / 4.0, I_z2=0.6 * r**2 / 2.0,
         I_x4=2e-4, I_z4=0.1 * (r / 3.0) ** 2 / 2.0, f=0.001, i_N=38.3, sign_width=1e-3,
     )  # fmt: skip
-    unknown = set(overrides) - set(params)
-    if unknown:
-        raise ValueError(
-            f"pioneer_2dx: unknown parameter(s) {sorted(unknown)}; accepted: {sorted(params)}"
-        )
-    params.update(overrides)
-    return TwoWheelRobot(**params)
+    return make_preset(TwoWheelRobot, "pioneer_2dx", params, overrides)
