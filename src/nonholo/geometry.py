@@ -22,7 +22,7 @@ from .scenario import Scenario
 
 class SolverSettings(eqx.Module):
     """ODE solver settings, all explicit: relative and absolute tolerances of the adaptive
-    step-size controller, the step budget (per smooth piece of the path), and the Runge-Kutta
+    step-size controller, the step budget of each diffrax solve, and the Runge-Kutta
     method (default Dopri8, whose 8th-order steps keep the step count low at tight
     tolerances)."""
 
