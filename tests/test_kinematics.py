@@ -255,3 +255,19 @@ def test_robot_that_never_moves():
     m = eqx.filter_jit(nh.simulate)(nh.robocar_c80(), sc, ts, nh.PRECISE)
     assert bool(m.ok), m.result
     assert_close(m.qd, 0.0, atol=0.0, name="rates at rest", unit="SI")
+
+
+def test_vmap_over_profile_parameters_geometry_is_speed_independent():
+    """Driftless kinematics: moves of the same distance at different speeds end in the same
+    pose, whatever the cruise speed and accelerations (vmap over profile parameters)."""
+    path = nh.paper_path()
+    ts = jnp.linspace(0.0, 60.0, 301)
+
+    def final_q(vc, acc):
+        profile = nh.TrapezoidProfile(cruise_speed=vc, accel=acc, decel=acc, distance=15.0)
+        return nh.simulate(nh.robocar_c80(), nh.Scenario(path, profile), ts, nh.PRECISE).q[-1]
+
+    q = jax.jit(jax.vmap(final_q))(jnp.array([0.4, 0.8, 1.2]), jnp.array([0.2, 0.5, 0.9]))
+    for i in (1, 2):
+        assert_close(q[i], q[0], atol=1e-8, name="final pose for different speed profiles",
+                     unit="SI")  # fmt: skip
