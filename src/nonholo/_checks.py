@@ -14,12 +14,15 @@ def as_float(x) -> jax.Array:
     return jnp.asarray(x, dtype=float)
 
 
-def _concrete(x) -> np.ndarray | None:
+def concrete(x) -> np.ndarray | None:
+    """The value of ``x`` as a float64 numpy array, or ``None`` when ``x`` is traced (under
+    ``jit``/``vmap``/``grad``) or not numeric. The one way this package asks "is this traced?":
+    host-side checks run on concrete values only."""
     if isinstance(x, jax.core.Tracer):
         return None
     try:
         return np.asarray(x, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, jax.errors.ConcretizationTypeError):
         return None
 
 
@@ -38,7 +41,7 @@ def check_value(
     Values that are tracers (under ``jit``/``vmap``/``grad``) are not checked: validation is a
     host-side guard for user input, not a runtime assertion.
     """
-    arr = _concrete(x)
+    arr = concrete(x)
     if arr is None:
         return
     if not np.all(np.isfinite(arr)):

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import optimistix as optx
 
+from ._checks import as_float, check_value
 from ._types import Array, Float
 from .robots.base import AbstractRobot
 from .scenario import Scenario
@@ -24,18 +25,20 @@ class SolverSettings(eqx.Module):
     """ODE solver settings, all explicit: relative and absolute tolerances of the adaptive
     step-size controller, the step budget of each diffrax solve, and the Runge-Kutta
     method (default Dopri8, whose 8th-order steps keep the step count low at tight
-    tolerances)."""
+    tolerances).
 
-    rtol: float
-    atol: float
+    `rtol` and `atol` are array leaves: a new tolerance does not retrace a compiled function
+    (only `max_steps` and the solver's type are structure)."""
+
+    rtol: Array = eqx.field(converter=as_float)
+    atol: Array = eqx.field(converter=as_float)
     max_steps: int = eqx.field(static=True, default=16_384)
     solver: dfx.AbstractAdaptiveSolver = eqx.field(default_factory=dfx.Dopri8)
 
     def __check_init__(self):
         for name in ("rtol", "atol"):
-            value = getattr(self, name)
-            if isinstance(value, float | int) and not (0.0 < value < 1.0):
-                raise ValueError(f"SolverSettings.{name} must lie in (0, 1), got {value!r}")
+            check_value("SolverSettings", name, getattr(self, name), low=0.0, high=1.0,
+                        high_open=True)  # fmt: skip
         if self.max_steps < 1:
             raise ValueError(f"SolverSettings.max_steps must be >= 1, got {self.max_steps}")
 

@@ -19,7 +19,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._checks import as_float, check_positive, check_value
+from ._checks import as_float, check_positive, check_value, concrete
 from ._types import Array, Scalar, ScalarLike, Vector2
 
 # Gauss-Legendre rule on [0, 1], composite over panels, for the clothoid position integral.
@@ -305,7 +305,7 @@ def paper_path(
     for R, turn, after in ((R1, "left", S2), (R2, "right", S3)):
         kappa = (1.0 if turn == "left" else -1.0) / as_float(R)
         angle = quarter - jnp.abs(kappa) * transition  # the two clothoids turn kappa L / 2 each
-        if not _is_traced(angle) and float(angle) <= 0.0:
+        if concrete(angle) is not None and float(angle) <= 0.0:
             raise ValueError(
                 f"paper_path.transition must be shorter than R pi / 2 = {float(R) * quarter:.4g}"
                 f" m for the arc of radius {float(R):g} m, got {float(transition):g}"
@@ -313,9 +313,3 @@ def paper_path(
         segs += [Clothoid(transition, 0.0, kappa), Arc(R, angle, turn),
                  Clothoid(transition, kappa, 0.0), Line(after)]  # fmt: skip
     return Path(segs)
-
-
-def _is_traced(x) -> bool:
-    import jax
-
-    return isinstance(x, jax.core.Tracer)

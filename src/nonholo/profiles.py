@@ -15,7 +15,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._checks import as_float, check_positive, check_value
+from ._checks import as_float, check_positive, check_value, concrete
 from ._types import Array, Scalar, ScalarLike
 
 
@@ -102,9 +102,8 @@ class KnotProfile(AbstractProfile):
             raise ValueError("KnotProfile needs at least 2 knots")
         check_value("KnotProfile", "t", self.t)
         check_value("KnotProfile", "v", self.v, low=0.0, low_open=False)
-        try:
-            t = np.asarray(self.t)
-        except Exception:  # tracer
+        t = concrete(self.t)
+        if t is None:  # traced: checked where it was built
             return
         if np.any(np.diff(t) <= 0):
             raise ValueError(f"KnotProfile.t must be strictly increasing, got {t.tolist()}")

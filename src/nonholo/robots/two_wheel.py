@@ -31,7 +31,7 @@ from typing import ClassVar
 import equinox as eqx
 import jax.numpy as jnp
 
-from .._checks import as_float, check_value
+from .._checks import as_float, check_value, concrete
 from .._types import Array
 from ..paths import Path
 from .base import AbstractRobot, e, make_preset
@@ -99,10 +99,10 @@ class TwoWheelRobot(AbstractRobot):
 
     def __check_init__(self):
         check_value("TwoWheelRobot", "f", self.f, low=0.0, low_open=False)
-        try:
-            h, l = float(self.h), float(self.l)
-        except Exception:  # traced: no check
+        h, l = concrete(self.h), concrete(self.l)
+        if h is None or l is None or h.ndim or l.ndim:  # traced or batched: no check
             return
+        h, l = float(h), float(l)
         if not (-l < h <= 0.0):
             raise ValueError(
                 f"TwoWheelRobot.h must lie in (-l, 0] = ({-l:g}, 0] (centre of gravity between "
