@@ -18,7 +18,11 @@ app = typer.Typer(
 err = Console(stderr=True)
 out = Console()
 
-ROBOT_KINDS = ("three_wheel", "two_wheel")
+
+def _robot_kinds() -> tuple[str, ...]:
+    from nonholo.robots import ROBOTS
+
+    return tuple(ROBOTS)
 
 
 @app.callback()
@@ -33,9 +37,7 @@ def _fail(message: str) -> None:
 
 @app.command()
 def simulate(
-    robot: Annotated[
-        str, typer.Option(help="three_wheel (robocar_c80) or two_wheel (pioneer_2dx)")
-    ],
+    robot: Annotated[str, typer.Option(help="robot kind (its preset), e.g. three_wheel")],
     out_dir: Annotated[FsPath, typer.Option("--out", help="output folder")],
     scenario: Annotated[str, typer.Option(help="'paper' or a scenario TOML file")] = "paper",
     rtol: Annotated[float, typer.Option(help="relative tolerance of the ODE solver")] = 1e-10,
@@ -43,8 +45,6 @@ def simulate(
     figures: Annotated[bool, typer.Option(help="write PNG figures")] = True,
 ) -> None:
     """Run one scenario: writes OUT/timeseries.nc and the figures (paper Figs. 5, 6 or 7)."""
-    if robot not in ROBOT_KINDS:
-        _fail(f"--robot: unknown robot {robot!r}; accepted: {', '.join(ROBOT_KINDS)}")
     for name, value in (("--rtol", rtol), ("--atol", atol)):
         if not (0.0 < value < 1.0):
             _fail(f"{name} must lie in (0, 1), got {value!r}")
@@ -57,6 +57,9 @@ def simulate(
         from nonholo.config import ConfigError, load_scenario
         from nonholo.io import motion_dataset, write_dataset
 
+    kinds = _robot_kinds()
+    if robot not in kinds:
+        _fail(f"--robot: unknown robot {robot!r}; accepted: {', '.join(kinds)}")
     try:
         loaded = load_scenario(scenario)
     except ConfigError as e:
@@ -88,15 +91,7 @@ def simulate(
         with err.status("drawing figures ..."):
             from nonholo import plotting
 
-            fig_path = out_dir / "fig5_path.png"
-            plotting.save(plotting.path_figure(ds, loaded.scenario.path), fig_path)
-            number = 6 if robot == "three_wheel" else 7
-            fig_kin = out_dir / f"fig{number}_kinematics.png"
-            plotting.save(plotting.kinematics_figure(ds), fig_kin)
-            written += [fig_path, fig_kin]
-            fig_loads = out_dir / "fig8_loads.png"
-            plotting.save(plotting.loads_figure(ds), fig_loads)
-            written.append(fig_loads)
+            written += plotting.run_figures(ds, model, loaded.scenario.path, out_dir)
     for p in written:
         out.print(str(p))
     if not bool(motion.ok):

@@ -62,13 +62,13 @@ def simulate_forward(
         y_ref, q, qd = state
         v, a, _ = profile.evaluate(time)
         z, zd, zdd = kinematics_at(robot, scenario, y_ref, v, a)
-        u, _ = inverse_dynamics(robot.kinetic_energy, robot.load_constraints,
+        u, _, _ = inverse_dynamics(robot.kinetic_energy, robot.load_constraints,
                                 robot.passive_forces, B, z[1:], zd[1:], zdd[1:])  # fmt: skip
         if kp is not None:
             u = u + kp * (B.T @ (z[1:] - q))
         if kd is not None:
             u = u + kd * (B.T @ (zd[1:] - qd))
-        qdd, _ = forward_dynamics(robot.kinetic_energy, robot.load_constraints,
+        qdd, _, _ = forward_dynamics(robot.kinetic_energy, robot.load_constraints,
                                   robot.passive_forces, B, q, qd, u)  # fmt: skip
         return v * robot.geometry_rhs(y_ref, path.heading(y_ref[0])), qd, qdd
 

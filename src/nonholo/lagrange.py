@@ -54,8 +54,9 @@ def inverse_dynamics(
     q: Array,
     qd: Array,
     qdd: Array,
-) -> tuple[Array, Array]:
-    """Actuator moments ``u`` (nu,) and multipliers ``lam`` (nc,) for a prescribed motion.
+) -> tuple[Array, Array, lx.RESULTS]:
+    """Actuator moments ``u`` (nu,) and multipliers ``lam`` (nc,) for a prescribed motion,
+    with the linear solver's verdict (``throw=False``: a singular system is data).
 
     Requires nu + nc = nq (one unknown per equation), true for the robots here."""
     lhs = lagrangian_terms(kinetic_energy, q, qd, qdd) - passive_forces(q, qd)
@@ -68,7 +69,7 @@ def inverse_dynamics(
         )
     sol = lx.linear_solve(lx.MatrixLinearOperator(mat), lhs, solver=lx.LU(), throw=False)
     nu = actuation.shape[1]
-    return sol.value[:nu], sol.value[nu:]
+    return sol.value[:nu], sol.value[nu:], sol.result
 
 
 def forward_dynamics(
@@ -79,8 +80,9 @@ def forward_dynamics(
     q: Array,
     qd: Array,
     u: Array,
-) -> tuple[Array, Array]:
-    """Accelerations ``qdd`` and multipliers ``lam`` for given actuator moments ``u``."""
+) -> tuple[Array, Array, lx.RESULTS]:
+    """Accelerations ``qdd`` and multipliers ``lam`` for given actuator moments ``u``, with
+    the linear solver's verdict."""
     M, c = mass_matrix_and_bias(kinetic_energy, q, qd)
     A = constraints(q)
     A_dot = jax.jvp(constraints, (q,), (qd,))[1]
@@ -88,4 +90,4 @@ def forward_dynamics(
     mat = jnp.block([[M, -A.T], [A, jnp.zeros((nc, nc))]])
     rhs = jnp.concatenate([passive_forces(q, qd) + actuation @ u - c, -A_dot @ qd])
     sol = lx.linear_solve(lx.MatrixLinearOperator(mat), rhs, solver=lx.LU(), throw=False)
-    return sol.value[:nq], sol.value[nq:]
+    return sol.value[:nq], sol.value[nq:], sol.result

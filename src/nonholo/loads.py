@@ -6,6 +6,9 @@ multipliers are resolved into circumferential and transverse friction components
 wheel contact and compared with the limit mu N (static normal loads). Motor side: moment over
 gear ratio. Power is the actuators' mechanical power; energy its time integral (trapezoid over
 the samples).
+
+Everything is named by the robot's declarations (`AbstractRobot.actuators`, `.contacts`):
+nothing here knows a particular robot.
 """
 
 from __future__ import annotations
@@ -13,10 +16,15 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
 
-from ._types import Array, Float
+from ._types import Array, Bool, Float
 from .lagrange import inverse_dynamics
 from .motion import Motion
+
+#: A rate within this many smooth-sign widths of zero makes the resistance it drives (and any
+#: moment that balances that resistance) depend on the regularisation width.
+REGULARISED_WIDTHS = 3.0
 
 
 class Loads(eqx.Module):
@@ -27,9 +35,16 @@ class Loads(eqx.Module):
     - `lam`: Lagrange multipliers (N), shape (n, nc)
     - `friction`: per wheel contact (names in `contacts`), circumferential and transverse
       friction (N), shape (n, nw, 2); `friction_limit` mu N (N), shape (nw,)
-    - `drive`: the drive moment (M_n, or the sum of both wheels' for the two-wheeled robot) and
-      `drive_motor` the same at the motor side (N m)
+    - `drive`: the robot's drive moment (`AbstractRobot.drive_torque`) and `drive_motor` the
+      same at the motor side (N m)
     - `power` (W) and `energy` (J) of the actuators
+    - `regularised`: per sample, whether a rate that enters a resistance through the smooth
+      sign (``robot.smooth_sign_coordinates``) lies within `REGULARISED_WIDTHS` sign widths
+      of zero, where the resistance, and the moment that balances it, depend on the width
+    - `result`: the worst verdict of the per-sample linear solves (lineax); `ok`: the motion
+      was ok, every linear solve succeeded and every output is finite. When `ok` is false
+      every float output is NaN.
+    - `robot_type`: the robot's class, whose declarations name the series
     """
 
     t: Float[Array, " n"]
@@ -42,43 +57,48 @@ class Loads(eqx.Module):
     drive_motor: Float[Array, " n"]
     power: Float[Array, " n"]
     energy: Float[Array, " n"]
-    actuator_names: tuple[str, ...] = eqx.field(static=True)
-    contacts: tuple[str, ...] = eqx.field(static=True)
+    regularised: Bool[Array, " n"]
+    result: lx.RESULTS
+    ok: Bool[Array, ""]
+    robot_type: type = eqx.field(static=True)
+
+    @property
+    def actuator_names(self) -> tuple[str, ...]:
+        return self.robot_type.actuator_names
+
+    @property
+    def contacts(self) -> tuple[str, ...]:
+        return self.robot_type.wheel_contacts
 
     def series(self) -> dict[str, tuple[Array, str, str]]:
         """Named output series ``name -> (values, units, description)`` for ``timeseries.nc``."""
-        names = {
-            "M_s": ("steer_torque", "steer_motor_torque", "steering moment M_s"),
-            "tau_2": ("wheel_torque_2", "motor_torque_2", "drive moment of wheel 2"),
-            "tau_3": ("wheel_torque_3", "motor_torque_3", "drive moment of wheel 3"),
-            "tau_beta": ("swivel_torque", None, "aligning moment on the caster swivel"),
-        }
         out = {
-            "drive_torque": (self.drive, "N m", "drive moment (M_n; two-wheeled: sum of both)"),
+            "drive_torque": (self.drive, "N m", "drive moment of the robot"),
             "drive_motor_torque": (self.drive_motor, "N m", "drive moment at the motor side"),
         }
-        for i, a in enumerate(self.actuator_names):
-            if a not in names:
-                continue
-            wheel, motor, what = names[a]
-            out[wheel] = (self.u[:, i], "N m", f"{what} at the wheel")
-            if motor is not None:
-                out[motor] = (self.u_motor[:, i], "N m", f"{what} at the motor")
+        for i, a in enumerate(self.robot_type.actuators):
+            out[a.series] = (self.u[:, i], "N m", f"{a.description} at the wheel or joint")
+            if a.motor_series is not None:
+                out[a.motor_series] = (self.u_motor[:, i], "N m", f"{a.description} at the motor")
         for i in range(self.lam.shape[1]):
             out[f"lambda_{i + 1}"] = (self.lam[:, i], "N", f"Lagrange multiplier {i + 1}")
-        for j, w in enumerate(self.contacts):
+        for j, c in enumerate(self.robot_type.contacts):
+            w, what = c.name, c.description
             out[f"friction_long_{w}"] = (self.friction[:, j, 0], "N",
-                                         f"circumferential friction on wheel {w}")  # fmt: skip
+                                         f"circumferential friction on {what}")  # fmt: skip
             out[f"friction_lat_{w}"] = (self.friction[:, j, 1], "N",
-                                        f"transverse friction on wheel {w}")  # fmt: skip
+                                        f"transverse friction on {what}")  # fmt: skip
             out[f"friction_{w}"] = (self.friction_resultant[:, j], "N",
-                                    f"resultant friction on wheel {w}")  # fmt: skip
+                                    f"resultant friction on {what}")  # fmt: skip
             out[f"friction_limit_{w}"] = (jnp.broadcast_to(self.friction_limit[j], self.t.shape),
-                                          "N", f"no-slip limit mu N of wheel {w}")  # fmt: skip
+                                          "N", f"no-slip limit mu N of {what}")  # fmt: skip
             out[f"slip_ratio_{w}"] = (self.slip_ratio[:, j], "1",
-                                      f"|friction| / (mu N) of wheel {w}; slips at 1")  # fmt: skip
+                                      f"|friction| / (mu N) of {what}; slips at 1")  # fmt: skip
         out["power"] = (self.power, "W", "mechanical power of the actuators")
         out["energy"] = (self.energy, "J", "actuator energy since t = 0")
+        out["sign_regularised"] = (self.regularised.astype(jnp.int8), "1",
+                                   "1 where a resisted rate is within 3 smooth-sign widths of "
+                                   "zero (moments there depend on the regularisation)")  # fmt: skip
         return out
 
     @property
@@ -96,26 +116,28 @@ def loads(robot, motion: Motion) -> Loads:
     B = robot.actuation()
 
     def one(q, qd, qdd):
-        u, lam = inverse_dynamics(robot.kinetic_energy, robot.load_constraints,
-                                  robot.passive_forces, B, q, qd, qdd)  # fmt: skip
+        u, lam, result = inverse_dynamics(robot.kinetic_energy, robot.load_constraints,
+                                          robot.passive_forces, B, q, qd, qdd)  # fmt: skip
         forces = robot.contact_forces(q, lam)
-        return u, lam, jnp.stack([forces[w] for w in robot.wheel_contacts])
+        return u, lam, jnp.stack([forces[w] for w in robot.wheel_contacts]), result
 
-    u, lam, friction = jax.vmap(one)(motion.q, motion.qd, motion.qdd)
+    u, lam, friction, results = jax.vmap(one)(motion.q, motion.qd, motion.qdd)
+    failed = results != lx.RESULTS.successful
+    result = jax.tree.map(lambda r: r[jnp.argmax(failed)], results)  # the first failure, if any
     power = jnp.sum(u * (motion.qd @ B), axis=-1)
     dt = jnp.diff(motion.t)
     energy = jnp.concatenate([jnp.zeros(1), jnp.cumsum(0.5 * (power[1:] + power[:-1]) * dt)])
-    return Loads(
-        t=motion.t,
-        u=u,
-        u_motor=u / robot.gear_ratios(),
-        drive=robot.drive_torque(u),
-        drive_motor=robot.drive_torque(u) / robot.gear_ratios()[0],
-        lam=lam,
-        friction=friction,
-        friction_limit=robot.mu * robot.normal_loads(),
-        power=power,
-        energy=energy,
-        actuator_names=robot.actuator_names,
-        contacts=robot.wheel_contacts,
-    )
+    idx = [robot.coordinate_names.index(c) for c in robot.smooth_sign_coordinates]
+    near_zero = jnp.abs(motion.qd[:, idx]) < REGULARISED_WIDTHS * robot.sign_width
+    regularised = jnp.any(near_zero, axis=1) if idx else jnp.zeros(motion.t.shape, dtype=bool)
+    ratios = robot.gear_ratios()
+    floats = dict(
+        u=u, u_motor=u / ratios, drive=robot.drive_torque(u),
+        drive_motor=robot.drive_torque(u) / ratios[0], lam=lam, friction=friction,
+        friction_limit=robot.mu * robot.normal_loads(), power=power, energy=energy,
+    )  # fmt: skip
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in floats.values()]))
+    ok = motion.ok & ~jnp.any(failed) & finite
+    floats = {k: jnp.where(ok, x, jnp.nan) for k, x in floats.items()}
+    return Loads(t=motion.t, **floats, regularised=regularised, result=result, ok=ok,
+                 robot_type=type(robot))  # fmt: skip

@@ -31,10 +31,13 @@ class Motion(eqx.Module):
     - `s_E`, `s_E_d`: path parameter of E (m) and its rate (m/s)
     - `q`, `qd`, `qdd`: generalised coordinates (names in `coordinate_names`) and their first
       and second time derivatives
-    - `omega`: angular speeds of wheels 2, 3, 4 (rad/s), shape (n, 3)
-    - `p_A`, `p_E`, `p_4`: positions of A, E and wheel 4 (m), shape (n, 2)
+    - `omega`: angular speeds of the robot's wheels (rad/s), shape (n, nw), in the order of
+      ``robot.wheels``
+    - `points`: positions of the robot's points (m), shape (n, np, 2), in the order of
+      ``robot.point_parts``; `point(name)` picks one, `p_A` and `p_E` are shorthands
     - `result`: the ODE solver's verdict; `num_steps`; `ok`: solver succeeded and all finite.
       When `ok` is false every float output is NaN.
+    - `robot_type`: the robot's class, whose declarations name the series
     """
 
     t: Float[Array, " n"]
@@ -46,15 +49,20 @@ class Motion(eqx.Module):
     q: Float[Array, "n nq"]
     qd: Float[Array, "n nq"]
     qdd: Float[Array, "n nq"]
-    omega: Float[Array, "n 3"]
-    p_A: Float[Array, "n 2"]
-    p_E: Float[Array, "n 2"]
-    p_4: Float[Array, "n 2"]
+    omega: Float[Array, "n nw"]
+    points: Float[Array, "n np 2"]
     result: dfx.RESULTS
     num_steps: Array
     ok: Bool[Array, ""]
-    coordinate_names: tuple[str, ...] = eqx.field(static=True)
-    kind: str = eqx.field(static=True)
+    robot_type: type = eqx.field(static=True)
+
+    @property
+    def kind(self) -> str:
+        return self.robot_type.kind
+
+    @property
+    def coordinate_names(self) -> tuple[str, ...]:
+        return self.robot_type.coordinate_names
 
     def coord(self, name: str) -> Array:
         """Generalised coordinate by name, e.g. ``motion.coord("gamma")``."""
@@ -68,6 +76,21 @@ class Motion(eqx.Module):
         """Second time derivative of a generalised coordinate."""
         return self.qdd[..., self._index(name)]
 
+    def point(self, name: str) -> Array:
+        """Position of a point by name (m), shape (n, 2), e.g. ``motion.point("E")``."""
+        names = self.robot_type.point_names
+        if name not in names:
+            raise ValueError(f"no point {name!r} for {self.kind}; accepted: {names}")
+        return self.points[..., names.index(name), :]
+
+    @property
+    def p_A(self) -> Array:
+        return self.point("A")
+
+    @property
+    def p_E(self) -> Array:
+        return self.point("E")
+
     def _index(self, name: str) -> int:
         try:
             return self.coordinate_names.index(name)
@@ -78,33 +101,27 @@ class Motion(eqx.Module):
 
     def series(self) -> dict[str, tuple[Array, str, str]]:
         """Named output series: ``name -> (values, units, description)``, the variables of
-        ``timeseries.nc``."""
+        ``timeseries.nc``, built from the robot's declarations (its reported coordinates
+        with their rates and accelerations, its wheels and its points)."""
         out = {
             "v_A": (self.v_A, "m/s", "speed of point A"),
             "a_A": (self.a_A, "m/s^2", "acceleration of point A"),
             "sigma": (self.sigma, "m", "distance travelled by A"),
             "s_E": (self.s_E, "m", "path parameter (arc length) of the sensor point E"),
-            "gamma": (self.coord("gamma"), "rad", "frame yaw"),
-            "gamma_dot": (self.rate("gamma"), "rad/s", "frame yaw rate"),
-            "gamma_ddot": (self.accel("gamma"), "rad/s^2", "frame yaw acceleration"),
         }
-        if "phi" in self.coordinate_names:
-            out["phi"] = (self.coord("phi"), "rad", "steering angle of wheel 4")
-            out["phi_dot"] = (self.rate("phi"), "rad/s", "steering rate")
-            out["phi_ddot"] = (self.accel("phi"), "rad/s^2", "steering acceleration")
-        if "beta" in self.coordinate_names:
-            out["beta"] = (self.coord("beta"), "rad", "swivel angle of the trailing wheel 4")
-            out["beta_dot"] = (self.rate("beta"), "rad/s", "swivel rate of wheel 4")
-        for i, w in enumerate(("2", "3", "4")):
-            side = {"2": "driven wheel 2 (left)", "3": "driven wheel 3 (right)", "4": "wheel 4"}
-            out[f"omega_{w}"] = (self.omega[..., i], "rad/s", f"angular speed of {side[w]}")
-        for key, p, what in (
-            ("A", self.p_A, "axle midpoint A"),
-            ("E", self.p_E, "sensor point E"),
-            ("4", self.p_4, "wheel 4"),
-        ):
-            out[f"x_{key}"] = (p[..., 0], "m", f"x of {what}")
-            out[f"y_{key}"] = (p[..., 1], "m", f"y of {what}")
+        for c in self.robot_type.coordinate_parts:
+            if not c.report:
+                continue
+            out[c.name] = (self.coord(c.name), c.units, c.description)
+            out[f"{c.name}_dot"] = (self.rate(c.name), f"{c.units}/s", f"rate of {c.description}")
+            out[f"{c.name}_ddot"] = (self.accel(c.name), f"{c.units}/s^2",
+                                     f"acceleration of {c.description}")  # fmt: skip
+        for i, w in enumerate(self.robot_type.wheels):
+            what = f"angular speed of {w.description}"
+            out[f"omega_{w.name}"] = (self.omega[..., i], "rad/s", what)
+        for j, p in enumerate(self.robot_type.point_parts):
+            out[f"x_{p.name}"] = (self.points[..., j, 0], "m", f"x of {p.description}")
+            out[f"y_{p.name}"] = (self.points[..., j, 1], "m", f"y of {p.description}")
         return out
 
 
@@ -132,9 +149,10 @@ def motion_from_geometry(
     q, qd, qdd = z[:, 1:], zd[:, 1:], zdd[:, 1:]
     omega = jax.vmap(robot.wheel_speeds)(q, qd)
     pts = jax.vmap(robot.points)(q)
+    points = jnp.stack([pts[name] for name in robot.point_names], axis=1)
     floats = dict(
         t=t, sigma=sigma, v_A=v, a_A=a, s_E=z[:, 0], s_E_d=zd[:, 0], q=q, qd=qd, qdd=qdd,
-        omega=omega, p_A=pts["A"], p_E=pts["E"], p_4=pts["4"],
+        omega=omega, points=points,
     )  # fmt: skip
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in floats.values()]))
     ok = (geo.result == dfx.RESULTS.successful) & finite
@@ -144,8 +162,7 @@ def motion_from_geometry(
         result=geo.result,
         num_steps=geo.num_steps,
         ok=ok,
-        coordinate_names=robot.coordinate_names,
-        kind=robot.kind,
+        robot_type=type(robot),
     )
 
 

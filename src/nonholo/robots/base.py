@@ -11,7 +11,7 @@ robot provides its kinetic energy, Pfaffian constraints and generalised forces.
 from __future__ import annotations
 
 import abc
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -21,22 +21,94 @@ from .._types import Array
 from ..paths import Path
 
 
+class Coordinate(NamedTuple):
+    """A generalised coordinate: its name in ``q``, its unit, what it is, and whether it is
+    written out (with its rate ``<name>_dot`` and acceleration ``<name>_ddot``)."""
+
+    name: str
+    units: str
+    description: str
+    report: bool = False
+
+
+class Part(NamedTuple):
+    """A named part of a robot (wheel, point, wheel-ground contact): its label, as in the
+    output names (``omega_<name>``, ``x_<name>``, ``slip_ratio_<name>``), and what it is."""
+
+    name: str
+    description: str
+
+
+class Actuator(NamedTuple):
+    """An actuator: its name (as in the equations), the output series of its moment at the
+    wheel or joint, the output series at the motor (moment / gear ratio; ``None`` if it has
+    no motor of its own), and what it is."""
+
+    name: str
+    series: str
+    motor_series: str | None
+    description: str
+
+
 class AbstractRobot(eqx.Module):
     """Base class of the robot models.
 
-    Class attributes (structure, not parameters):
+    A robot declares its parts; everything downstream (output series, netCDF variables,
+    figures, command-line choices) is built from these declarations and never branches on
+    the robot's kind. Class attributes (structure, not parameters):
 
     - `kind`: the robot's name on the command line (``"three_wheel"``, ``"two_wheel"``).
     - `state_names`: names of the geometry state ``y`` (``y[0]`` is always ``s_E``).
-    - `coordinate_names`: names of the generalised coordinates ``q``.
-    - `wheel_names`: the wheels whose angular speeds `wheel_speeds` returns.
+    - `coordinate_parts`: the generalised coordinates ``q`` (`Coordinate`: name, unit,
+      meaning, whether it is written out).
+    - `wheels`: the wheels whose angular speeds `wheel_speeds` returns, in that order.
+    - `point_parts`: the points `points` returns; ``"A"`` (the point whose speed the profile
+      prescribes) and ``"E"`` (the sensor point on the guide path) are always among them.
+    - `actuators`: the actuators, in the order of the columns of `actuation`.
+    - `contacts`: the wheel-ground contacts whose friction `contact_forces` returns.
+    - `smooth_sign_coordinates`: coordinates whose rate enters a resistance through the
+      smooth sign tanh(rate / sign_width); where such a rate is within a few widths of zero
+      the resistance, and any moment that balances it, depends on the regularisation.
+    - `kinematics_panels`: the kinematics figure, panel by panel: (series names, axis label).
+    - `paper_figure`: the number of the paper's kinematics figure this robot reproduces.
+
+    Derived from these for convenience: `coordinate_names`, `wheel_names`, `point_names`,
+    `actuator_names`, `wheel_contacts` (tuples of the parts' names).
     """
 
     kind: ClassVar[str]
     state_names: ClassVar[tuple[str, ...]]
-    coordinate_names: ClassVar[tuple[str, ...]]
-    wheel_names: ClassVar[tuple[str, ...]] = ("2", "3", "4")
+    coordinate_parts: ClassVar[tuple[Coordinate, ...]]
+    wheels: ClassVar[tuple[Part, ...]]
+    point_parts: ClassVar[tuple[Part, ...]]
+    actuators: ClassVar[tuple[Actuator, ...]]
+    contacts: ClassVar[tuple[Part, ...]]
+    smooth_sign_coordinates: ClassVar[tuple[str, ...]] = ()
+    kinematics_panels: ClassVar[tuple[tuple[tuple[str, ...], str], ...]] = ()
+    paper_figure: ClassVar[int | None] = None
     positive_fields: ClassVar[tuple[str, ...]] = ()
+
+    coordinate_names: ClassVar[tuple[str, ...]]
+    wheel_names: ClassVar[tuple[str, ...]]
+    point_names: ClassVar[tuple[str, ...]]
+    actuator_names: ClassVar[tuple[str, ...]]
+    wheel_contacts: ClassVar[tuple[str, ...]]
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        for derived, parts in (
+            ("coordinate_names", "coordinate_parts"),
+            ("wheel_names", "wheels"),
+            ("point_names", "point_parts"),
+            ("actuator_names", "actuators"),
+            ("wheel_contacts", "contacts"),
+        ):
+            if parts in cls.__dict__:
+                setattr(cls, derived, tuple(p.name for p in cls.__dict__[parts]))
+        if "point_parts" in cls.__dict__:
+            missing = {"A", "E"} - set(cls.point_names)
+            if missing:
+                raise TypeError(f"{cls.__name__}.point_parts must include {sorted(missing)}")
 
     def __check_init__(self):
         for name in self.positive_fields:
@@ -59,19 +131,17 @@ class AbstractRobot(eqx.Module):
 
     @abc.abstractmethod
     def wheel_speeds(self, q: Array, qd: Array) -> Array:
-        """Angular speeds of wheels 2, 3 (driven, 2 on the left) and 4 (rad/s)."""
+        """Angular speeds of the wheels, in `wheels` order (rad/s)."""
 
     @abc.abstractmethod
     def points(self, q: Array) -> dict[str, Array]:
-        """Positions (m) of A, E and wheel 4: keys ``"A"``, ``"E"``, ``"4"``."""
+        """Positions (m) of the points in `point_parts`, keyed by name (``"A"``, ``"E"``, ...)."""
 
     @abc.abstractmethod
     def constraints(self, q: Array) -> Array:
         """Pfaffian no-slip constraint matrix A(q), such that A(q) qd = 0 (shape (nc, nq))."""
 
     # -- dynamics (the constrained-Lagrange engine, `nonholo.lagrange`, uses these) ------------
-    actuator_names: ClassVar[tuple[str, ...]]
-    wheel_contacts: ClassVar[tuple[str, ...]]
     sign_width: eqx.AbstractVar[Array]
 
     @abc.abstractmethod

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from .._checks import as_float, check_value
 from .._types import Array
 from ..paths import Path
-from .base import AbstractRobot, e, make_preset
+from .base import AbstractRobot, Actuator, Coordinate, Part, e, make_preset
 
 
 def _f():
@@ -86,7 +86,33 @@ class ThreeWheelRobot(AbstractRobot):
 
     kind: ClassVar[str] = "three_wheel"
     state_names: ClassVar[tuple[str, ...]] = ("s_E", "x_A", "y_A", "gamma", "alpha_4", "psi", "phi")
-    coordinate_names: ClassVar[tuple[str, ...]] = ("x_A", "y_A", "gamma", "alpha_4", "psi", "phi")
+    coordinate_parts: ClassVar[tuple[Coordinate, ...]] = (
+        Coordinate("x_A", "m", "x of the axle midpoint A"),
+        Coordinate("y_A", "m", "y of the axle midpoint A"),
+        Coordinate("gamma", "rad", "frame yaw", report=True),
+        Coordinate("alpha_4", "rad", "spin angle of wheel 4"),
+        Coordinate("psi", "rad", "spin angle of the substitute wheel 2z at A"),
+        Coordinate("phi", "rad", "steering angle of wheel 4", report=True),
+    )
+    wheels: ClassVar[tuple[Part, ...]] = (
+        Part("2", "driven wheel 2 (left)"),
+        Part("3", "driven wheel 3 (right)"),
+        Part("4", "steered wheel 4"),
+    )
+    point_parts: ClassVar[tuple[Part, ...]] = (
+        Part("A", "axle midpoint A"),
+        Part("E", "sensor point E"),
+        Part("4", "centre of the steered wheel 4"),
+    )
+    smooth_sign_coordinates: ClassVar[tuple[str, ...]] = ("alpha_4", "psi", "phi")
+    kinematics_panels: ClassVar[tuple[tuple[tuple[str, ...], str], ...]] = (
+        (("omega_2", "omega_3", "omega_4"), "wheel speed [rad/s]"),
+        (("gamma_dot",), "frame rate [rad/s]"),
+        (("phi",), "steering angle [rad]"),
+        (("phi_dot",), "steering rate [rad/s]"),
+        (("v_A",), "v_A [m/s]"),
+    )
+    paper_figure: ClassVar[int | None] = 6
     positive_fields: ClassVar[tuple[str, ...]] = (
         "l", "h", "l2", "k", "r", "m1", "m2", "m4", "I_x2", "I_x4", "I_z1", "I_z2",
         "mu", "i_N", "i_s", "g", "sign_width",
@@ -154,8 +180,14 @@ class ThreeWheelRobot(AbstractRobot):
         )
 
     # -- dynamics (MODELS.md section 4) -------------------------------------------------------
-    actuator_names: ClassVar[tuple[str, ...]] = ("M_n", "M_s")
-    wheel_contacts: ClassVar[tuple[str, ...]] = ("2z", "4")
+    actuators: ClassVar[tuple[Actuator, ...]] = (
+        Actuator("M_n", "drive_torque", "drive_motor_torque", "drive moment M_n on psi"),
+        Actuator("M_s", "steer_torque", "steer_motor_torque", "steering moment M_s on phi"),
+    )
+    contacts: ClassVar[tuple[Part, ...]] = (
+        Part("2z", "substitute wheel 2z (driven wheels 2 and 3 together)"),
+        Part("4", "steered wheel 4"),
+    )
 
     def mass_constants(self):
         """M, K, J of the kinetic energy (kg, kg m, kg m^2)."""

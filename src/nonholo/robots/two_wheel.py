@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from .._checks import as_float, check_value, concrete
 from .._types import Array
 from ..paths import Path
-from .base import AbstractRobot, e, make_preset
+from .base import AbstractRobot, Actuator, Coordinate, Part, e, make_preset
 
 
 def _f():
@@ -89,9 +89,33 @@ class TwoWheelRobot(AbstractRobot):
     state_names: ClassVar[tuple[str, ...]] = (
         "s_E", "x_A", "y_A", "gamma", "alpha_2", "alpha_3", "alpha_4",
     )  # fmt: skip
-    coordinate_names: ClassVar[tuple[str, ...]] = (
-        "x_A", "y_A", "gamma", "alpha_2", "alpha_3", "beta", "alpha_4",
-    )  # fmt: skip
+    coordinate_parts: ClassVar[tuple[Coordinate, ...]] = (
+        Coordinate("x_A", "m", "x of the axle midpoint A"),
+        Coordinate("y_A", "m", "y of the axle midpoint A"),
+        Coordinate("gamma", "rad", "frame yaw", report=True),
+        Coordinate("alpha_2", "rad", "spin angle of wheel 2"),
+        Coordinate("alpha_3", "rad", "spin angle of wheel 3"),
+        Coordinate("beta", "rad", "swivel angle of the trailing wheel 4", report=True),
+        Coordinate("alpha_4", "rad", "spin angle of the trailing wheel 4"),
+    )
+    wheels: ClassVar[tuple[Part, ...]] = (
+        Part("2", "driven wheel 2 (left)"),
+        Part("3", "driven wheel 3 (right)"),
+        Part("4", "trailing wheel 4"),
+    )
+    point_parts: ClassVar[tuple[Part, ...]] = (
+        Part("A", "axle midpoint A"),
+        Part("E", "sensor point E"),
+        Part("4", "contact point of the trailing wheel 4"),
+    )
+    smooth_sign_coordinates: ClassVar[tuple[str, ...]] = ("alpha_2", "alpha_3", "alpha_4")
+    kinematics_panels: ClassVar[tuple[tuple[tuple[str, ...], str], ...]] = (
+        (("omega_2", "omega_3", "omega_4"), "wheel speed [rad/s]"),
+        (("gamma_dot",), "frame rate [rad/s]"),
+        (("gamma",), "frame yaw [rad]"),
+        (("v_A",), "v_A [m/s]"),
+    )
+    paper_figure: ClassVar[int | None] = 7
     positive_fields: ClassVar[tuple[str, ...]] = (
         "r", "l2", "r2", "l1", "l", "mu", "g", "m1", "m2", "m4", "I_z1", "I_x2", "I_z2",
         "I_x4", "I_z4", "i_N", "sign_width",
@@ -167,8 +191,16 @@ class TwoWheelRobot(AbstractRobot):
     # -- dynamics (beyond the paper; MODELS.md section 5) --------------------------------------
     #: tau_2, tau_3: drive moments on wheels 2 and 3; tau_beta: the aligning moment on the
     #: swivel that keeps the caster rolling along its velocity (supplied by its trail).
-    actuator_names: ClassVar[tuple[str, ...]] = ("tau_2", "tau_3", "tau_beta")
-    wheel_contacts: ClassVar[tuple[str, ...]] = ("2", "3", "4")
+    actuators: ClassVar[tuple[Actuator, ...]] = (
+        Actuator("tau_2", "wheel_torque_2", "motor_torque_2", "drive moment of wheel 2"),
+        Actuator("tau_3", "wheel_torque_3", "motor_torque_3", "drive moment of wheel 3"),
+        Actuator("tau_beta", "swivel_torque", None, "aligning moment on the caster swivel"),
+    )
+    contacts: ClassVar[tuple[Part, ...]] = (
+        Part("2", "driven wheel 2 (left)"),
+        Part("3", "driven wheel 3 (right)"),
+        Part("4", "trailing wheel 4"),
+    )
 
     def mass_constants(self):
         """M, K, J of the kinetic energy (kg, kg m, kg m^2); caster mass at C = A - l e."""
