@@ -111,16 +111,21 @@ class Loads(eqx.Module):
         return self.friction_resultant / self.friction_limit
 
 
+def loads_at(robot, q, qd, qdd):
+    """One sample's inverse dynamics: actuator moments ``u`` (nu,), multipliers ``lam``
+    (nc,), friction per contact (nw, 2) and the linear solver's verdict."""
+    B = robot.actuation()
+    u, lam, result = inverse_dynamics(
+        robot.kinetic_energy, robot.load_constraints, robot.passive_forces, B, q, qd, qdd
+    )
+    forces = robot.contact_forces(q, lam)
+    return u, lam, jnp.stack([forces[w] for w in robot.wheel_contacts]), result
+
+
 def loads(robot, motion: Motion) -> Loads:
     """Inverse dynamics of ``robot`` along ``motion`` (pure, jittable, vmappable)."""
     B = robot.actuation()
-
-    def one(q, qd, qdd):
-        u, lam, result = inverse_dynamics(robot.kinetic_energy, robot.load_constraints,
-                                          robot.passive_forces, B, q, qd, qdd)  # fmt: skip
-        forces = robot.contact_forces(q, lam)
-        return u, lam, jnp.stack([forces[w] for w in robot.wheel_contacts]), result
-
+    one = lambda q, qd, qdd: loads_at(robot, q, qd, qdd)
     u, lam, friction, results = jax.vmap(one)(motion.q, motion.qd, motion.qdd)
     failed = results != lx.RESULTS.successful
     result = jax.tree.map(lambda r: r[jnp.argmax(failed)], results)  # the first failure, if any

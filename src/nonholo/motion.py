@@ -18,8 +18,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._types import Array, Bool, Float
-from .geometry import GeometrySolution, SolverSettings, solve_geometry
+from ._checks import concrete
+from ._types import Array, Bool, Float, Int
+from .geometry import Geometry, SolverSettings, solve_path_geometry
 from .robots.base import AbstractRobot
 from .scenario import Scenario
 
@@ -125,12 +126,20 @@ class Motion(eqx.Module):
         return out
 
 
-def kinematics_at(robot: AbstractRobot, scenario: Scenario, y, v, a):
+def kinematics_at(robot: AbstractRobot, scenario: Scenario, y, v, a, piece=None):
     """Observables z = (s_E, q) at geometry state y and their first and second time
-    derivatives, for speed v and acceleration a of A (one sample)."""
+    derivatives, for speed v and acceleration a of A (one sample).
+
+    ``piece`` (may be traced) names the path piece whose heading formula applies, as the
+    geometry solve chose it; at a join it decides which one-sided derivative a sample gets.
+    Without it the piece follows from E's arc length (right-continuous)."""
     path = scenario.path
-    rhs = lambda y: robot.geometry_rhs(y, path.heading(y[0]))
-    obs = lambda y: jnp.concatenate([y[:1], robot.coordinates(y, path.heading(y[0]))])
+    if piece is None:
+        heading = lambda y: path.heading(y[0])
+    else:
+        heading = lambda y: path.piece_heading(piece, y[0])
+    rhs = lambda y: robot.geometry_rhs(y, heading(y))
+    obs = lambda y: jnp.concatenate([y[:1], robot.coordinates(y, heading(y))])
     first = lambda y: jax.jvp(obs, (y,), (rhs(y),))[1]
     f = rhs(y)
     z, z1 = jax.jvp(obs, (y,), (f,))
@@ -140,12 +149,42 @@ def kinematics_at(robot: AbstractRobot, scenario: Scenario, y, v, a):
     return z, zd, zdd
 
 
-def motion_from_geometry(
-    robot: AbstractRobot, scenario: Scenario, t: Float[Array, " n"], geo: GeometrySolution
+def motion_at(
+    robot: AbstractRobot,
+    scenario: Scenario,
+    geometry: Geometry,
+    t: Float[Array, " n"],
+    left: Bool[Array, " n"] | None = None,
+    piece: Int[Array, " n"] | None = None,
 ) -> Motion:
-    """Build the `Motion` at times ``t`` from a geometry solved at ``sigma(t)``."""
-    v, a, sigma = jax.vmap(scenario.profile.evaluate)(t)
-    z, zd, zdd = jax.vmap(lambda y, v, a: kinematics_at(robot, scenario, y, v, a))(geo.y, v, a)
+    r"""The `Motion` at times ``t`` (any order) on a solved `Geometry`, without another solve.
+
+    - ``left``: per sample, take the limit from the left where ``t`` falls on a knot of the
+      profile (the acceleration of the interval that ends there) or on a join of the path.
+    - ``piece``: per sample, the path piece whose formulas apply (-1: from $\sigma$ and
+      ``left``), so that a sample on a join gets the one-sided derivatives of its side.
+
+    The state at $\sigma(t)$ comes from the dense solution at the value of $\sigma$, plus
+    the first-order term $f(y)(\sigma - ar\sigma)$ that is zero in value ($ar\sigma$ is
+    $\sigma$ with its gradient stopped): derivatives with respect to anything that moves
+    $\sigma(t)$ (profile parameters) are then exact and one-sided, from the piece's own
+    vector field rather than the interpolant's.
+    """
+    n = t.shape[0]
+    left = jnp.zeros(n, dtype=bool) if left is None else left
+    piece = -jnp.ones(n, dtype=int) if piece is None else piece
+    path = scenario.path
+    v, a, sigma = jax.vmap(scenario.profile.evaluate)(t, left)
+    sig0 = jax.lax.stop_gradient(sigma)
+    reached = sig0 <= geometry.sigma_stop
+    piece = jnp.where(piece >= 0, piece, geometry.piece(sig0, left))
+    sig_eval = jnp.clip(sig0, 0.0, jnp.minimum(geometry.sigma_end, geometry.sigma_stop))
+    y0 = jax.vmap(geometry.state)(sig_eval)
+    f = jax.vmap(lambda y, i: robot.geometry_rhs(y, path.piece_heading(i, y[0])))(y0, piece)
+    y = y0 + f * (sigma - sig0)[:, None]
+    z, zd, zdd = jax.vmap(lambda y, v, a, i: kinematics_at(robot, scenario, y, v, a, i))(
+        y, v, a, piece
+    )
     q, qd, qdd = z[:, 1:], zd[:, 1:], zdd[:, 1:]
     omega = jax.vmap(robot.wheel_speeds)(q, qd)
     pts = jax.vmap(robot.points)(q)
@@ -155,15 +194,28 @@ def motion_from_geometry(
         omega=omega, points=points,
     )  # fmt: skip
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in floats.values()]))
-    ok = (geo.result == dfx.RESULTS.successful) & finite
+    result = dfx.RESULTS.where(geometry.feasible, geometry.result, dfx.RESULTS.event_occurred)
+    ok = (result == dfx.RESULTS.successful) & finite & jnp.all(reached)
     floats = {k: jnp.where(ok, x, jnp.nan) for k, x in floats.items()}
-    return Motion(
-        **floats,
-        result=geo.result,
-        num_steps=geo.num_steps,
-        ok=ok,
-        robot_type=type(robot),
-    )
+    return Motion(**floats, result=result, num_steps=geometry.num_steps, ok=ok,
+                  robot_type=type(robot))  # fmt: skip
+
+
+def check_times(t, where: str = "simulate") -> Array:
+    """``t`` as a float array, refused (ValueError naming ``where``) unless it is a finite,
+    strictly increasing, non-empty 1-D array starting at or after 0 s."""
+    t = jnp.asarray(t, dtype=float)
+    if t.ndim != 1 or t.shape[0] < 1:
+        raise ValueError(f"{where}: t must be a non-empty 1-D array of times, got shape {t.shape}")
+    tn = concrete(t)
+    if tn is not None:
+        if not np.all(np.isfinite(tn)):
+            raise ValueError(f"{where}: t must be finite")
+        if np.any(np.diff(tn) <= 0):
+            raise ValueError(f"{where}: t must be strictly increasing")
+        if tn[0] < 0:
+            raise ValueError(f"{where}: t must start at or after 0 s, got {tn[0]}")
+    return t
 
 
 def simulate(
@@ -172,18 +224,11 @@ def simulate(
     """Kinematics of ``robot`` along ``scenario`` sampled at the increasing times ``t`` (s).
 
     Pure and jittable; ``jax.vmap`` it over robots, scenarios or both to sweep parameters.
+    A run whose path is too tight for the robot stops where its kinematics turns singular
+    (``result`` is ``event_occurred``, ``ok`` is false, outputs NaN); see
+    `nonholo.geometry.Geometry`.
     """
-    t = jnp.asarray(t, dtype=float)
-    if t.ndim != 1 or t.shape[0] < 1:
-        raise ValueError(f"simulate: t must be a non-empty 1-D array of times, got shape {t.shape}")
-    if not isinstance(t, jax.core.Tracer):
-        tn = np.asarray(t)
-        if not np.all(np.isfinite(tn)):
-            raise ValueError("simulate: t must be finite")
-        if np.any(np.diff(tn) <= 0):
-            raise ValueError("simulate: t must be strictly increasing")
-        if tn[0] < 0:
-            raise ValueError(f"simulate: t must start at or after 0 s, got {tn[0]}")
-    sigma = jax.vmap(scenario.profile.distance)(t)
-    geo = solve_geometry(robot, scenario, sigma, settings)
-    return motion_from_geometry(robot, scenario, t, geo)
+    t = check_times(t)
+    sigma_end = scenario.profile.distance(t[-1])
+    geometry = solve_path_geometry(robot, scenario.path, sigma_end, settings)
+    return motion_at(robot, scenario, geometry, t)

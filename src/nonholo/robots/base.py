@@ -15,6 +15,7 @@ from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from .._checks import check_positive
 from .._types import Array
@@ -125,6 +126,12 @@ class AbstractRobot(eqx.Module):
         """dy/dsigma: the kinematic state derivative per metre travelled by A, given the path
         heading ``theta_p`` at E's arc length ``y[0]``."""
 
+    def kinematic_margin(self, y: Array, theta_p: Array) -> Array:
+        """Positive while the kinematics is regular at state ``y``; the geometry solve stops
+        (status infeasible) where it reaches 0, e.g. a steering angle near 90 deg on a path
+        too tight for the robot. The default never stops."""
+        return jnp.ones_like(y[0])
+
     @abc.abstractmethod
     def coordinates(self, y: Array, theta_p: Array) -> Array:
         """Generalised coordinates q from the geometry state (and the path heading at E)."""
@@ -179,6 +186,11 @@ class AbstractRobot(eqx.Module):
     def smooth_sign(self, x):
         """tanh(x / sign_width): the sign of a rate, smooth so that loads are differentiable."""
         return jnp.tanh(x / self.sign_width)
+
+
+#: The kinematics counts as singular (the path is infeasible for the robot) when an angle whose
+#: cosine divides the rates (steering angle, E-tracking angle) comes within 3 deg of 90 deg.
+SINGULAR_COS = float(np.sin(np.radians(3.0)))
 
 
 def make_preset(cls, name: str, params: dict, overrides: dict):

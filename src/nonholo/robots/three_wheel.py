@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from .._checks import as_float, check_value
 from .._types import Array
 from ..paths import Path
-from .base import AbstractRobot, Actuator, Coordinate, Part, e, make_preset
+from .base import SINGULAR_COS, AbstractRobot, Actuator, Coordinate, Part, e, make_preset
 
 
 def _f():
@@ -147,6 +147,12 @@ class ThreeWheelRobot(AbstractRobot):
                 jnp.tan(delta) / (self.k * cos_phi) - gamma_s,
             ]
         )
+
+    def kinematic_margin(self, y: Array, theta_p: Array) -> Array:
+        """min(cos phi, cos delta) - sin 3 deg: the rates divide by both cosines."""
+        phi = y[6]
+        delta = theta_p - y[3] - phi
+        return jnp.minimum(jnp.cos(phi), jnp.cos(delta)) - SINGULAR_COS
 
     def coordinates(self, y: Array, theta_p: Array) -> Array:
         del theta_p

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from .._checks import as_float, check_value, concrete
 from .._types import Array
 from ..paths import Path
-from .base import AbstractRobot, Actuator, Coordinate, Part, e, make_preset
+from .base import SINGULAR_COS, AbstractRobot, Actuator, Coordinate, Part, e, make_preset
 
 
 def _f():
@@ -158,6 +158,10 @@ class TwoWheelRobot(AbstractRobot):
                 jnp.sqrt(1.0 + (self.l * gamma_s) ** 2) / self.r2,
             ]
         )
+
+    def kinematic_margin(self, y: Array, theta_p: Array) -> Array:
+        """cos theta - sin 3 deg: the rates divide by cos theta."""
+        return jnp.cos(theta_p - y[3]) - SINGULAR_COS
 
     def coordinates(self, y: Array, theta_p: Array) -> Array:
         _, gamma_s = self._gamma_s(y, theta_p)

@@ -1,0 +1,257 @@
+r"""A whole run, sampled by the one policy of `nonholo.sampling`, and its summary.
+
+    run(robot, scenario, t, settings)                   solve the geometry, then run_on_geometry
+    run_on_geometry(robot, scenario, geometry, t)       no solve: a profile (or a dynamics
+                                                        variant) on an already solved geometry
+
+The kinematics is driftless, so a geometry (path + kinematic parameters) solved once serves
+every speed profile, mass, gear ratio and friction coefficient: `run_on_geometry` is the
+factored evaluation that sweeps and envelopes vmap over. Its results equal `run`'s.
+
+Per run (`Summary`): the peak slip ratio of each contact with where and when it peaks and
+which friction component dominates there, the peak moment of each actuator at the joint and
+at the motor, RMS motor moments, the drive moment, energy and peak power of the actuators,
+the travel time, the fraction of moving samples whose steering/rolling resistance sits in
+the smooth sign's regularised band, and a status (`STATUS`).
+"""
+
+from __future__ import annotations
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+
+from ._types import Array, Bool, Float, Int
+from .geometry import Geometry, SolverSettings, solve_path_geometry
+from .loads import REGULARISED_WIDTHS, Loads, loads, loads_at
+from .motion import Motion, check_times, kinematics_at, motion_at
+from .sampling import (
+    QUAD_NODES,
+    RANK_LEFT,
+    RANK_RIGHT,
+    Samples,
+    event_samples,
+    quadrature_nodes,
+    refine_max,
+)
+from .scenario import Scenario
+
+#: Status codes of a run (CF flag_values 0..3 in datasets).
+STATUS = ("ok", "infeasible", "solver_failed", "non_finite")
+OK, INFEASIBLE, SOLVER_FAILED, NON_FINITE = range(4)
+#: Friction components, as `Summary.peak_slip_component` numbers them.
+COMPONENTS = ("circumferential", "transverse")
+
+
+class Summary(eqx.Module):
+    """Per-run figures (SI units). Peaks are the largest absolute values over the run
+    (grid, events and refinement, `nonholo.sampling`); arrays follow the robot's
+    declarations: ``nw`` contacts, ``nu`` actuators.
+
+    - `peak_slip_ratio` (nw,): largest |friction| / (mu N) of each contact (slips at 1);
+      `peak_slip_time` (s), `peak_slip_s_E` (m) where it peaks; `peak_slip_component`: the
+      larger friction component there (index into `COMPONENTS`)
+    - `peak_torque` (nu,) |moment| at the joint (N m), `peak_torque_time` (s);
+      `peak_motor_torque` (nu,) the same over the gear ratio; `rms_motor_torque` (nu,)
+    - `peak_drive_torque`, `peak_drive_motor_torque`, `rms_drive_motor_torque` (N m)
+    - `energy` (J): integral of the actuators' power; `peak_power` (W): largest |power|
+    - `travel_time` (s): time of the profile's last knot
+    - `regularised_fraction`: share of the moving grid samples (v_A > 0) where a resisted
+      rate lies within a few smooth-sign widths of zero (moments there depend on the width)
+    - `status` (index into `STATUS`), `ok`, `num_steps` (ODE steps of the geometry)
+    """
+
+    peak_slip_ratio: Float[Array, " nw"]
+    peak_slip_time: Float[Array, " nw"]
+    peak_slip_s_E: Float[Array, " nw"]
+    peak_slip_component: Int[Array, " nw"]
+    peak_torque: Float[Array, " nu"]
+    peak_torque_time: Float[Array, " nu"]
+    peak_motor_torque: Float[Array, " nu"]
+    rms_motor_torque: Float[Array, " nu"]
+    peak_drive_torque: Array
+    peak_drive_motor_torque: Array
+    rms_drive_motor_torque: Array
+    energy: Array
+    peak_power: Array
+    travel_time: Array
+    regularised_fraction: Array
+    status: Int[Array, ""]
+    ok: Bool[Array, ""]
+    num_steps: Array
+    robot_type: type = eqx.field(static=True)
+
+    @property
+    def binding_contact(self) -> Array:
+        """Index of the contact with the largest peak slip ratio."""
+        return jnp.argmax(self.peak_slip_ratio)
+
+    @property
+    def slip_margin(self) -> Array:
+        """1 - the largest peak slip ratio over the contacts (slips below 0)."""
+        return 1.0 - jnp.max(self.peak_slip_ratio)
+
+
+class Run(eqx.Module):
+    """A run: its samples (the user's grid first, then both sides of every event), the
+    motion and loads at them, and the summary. `grid()` is the user's grid alone."""
+
+    samples: Samples
+    motion: Motion
+    loads: Loads
+    summary: Summary
+
+    def grid(self) -> tuple[Motion, Loads]:
+        n = self.samples.num_grid
+        cut = lambda tree: jax.tree.map(
+            lambda x: x[:n] if eqx.is_array(x) and x.ndim >= 1 and x.shape[0] == n + (
+                self.samples.t.shape[0] - n) else x, tree)  # fmt: skip
+        return cut(self.motion), cut(self.loads)
+
+    def in_time_order(self) -> tuple[Motion, Loads]:
+        """Grid and events merged in time order (each event twice: left, then right limit);
+        unused event slots dropped only on the host (`valid`)."""
+        order = self.samples.order()
+        m = self.samples.t.shape[0]
+        pick = lambda tree: jax.tree.map(
+            lambda x: x[order] if eqx.is_array(x) and x.ndim >= 1 and x.shape[0] == m else x,
+            tree,
+        )
+        return pick(self.motion), pick(self.loads)
+
+
+def _point(robot, scenario, geometry: Geometry, tt):
+    """One sample at time ``tt`` inside a smooth piece: the quantities whose peaks are
+    refined (slip ratio of each contact, |u| of each actuator, |drive moment|, |power|), the
+    friction components (nw, 2) and s_E. The state carries the exact sigma dependence as in
+    `nonholo.motion.motion_at`."""
+    path = scenario.path
+    v, a, sigma = scenario.profile.evaluate(tt)
+    sig0 = jax.lax.stop_gradient(sigma)
+    sig = jnp.clip(sig0, 0.0, jnp.minimum(geometry.sigma_end, geometry.sigma_stop))
+    i = geometry.piece(sig)
+    y0 = geometry.state(sig)
+    y = y0 + robot.geometry_rhs(y0, path.piece_heading(i, y0[0])) * (sigma - sig0)
+    z, zd, zdd = kinematics_at(robot, scenario, y, v, a, i)
+    q, qd, qdd = z[1:], zd[1:], zdd[1:]
+    u, _, friction, _ = loads_at(robot, q, qd, qdd)
+    ratio = jnp.linalg.norm(friction, axis=-1) / (robot.mu * robot.normal_loads())
+    power = jnp.sum(u * (robot.actuation().T @ qd))
+    drive = robot.drive_torque(u)
+    g = jnp.concatenate([ratio, jnp.abs(u), jnp.abs(drive)[None], jnp.abs(power)[None]])
+    return g, friction, z[0]
+
+
+def _metrics(L: Loads) -> Array:
+    return jnp.concatenate([L.slip_ratio, jnp.abs(L.u), jnp.abs(L.drive)[:, None],
+                            jnp.abs(L.power)[:, None]], axis=1)  # fmt: skip
+
+
+def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]) -> Run:
+    """Evaluate ``robot`` on ``scenario``'s profile over a `Geometry` already solved for its
+    path (and the robot's kinematic parameters), sampled on the grid ``t`` plus events.
+    Pure; vmap it over profiles and dynamic parameters that share a geometry."""
+    profile = scenario.profile
+    samples = event_samples(scenario, geometry, t)
+    nodes, weights = quadrature_nodes(samples)
+    ns, nq = samples.t.shape[0], nodes.shape[0]
+    # One evaluation for the samples and the quadrature nodes (inside pieces: right limits).
+    motion_all = motion_at(
+        robot, scenario, geometry, jnp.concatenate([samples.t, nodes]),
+        jnp.concatenate([samples.left, jnp.zeros(nq, bool)]),
+        jnp.concatenate([samples.piece, -jnp.ones(nq, int)]),
+    )  # fmt: skip
+    L_all = loads(robot, motion_all)
+    split = lambda tree, sl: jax.tree.map(
+        lambda x: x[sl] if eqx.is_array(x) and x.ndim >= 1 and x.shape[0] == ns + nq else x, tree
+    )
+    motion, L = split(motion_all, slice(0, ns)), split(L_all, slice(0, ns))
+    Lq = split(L_all, slice(ns, ns + nq))
+    nw, nu = len(robot.wheel_contacts), len(robot.actuator_names)
+    ratios = robot.gear_ratios()
+    valid = samples.valid
+
+    # -- integrals: Gauss-Legendre on every interval between consecutive samples ----------
+    power_q = Lq.power
+    energy = jnp.sum(weights * power_q)
+    duration = t[-1] - t[0]
+    rms = lambda x: jnp.sqrt(jnp.sum(weights * x**2) / jnp.where(duration > 0, duration, 1.0))
+    rms_motor = jax.vmap(rms, in_axes=1)(Lq.u_motor)
+    rms_drive_motor = rms(Lq.drive_motor)
+    # Energy since t[0] at each sample: cumulative over the time-ordered intervals.
+    per_interval = jnp.sum((weights * power_q).reshape(-1, QUAD_NODES), axis=1)
+    order = samples.order()
+    cum = jnp.concatenate([jnp.zeros(1), jnp.cumsum(per_interval)])
+    position = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0]))
+    L = eqx.tree_at(lambda x: x.energy, L, jnp.where(L.ok, cum[position], jnp.nan))
+
+    # -- peaks: largest sampled value, refined inside its smooth piece ---------------------
+    g = jnp.where(valid[:, None], _metrics(L), -jnp.inf)  # (n, M)
+    best = jnp.argmax(jax.lax.stop_gradient(g), axis=0)  # (M,)
+    g_best = jnp.take_along_axis(g, best[None, :], axis=0)[0]
+    pos = position[best]
+    t_sorted = jnp.where(samples.valid, samples.t, t[-1])[order]
+    prev_t = t_sorted[jnp.maximum(pos - 1, 0)]
+    next_t = t_sorted[jnp.minimum(pos + 1, order.shape[0] - 1)]
+    t_best = samples.t[best]
+    rank = samples.rank[best]
+    lo = jnp.where(rank == RANK_RIGHT, t_best, prev_t)  # a right limit starts its piece
+    hi = jnp.where(rank == RANK_LEFT, t_best, next_t)  # a left limit ends it
+    lo, hi = jax.lax.stop_gradient(lo), jax.lax.stop_gradient(hi)
+
+    def refine(k, lo, hi):
+        return refine_max(lambda tt: _point(robot, scenario, geometry, tt)[0][k], lo, hi)
+
+    M = g.shape[1]
+    t_ref = jax.vmap(refine)(jnp.arange(M), lo, hi)
+    usable = hi > lo
+    # The refined values, with their gradients (at a smooth maximum its location drops out).
+    g_ref, fr_ref, s_ref = jax.vmap(lambda tt: _point(robot, scenario, geometry, tt))(t_ref)
+    g_ref = jnp.diagonal(g_ref)
+    take_ref = usable & (jax.lax.stop_gradient(g_ref) > jax.lax.stop_gradient(g_best))
+    peak = jnp.where(take_ref, g_ref, g_best)
+    peak_t = jnp.where(take_ref, t_ref, t_best)
+    peak_s_E = jnp.where(take_ref, s_ref, motion.s_E[best])
+    fr_ref = jnp.abs(fr_ref[jnp.arange(nw), jnp.arange(nw)])  # (nw, 2)
+    fr_best = jnp.abs(L.friction[best[:nw], jnp.arange(nw)])
+    component = jnp.argmax(jnp.where(take_ref[:nw, None], fr_ref, fr_best), axis=-1)
+
+    # -- status ------------------------------------------------------------------------------
+    moving = (motion.v_A > 0) & valid
+    frac = jnp.sum(L.regularised & moving) / jnp.maximum(jnp.sum(moving), 1)
+    geo_ok = geometry.result == dfx.RESULTS.successful
+    lin_ok = L.result == lx.RESULTS.successful
+    status = jnp.where(
+        ~geometry.feasible, INFEASIBLE,
+        jnp.where(~(geo_ok & lin_ok), SOLVER_FAILED, jnp.where(L.ok & motion.ok, OK, NON_FINITE)),
+    )  # fmt: skip
+    ok = status == OK
+    nan = lambda x: jnp.where(ok, x, jnp.nan)
+    summary = Summary(
+        peak_slip_ratio=nan(peak[:nw]), peak_slip_time=nan(peak_t[:nw]),
+        peak_slip_s_E=nan(peak_s_E[:nw]), peak_slip_component=component,
+        peak_torque=nan(peak[nw:nw + nu]), peak_torque_time=nan(peak_t[nw:nw + nu]),
+        peak_motor_torque=nan(peak[nw:nw + nu] / ratios), rms_motor_torque=nan(rms_motor),
+        peak_drive_torque=nan(peak[nw + nu]),
+        peak_drive_motor_torque=nan(peak[nw + nu] / ratios[0]),
+        rms_drive_motor_torque=nan(rms_drive_motor), energy=nan(energy),
+        peak_power=nan(peak[nw + nu + 1]), travel_time=profile.duration,
+        regularised_fraction=nan(frac), status=status, ok=ok, num_steps=geometry.num_steps,
+        robot_type=type(robot),
+    )  # fmt: skip
+    return Run(samples=samples, motion=motion, loads=L, summary=summary)
+
+
+def run(robot, scenario: Scenario, t: Float[Array, " n"], settings: SolverSettings) -> Run:
+    """Solve the geometry of ``scenario`` for ``robot`` and evaluate the run on the grid
+    ``t`` (s) plus events (`run_on_geometry`). Pure, jittable, vmappable."""
+    t = check_times(t, "run")
+    geometry = solve_path_geometry(robot, scenario.path, scenario.profile.distance(t[-1]),
+                                   settings)  # fmt: skip
+    return run_on_geometry(robot, scenario, geometry, t)
+
+
+__all__ = ["COMPONENTS", "REGULARISED_WIDTHS", "STATUS", "Run", "Summary", "run",
+           "run_on_geometry"]  # fmt: skip

@@ -1,0 +1,150 @@
+r"""Where a run is sampled, and how its peaks and integrals are taken: one policy for
+`nonholo.evaluate.run`, the command line, sweeps and envelopes.
+
+Loads jump at every join of the path (the curvature steps, so $\ddot\gamma$ steps) and at
+every knot of the speed profile (the acceleration steps); several of them spike there and
+decay. A uniform grid only catches a spike if a sample lands on it. So:
+
+1. **Events.** Each run is sampled on the user's grid *plus* every event instant inside it:
+   each knot time of the profile and each time at which E reaches a join of the path
+   ($t_j$ with $\sigma(t_j) = \sigma_j$, the join distances of the geometry solve). Every
+   event is sampled twice, with the limits from the left and from the right (the profile's
+   interval and the path piece that end there, and those that start there).
+2. **Peaks.** The largest value over grid and events is refined inside its smooth piece,
+   between the neighbouring samples, by golden-section search (`REFINE_STEPS` steps: the
+   bracket shrinks to 0.618^steps of a sample interval, and the value's error, quadratic in
+   the location's, to ~1e-10 of the peak). Refined: the slip ratio of each contact,
+   |moment| of each actuator, the drive moment and the actuators' power. A peak on an event
+   is the event's one-sided value.
+3. **Integrals** (energy $\int P\,dt$, and $\int u^2\,dt$ for RMS values) use Gauss-Legendre
+   quadrature on every interval between consecutive samples of grid and events: the nodes
+   lie strictly inside smooth pieces, the rule is of order $2 n_q$ ($n_q$ = `QUAD_NODES`).
+
+Derivatives with respect to any parameter follow the events: a join time moves with the
+path, so the quadrature intervals and a peak sitting on an event move with it.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._types import Array, Bool, Float, Int
+from .geometry import Geometry
+from .scenario import Scenario
+
+#: Gauss-Legendre nodes per interval between consecutive samples (order 2 * QUAD_NODES).
+QUAD_NODES = 3
+#: Golden-section steps refining each peak inside its smooth piece.
+REFINE_STEPS = 24
+
+#: Sample ranks: the order of samples that share a time (a left limit comes first).
+RANK_LEFT, RANK_GRID, RANK_RIGHT, RANK_UNUSED = 0, 1, 2, 3
+
+
+class Samples(eqx.Module):
+    """The instants at which a run is evaluated (leading axis ``n``).
+
+    - `t`: time (s); `left`: take limits from the left (an event's value just before it);
+    - `piece`: the path piece whose formulas apply (-1: from the distance travelled);
+    - `rank`: `RANK_GRID` for the user's grid, `RANK_LEFT` / `RANK_RIGHT` for the two sides
+      of an event, `RANK_UNUSED` for an event outside the grid (its `valid` is false).
+    - `num_grid`: the user's grid is the first `num_grid` samples (static).
+    """
+
+    t: Float[Array, " n"]
+    left: Bool[Array, " n"]
+    piece: Int[Array, " n"]
+    rank: Int[Array, " n"]
+    valid: Bool[Array, " n"]
+    num_grid: int = eqx.field(static=True)
+
+    @property
+    def is_event(self) -> Array:
+        return (self.rank == RANK_LEFT) | (self.rank == RANK_RIGHT)
+
+    def order(self) -> Array:
+        """Permutation sorting the samples by time, left limits before the grid before right
+        limits at equal times, unused samples last."""
+        t = jnp.where(self.valid, self.t, jnp.inf)
+        return jnp.lexsort((self.rank, t))
+
+
+def event_samples(scenario: Scenario, geometry: Geometry, t_grid: Float[Array, " n"]) -> Samples:
+    """The user's grid ``t_grid`` followed by both sides of every knot of the profile and of
+    every join that E reaches within the grid's span."""
+    profile = scenario.profile
+    t0, t1 = t_grid[0], t_grid[-1]
+    n = t_grid.shape[0]
+    t_knots = profile.knots()[0]
+    joins = geometry.joins
+    t_joins = jax.vmap(profile.time_at_distance)(joins)
+    reached = joins <= jnp.minimum(geometry.sigma_end, geometry.sigma_stop)
+    nk, nj = t_knots.shape[0], joins.shape[0]
+
+    def inside(t):
+        return jnp.isfinite(t) & (t >= t0) & (t <= t1)
+
+    knot_ok = inside(t_knots)
+    join_ok = inside(t_joins) & reached
+    ev_t = jnp.concatenate([t_knots, t_knots, t_joins, t_joins])
+    ev_ok = jnp.concatenate([knot_ok, knot_ok, join_ok, join_ok])
+    ev_left = jnp.concatenate([jnp.ones(nk, bool), jnp.zeros(nk, bool),
+                               jnp.ones(nj, bool), jnp.zeros(nj, bool)])  # fmt: skip
+    j = jnp.arange(nj)
+    ev_piece = jnp.concatenate([-jnp.ones(2 * nk, int), j, j + 1])
+    ev_rank = jnp.where(ev_left, RANK_LEFT, RANK_RIGHT)
+    return Samples(
+        t=jnp.concatenate([t_grid, jnp.where(ev_ok, ev_t, t1)]),
+        left=jnp.concatenate([jnp.zeros(n, bool), ev_left & ev_ok]),
+        piece=jnp.concatenate([-jnp.ones(n, int), jnp.where(ev_ok, ev_piece, -1)]),
+        rank=jnp.concatenate([jnp.full(n, RANK_GRID), jnp.where(ev_ok, ev_rank, RANK_UNUSED)]),
+        valid=jnp.concatenate([jnp.ones(n, bool), ev_ok]),
+        num_grid=n,
+    )
+
+
+def quadrature_nodes(samples: Samples) -> tuple[Float[Array, " m"], Float[Array, " m"]]:
+    """Gauss-Legendre nodes and weights on every interval between consecutive samples (in
+    time order); zero-length intervals (the two sides of an event) get weight 0. Nodes lie
+    strictly inside the intervals, so each belongs to one smooth piece."""
+    xi, w = np.polynomial.legendre.leggauss(QUAD_NODES)
+    xi, w = 0.5 * (jnp.asarray(xi) + 1.0), 0.5 * jnp.asarray(w)
+    order = samples.order()
+    ts = jnp.where(samples.valid, samples.t, samples.t[samples.num_grid - 1])[order]
+    a, b = ts[:-1], ts[1:]
+    h = b - a
+    nodes = a[:, None] + h[:, None] * xi[None, :]
+    weights = h[:, None] * w[None, :]
+    return nodes.reshape(-1), weights.reshape(-1)
+
+
+def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:
+    r"""Maximise ``value(t)``, smooth and unimodal on ``[lo, hi]``, by golden-section search
+    (values only: cheap to compile, and it never leaves the bracket). Each step shrinks the
+    bracket by 0.618; returns its midpoint with the gradient stopped (the value there is
+    differentiated by the caller: at a smooth interior maximum the location does not enter
+    the derivative of the peak). A bracket of zero length returns ``lo``."""
+    invphi = 0.5 * (np.sqrt(5.0) - 1.0)
+    pad = 1e-9 * (hi - lo)
+    a, b = lo + pad, hi - pad
+    c = b - invphi * (b - a)
+    d = a + invphi * (b - a)
+    fc, fd = value(c), value(d)
+
+    def body(_, carry):
+        a, b, c, d, fc, fd = carry
+        keep_left = fc > fd  # the maximum lies in [a, d]
+        a2 = jnp.where(keep_left, a, c)
+        b2 = jnp.where(keep_left, d, b)
+        c2 = jnp.where(keep_left, b2 - invphi * (b2 - a2), d)
+        d2 = jnp.where(keep_left, c, a2 + invphi * (b2 - a2))
+        new = value(jnp.where(keep_left, c2, d2))
+        fc2 = jnp.where(keep_left, new, fd)
+        fd2 = jnp.where(keep_left, fc, new)
+        return a2, b2, c2, d2, fc2, fd2
+
+    a, b, *_ = jax.lax.fori_loop(0, steps, body, (a, b, c, d, fc, fd))
+    return jax.lax.stop_gradient(jnp.where(hi > lo, 0.5 * (a + b), lo))
