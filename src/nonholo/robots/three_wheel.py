@@ -31,7 +31,7 @@ from typing import ClassVar
 import equinox as eqx
 import jax.numpy as jnp
 
-from .._checks import as_float, check_value
+from .._checks import as_float, check_value, concrete
 from .._types import Array
 from ..paths import Path
 from .base import AbstractRobot, e, make_preset
@@ -88,13 +88,31 @@ class ThreeWheelRobot(AbstractRobot):
     state_names: ClassVar[tuple[str, ...]] = ("s_E", "x_A", "y_A", "gamma", "alpha_4", "psi", "phi")
     coordinate_names: ClassVar[tuple[str, ...]] = ("x_A", "y_A", "gamma", "alpha_4", "psi", "phi")
     positive_fields: ClassVar[tuple[str, ...]] = (
-        "l", "h", "l2", "k", "r", "m1", "m2", "m4", "I_x2", "I_x4", "I_z1", "I_z2",
+        "l", "l2", "k", "r", "m1", "m2", "m4", "I_x2", "I_x4", "I_z1", "I_z2",
         "mu", "i_N", "i_s", "g", "sign_width",
     )  # fmt: skip
 
     def __check_init__(self):
         check_value("ThreeWheelRobot", "M_o", self.M_o, low=0.0, low_open=False)
         check_value("ThreeWheelRobot", "f", self.f, low=0.0, low_open=False)
+        check_value("ThreeWheelRobot", "h", self.h)  # finite; its range follows
+        # h is not in `positive_fields`: h <= 0 (centre of gravity on or just behind the axle)
+        # is a valid design as long as the robot's centre of gravity stays inside the support,
+        # i.e. both static loads of `normal_loads` are positive:
+        #   N_4 > 0  <=>  m4 l + m1 h > 0,   N_2z > 0  <=>  (m1 + 2 m2) l - m1 h > 0.
+        vals = [concrete(x) for x in (self.h, self.l, self.m1, self.m2, self.m4)]
+        if any(v is None or v.ndim for v in vals):  # traced or batched: no check
+            return
+        h, l, m1, m2, m4 = (float(v) for v in vals)
+        if not (l > 0 and m1 > 0 and m2 > 0 and m4 > 0):
+            return  # AbstractRobot.__check_init__ (runs after this one) names the bad value
+        low, high = -m4 * l / m1, l * (1.0 + 2.0 * m2 / m1)
+        if not low < h < high:
+            raise ValueError(
+                f"ThreeWheelRobot.h must lie in (-m4 l / m1, l (1 + 2 m2 / m1)) = "
+                f"({low:g}, {high:g}) m (the centre of gravity between the rear axle and "
+                f"wheel 4, or a static normal load is <= 0 and the robot tips), got {h:g}"
+            )
 
     # -- kinematics --------------------------------------------------------------------------
     def initial_state(self, path: Path, s0) -> Array:
@@ -177,10 +195,18 @@ class ThreeWheelRobot(AbstractRobot):
                 + 0.5 * self.I_x4 * (gd + phid) ** 2)  # fmt: skip
 
     def normal_loads(self) -> Array:
-        """Static normal loads on the substitute wheel 2z and on wheel 4 (N)."""
-        return jnp.stack(
-            [(2 * self.m2 + 0.5 * self.m1) * self.g, (self.m4 + 0.5 * self.m1) * self.g]
-        )
+        r"""Static normal loads on the substitute wheel 2z and on wheel 4 (N), from the moment
+        balance about the rear axle (MODELS.md section 4): frame weight $m_1 g$ at $h$ ahead
+        of A, wheel 4 with its weight $m_4 g$ at $l$, driving wheels $2 m_2 g$ at A:
+
+            N_4  = m4 g + m1 g h / l
+            N_2z = 2 m2 g + m1 g (1 - h / l)
+
+        The paper's $(m_4 + m_1/2) g$ and $(2 m_2 + m_1/2) g$ are the case $h = l/2$. Both
+        loads are positive exactly for $-m_4 l / m_1 < h < l (1 + 2 m_2 / m_1)$, which
+        construction checks."""
+        on_4 = self.m1 * self.h / self.l  # share of the frame's mass carried by wheel 4
+        return self.g * jnp.stack([2 * self.m2 + (self.m1 - on_4), self.m4 + on_4])
 
     def passive_forces(self, q: Array, qd: Array) -> Array:
         """Rolling resistance f N on the spins psi and alpha4, steering resistance M_o on phi,
@@ -232,7 +258,14 @@ class ThreeWheelRobot(AbstractRobot):
 
 
 def robocar_c80(**overrides) -> ThreeWheelRobot:
-    """The Robocar C80 of the paper's Table 1 (MODELS.md section 3), with optional overrides."""
+    """The Robocar C80 of the paper's Table 1 (MODELS.md section 3), with optional overrides.
+
+    With Table 1's h = l / 2 = 0.35 m the static normal loads are N_2z = (32 + 490) 9.81 =
+    5120.82 N and N_4 = (24 + 490) 9.81 = 5042.34 N, so mu N = 1024.2 / 1008.5 N, the
+    paper's friction limits. Overrides of h, l or the masses move the loads by the moment
+    balance (`ThreeWheelRobot.normal_loads`); h must lie in (-m4 l / m1, l (1 + 2 m2 / m1)),
+    (-0.0171, 0.7229) m for Table 1's l and masses.
+    """
     params = dict(
         l=0.70, h=0.35, l2=0.35, k=0.30, r=0.15,
         m1=980.0, m2=16.0, m4=24.0,
