@@ -199,7 +199,10 @@ def test_two_wheel_loads_vmap_over_mass():
 @pytest.mark.parametrize(
     "make, match",
     [
-        (lambda: nh.pioneer_2dx(h=0.1), r"TwoWheelRobot\.h must lie in \(-l, 0\]"),
+        (
+            lambda: nh.pioneer_2dx(h=0.1),
+            r"TwoWheelRobot\.h must lie in \(-l \(1 \+ 2 m2 / m1\), m4 l / m1\)",
+        ),
         (lambda: nh.pioneer_2dx(m1=-1.0), r"TwoWheelRobot\.m1 must lie in"),
         (lambda: nh.robocar_c80(sign_width=0.0), r"ThreeWheelRobot\.sign_width"),
     ],

@@ -19,6 +19,9 @@ G = 9.81
 # Table 1: frame m1 = 980 kg at h ahead of the rear axle A, two driving wheels m2 = 16 kg
 # each at A, wheel 4 (with steering wheel 5) m4 = 24 kg at l.
 M1, M2, M4 = 980.0, 16.0, 24.0
+# pioneer_2dx: body 7.4 kg at h (ahead of A for h > 0), wheels 0.6 kg each at A, caster
+# 0.4 kg at -l.
+P1, P2, P4 = 7.4, 0.6, 0.4
 
 
 def _three_wheel_by_hand(h, l):
@@ -105,3 +108,45 @@ def test_three_wheel_loads_traced_and_differentiable():
     assert float(got[2, 0]) < 0.0, "h = 0.9 m: the axle would have to pull the robot down"
     dN_4 = jax.grad(lambda h: eqx.tree_at(lambda r: r.h, nh.robocar_c80(), h).normal_loads()[1])
     assert_close(dN_4(0.35), 13734.0, rtol=1e-12, name="dN_4/dh", unit="N/m")
+
+
+# -- two-wheeled robot ------------------------------------------------------------------------
+def _two_wheel_by_hand(h, l):
+    """(N_2, N_3, N_4) (N): moments about A, -N_4 l = m1 g h - m4 g l; vertical forces,
+    N_2 + N_3 + N_4 = (m1 + 2 m2 + m4) g, split equally between wheels 2 and 3."""
+    N_4 = (P4 - P1 * h / l) * G
+    N_2 = 0.5 * ((P1 + 2 * P2 + P4) * G - N_4)
+    return N_2, N_2, N_4
+
+
+@pytest.mark.parametrize("l", [0.2, 0.35])
+@pytest.mark.parametrize("h", [-0.2, -0.03, 0.0, 0.01])
+def test_two_wheel_loads_follow_moment_balance(h, l):
+    robot = nh.pioneer_2dx(h=h, l=l)
+    assert_close(robot.normal_loads(), _two_wheel_by_hand(h, l), rtol=1e-12,
+                 name=f"normal loads (2, 3, 4) for h = {h} m, l = {l} m", unit="N")  # fmt: skip
+
+
+def test_two_wheel_preset_loads():
+    # h = -0.03, l = 0.2: the caster carries 7.4 * 0.03 / 0.2 = 1.11 kg of the body,
+    # N_4 = (0.4 + 1.11) * 9.81 = 14.8131 N; N_2 = N_3 = (0.6 + (7.4 - 1.11) / 2) * 9.81
+    # = 3.745 * 9.81 = 36.73845 N.
+    assert_close(nh.pioneer_2dx().normal_loads(), [36.73845, 36.73845, 14.8131], rtol=1e-12,
+                 name="preset normal loads (2, 3, 4)", unit="N")  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        dict(h=0.0109),  # N_4 < 0: h > 0.4 * 0.2 / 7.4 = 0.0108108
+        dict(h=0.1),
+        dict(h=-0.2325),  # N_2 < 0: h < -0.2 (1 + 1.2 / 7.4) = -0.232432
+        dict(h=0.02, l=0.35, m4=0.4),  # 0.4 * 0.35 / 7.4 = 0.0189189
+    ],
+)
+def test_two_wheel_refuses_centre_of_gravity_outside_support(overrides):
+    with pytest.raises(
+        ValueError,
+        match=r"TwoWheelRobot\.h must lie in \(-l \(1 \+ 2 m2 / m1\), m4 l / m1\) = \(",
+    ):
+        nh.pioneer_2dx(**overrides)

@@ -99,14 +99,22 @@ class TwoWheelRobot(AbstractRobot):
 
     def __check_init__(self):
         check_value("TwoWheelRobot", "f", self.f, low=0.0, low_open=False)
-        h, l = concrete(self.h), concrete(self.l)
-        if h is None or l is None or h.ndim or l.ndim:  # traced or batched: no check
+        check_value("TwoWheelRobot", "h", self.h)  # finite; its range follows
+        # The robot's centre of gravity inside the support, i.e. all static loads of
+        # `normal_loads` positive (wheel masses included):
+        #   N_4 > 0  <=>  m4 l - m1 h > 0,   N_2 = N_3 > 0  <=>  (m1 + 2 m2) l + m1 h > 0.
+        vals = [concrete(x) for x in (self.h, self.l, self.m1, self.m2, self.m4)]
+        if any(v is None or v.ndim for v in vals):  # traced or batched: no check
             return
-        h, l = float(h), float(l)
-        if not (-l < h <= 0.0):
+        h, l, m1, m2, m4 = (float(v) for v in vals)
+        if not (l > 0 and m1 > 0 and m2 > 0 and m4 > 0):
+            return  # AbstractRobot.__check_init__ (runs after this one) names the bad value
+        low, high = -l * (1.0 + 2.0 * m2 / m1), m4 * l / m1
+        if not low < h < high:
             raise ValueError(
-                f"TwoWheelRobot.h must lie in (-l, 0] = ({-l:g}, 0] (centre of gravity between "
-                f"the axle and the caster, or the robot tips), got {h:g}"
+                f"TwoWheelRobot.h must lie in (-l (1 + 2 m2 / m1), m4 l / m1) = "
+                f"({low:g}, {high:g}) m (the centre of gravity between the caster and the "
+                f"axle, or a static normal load is <= 0 and the robot tips), got {h:g}"
             )
 
     def _gamma_s(self, y, theta_p):
@@ -190,8 +198,15 @@ class TwoWheelRobot(AbstractRobot):
                 + 0.5 * self.I_x4 * (gd + bd) ** 2 + 0.5 * self.I_z4 * a4d**2)  # fmt: skip
 
     def normal_loads(self) -> Array:
-        """Static normal loads on wheels 2, 3 and the caster 4 (N): the body's weight split
-        between axle and caster by its centre of gravity, plus the wheels' own weights."""
+        r"""Static normal loads on wheels 2, 3 and the caster 4 (N), from the moment balance
+        about the axle: body weight $m_1 g$ at $h$ on the body axis (ahead of A for h > 0),
+        caster with its weight $m_4 g$ at $-l$, driving wheels $m_2 g$ each at A:
+
+            N_4       = m4 g - m1 g h / l
+            N_2 = N_3 = m2 g + m1 g (1 + h / l) / 2
+
+        All three are positive exactly for $-l (1 + 2 m_2 / m_1) < h < m_4 l / m_1$, which
+        construction checks."""
         body_on_caster = -self.m1 * self.h / self.l
         axle = self.m1 - body_on_caster
         return self.g * jnp.stack([0.5 * axle + self.m2, 0.5 * axle + self.m2,
@@ -256,6 +271,9 @@ def pioneer_2dx(**overrides) -> TwoWheelRobot:
 
     - m1 = 7.4 kg body, centre of gravity h = -0.03 m (just behind the axle);
       m2 = 0.6 kg per driving wheel with gear; m4 = 0.4 kg caster; total 9.0 kg.
+      Static normal loads (`TwoWheelRobot.normal_loads`): N_2 = N_3 = (0.6 + 3.145) 9.81 =
+      36.73845 N, N_4 = (0.4 + 1.11) 9.81 = 14.8131 N; h must lie in
+      (-l (1 + 2 m2 / m1), m4 l / m1) = (-0.2324, 0.0108) m.
     - I_z1 = m1 (0.44^2 + 0.38^2) / 12 = 0.2084 kg m^2 (a 44 x 38 cm box).
     - I_z2 = m2 r^2 / 2 = 2.04e-3 kg m^2, I_x2 = m2 r^2 / 4 = 1.02e-3 kg m^2 (solid discs).
     - I_x4 = 2e-4 kg m^2 (caster fork about the swivel), I_z4 = 0.1 kg (r2)^2 / 2.
