@@ -32,30 +32,50 @@ def run_and_loads(request, paper_three, paper_two, paper_loads, paper_loads_two)
     return nh.pioneer_2dx(), paper_two, paper_loads_two
 
 
-def _closed_form(robot, m):
-    """MODELS.md section 4, closed (reduced) form of M_n and M_s."""
-    r, l, Iz2, Ix4 = robot.r, robot.l, robot.I_z2, robot.I_x4
-    M, _, J = robot.mass_constants()
+# Table 1 (MODELS.md section 3) worked out by hand, so that the closed-form reference does
+# not go through `mass_constants` / `normal_loads` of the code under test.
+R, L, I_Z2, I_X4, M_O, F_ROLL, W_SIGN = 0.15, 0.70, 2.8, 10.2, 40.36, 0.02, 1e-3
+M_TOTAL = 1036.0  # m1 + 2 m2 + m4 = 980 + 32 + 24 kg
+K_TOTAL = 359.8  # m1 h + m4 l = 980 * 0.35 + 24 * 0.7 = 343 + 16.8 kg m
+# J = I_z1 + 2 I_x2 + 2 I_z2 (l2 / r)^2 + m1 h^2 + 2 m2 l2^2 + m4 l^2
+#   = 108 + 12 + 5.6 * (7/3)^2 + 980 * 0.1225 + 32 * 0.1225 + 24 * 0.49
+#   = 120 + 274.4 / 9 + 120.05 + 3.92 + 11.76 = 2575.97 / 9 = 286.2188... kg m^2
+J_TOTAL = 2575.97 / 9.0
+# h = l / 2: N_2z = (2 * 16 + 980 / 2) 9.81 = 522 * 9.81, N_4 = (24 + 980 / 2) 9.81 = 514 * 9.81
+N_2Z, N_4 = 5120.82, 5042.34  # N
+
+
+def test_mass_constants_and_loads_match_table1():
+    robot = nh.robocar_c80()
+    # Measured: M, K exact, J 2e-16 relative; N_2z 2e-16 relative.
+    assert_close(robot.mass_constants(), [M_TOTAL, K_TOTAL, J_TOTAL], rtol=1e-14,
+                 name="M, K, J of the kinetic energy", unit="kg, kg m, kg m^2")  # fmt: skip
+    assert_close(robot.normal_loads(), [N_2Z, N_4], rtol=1e-14, name="N_2z, N_4", unit="N")
+
+
+def _closed_form(m):
+    """MODELS.md section 4, closed (reduced) form of M_n and M_s, with Table 1's numbers."""
     phi, phid, phidd = m.coord("phi"), m.rate("phi"), m.accel("phi")
     psid, psidd = m.rate("psi"), m.accel("psi")
     c2 = jnp.cos(phi) ** 2
     tan = jnp.tan(phi)
-    N2, N4 = robot.normal_loads()
-    sgn = robot.smooth_sign
-    M_n = ((M * r**2 + Iz2 * (2 + 1 / c2) + (J + Ix4) * r**2 * tan**2 / l**2) * psidd
-           + ((J + Ix4) * r**2 / l**2 + Iz2) * psid * phid * tan / c2
-           + Ix4 * (r / l) * tan * phidd
-           + (N2 * sgn(psid) + N4 * sgn(m.rate("alpha_4")) / jnp.cos(phi)) * robot.f)  # fmt: skip
-    M_s = Ix4 * (m.accel("gamma") + phidd) + robot.M_o * sgn(phid)
+    sgn = lambda x: jnp.tanh(x / W_SIGN)
+    Jx = J_TOTAL + I_X4
+    M_n = ((M_TOTAL * R**2 + I_Z2 * (2 + 1 / c2) + Jx * R**2 * tan**2 / L**2) * psidd
+           + (Jx * R**2 / L**2 + I_Z2) * psid * phid * tan / c2
+           + I_X4 * (R / L) * tan * phidd
+           + (N_2Z * sgn(psid) + N_4 * sgn(m.rate("alpha_4")) / jnp.cos(phi)) * F_ROLL)  # fmt: skip
+    M_s = I_X4 * (m.accel("gamma") + phidd) + M_O * sgn(phid)
     return M_n, M_s
 
 
 def test_engine_matches_closed_form(paper_three, paper_loads):
-    M_n, M_s = _closed_form(nh.robocar_c80(), paper_three)
+    M_n, M_s = _closed_form(paper_three)
     scale_n = float(jnp.max(jnp.abs(M_n)))
     scale_s = float(jnp.max(jnp.abs(M_s)))
-    assert_close(paper_loads.u[:, 0], M_n, rtol=1e-9, atol=1e-9 * scale_n, name="M_n", unit="N m")
-    assert_close(paper_loads.u[:, 1], M_s, rtol=1e-9, atol=1e-9 * scale_s, name="M_s", unit="N m")
+    # Measured: 4.8e-16 (M_n) and 5.5e-16 (M_s) of the peak.
+    assert_close(paper_loads.u[:, 0], M_n, atol=2e-14 * scale_n, name="M_n", unit="N m")
+    assert_close(paper_loads.u[:, 1], M_s, atol=2e-14 * scale_s, name="M_s", unit="N m")
 
 
 def test_energy_balance(run_and_loads):
@@ -67,7 +87,8 @@ def test_energy_balance(run_and_loads):
     passive = jax.vmap(robot.passive_forces)(m.q, m.qd)
     dissipation = -jnp.sum(passive * m.qd, axis=1)
     scale = float(jnp.max(jnp.abs(L.power)))
-    assert_close(L.power - dissipation, dTdt, rtol=1e-6, atol=1e-9 * scale,
+    # Measured: 3.8e-16 (three-wheeled) and 3.7e-16 (two-wheeled) of the peak power.
+    assert_close(L.power - dissipation, dTdt, atol=2e-14 * scale,
                  name=f"{robot.kind}: power balance", unit="W")  # fmt: skip
 
 
@@ -78,7 +99,8 @@ def test_forward_dynamics_returns_kinematic_accelerations(run_and_loads):
         lambda q, qd, u: forward_dynamics(robot.kinetic_energy, robot.load_constraints,
                                           robot.passive_forces, B, q, qd, u)[0]
     )(m.q, m.qd, L.u)  # fmt: skip
-    assert_close(qdd, m.qdd, atol=1e-9, rtol=1e-9,
+    # Measured: 2.4e-14 (three-wheeled, on alpha4'' ~ 1.1 rad/s^2) and 4.4e-15 (two-wheeled).
+    assert_close(qdd, m.qdd, atol=5e-13,
                  name=f"{robot.kind}: forward-dynamics accelerations", unit="SI/s^2")  # fmt: skip
 
 
@@ -102,8 +124,8 @@ def test_paper_motor_torques(paper_loads, t0, t1, paper, what):
     assert_close(value, paper, rtol=0.005, name=f"M_NS {what}", unit="N m")
     sel = (L.t > t0) & (L.t < t1)
     spread = float(jnp.ptp(L.u_motor[sel, 0]))
-    if "S1" in what or "accelerating 0 ->" in what:
-        assert spread < 1e-6, f"M_NS should be constant on a straight ({what}), spread {spread}"
+    if "S1" in what or "accelerating 0 ->" in what:  # measured spread: 0.0 N m
+        assert spread < 1e-13, f"M_NS should be constant on a straight ({what}), spread {spread}"
 
 
 def test_friction_limits(paper_loads):
@@ -114,12 +136,16 @@ def test_friction_limits(paper_loads):
 def test_straight_line_friction_is_longitudinal(paper_loads):
     L = paper_loads
     sel = (L.t > 5.2) & (L.t < 5.9)
-    assert_close(L.friction[sel, :, 1], 0.0, atol=1e-8, name="transverse friction on S1",
+    # Measured: 0.0 N; the tolerance is ~50 ulp of the 866 N peak friction.
+    assert_close(L.friction[sel, :, 1], 0.0, atol=1e-11, name="transverse friction on S1",
                  unit="N")  # fmt: skip
 
 
-@pytest.mark.parametrize("field", ["m1", "h", "r", "l"])
-def test_gradient_of_peak_drive_torque(field):
+# Central differences with step 1e-4 x0 against autodiff, measured relative differences:
+# m1 3.1e-13 (peak M_n is linear in m1), h 8.2e-8 (roundoff: dM_n/dh is only 3.2e-3 N m/m),
+# r 5.6e-9, l 5.6e-8 (truncation, ~ step^2). Tolerances ~30-60x those.
+@pytest.mark.parametrize("field, rtol", [("m1", 1e-11), ("h", 5e-6), ("r", 2e-7), ("l", 2e-6)])
+def test_gradient_of_peak_drive_torque(field, rtol):
     ts = jnp.linspace(0.0, 18.5, 371)
 
     def peak(value):
@@ -129,10 +155,10 @@ def test_gradient_of_peak_drive_torque(field):
 
     x0 = float(getattr(nh.robocar_c80(), field))
     f = jax.jit(peak)
-    g = jax.grad(peak)(x0)
+    g = jax.jit(jax.grad(peak))(x0)
     h = 1e-4 * x0
     fd = (f(x0 + h) - f(x0 - h)) / (2 * h)
-    assert_close(g, fd, rtol=1e-5, name=f"d peak(M_n) / d {field}", unit="N m per unit")
+    assert_close(g, fd, rtol=rtol, name=f"d peak(M_n) / d {field}", unit="N m per unit")
 
 
 def test_vmap_over_parameters_without_recompilation():
@@ -154,13 +180,16 @@ def test_vmap_over_parameters_without_recompilation():
 
 # -- two-wheeled robot ------------------------------------------------------------------------
 def test_two_wheel_straight_constant_speed_torques_equal_rolling_resistance(paper_loads_two):
-    robot, L = nh.pioneer_2dx(), paper_loads_two
-    N2, N3, N4 = robot.normal_loads()
-    # Each wheel overcomes its own rolling moment and half the caster's rolling force.
-    expected = N2 * robot.f + 0.5 * N4 * robot.f * robot.r / robot.r2
+    L = paper_loads_two
+    # Each wheel overcomes its own rolling moment f N_2 and half the caster's rolling force
+    # f N_4 / r2 at its radius r (r / r2 = 3): f (N_2 + 1.5 N_4) with pioneer_2dx's loads
+    # N_2 = 36.73845 N, N_4 = 14.8131 N (tests/test_loads_static.py), f = 0.001 m:
+    # 0.001 (36.73845 + 22.21965) = 0.0589581 N m.
+    expected = 0.0589581
     sel = (L.t > 5.2) & (L.t < 5.9)
     for i, w in enumerate(("2", "3")):
-        assert_close(L.u[sel, i], expected, rtol=1e-9, name=f"wheel {w} torque on S1",
+        # Measured: 1.2e-16 relative (half an ulp); 1e-14 is ~45 ulp.
+        assert_close(L.u[sel, i], expected, rtol=1e-14, name=f"wheel {w} torque on S1",
                      unit="N m")  # fmt: skip
 
 
@@ -179,9 +208,11 @@ def test_two_wheel_steady_circle_transverse_forces_are_centripetal():
     lateral = L.friction[i, 0, 1] + L.friction[i, 1, 1] + L.friction[i, 2, 0] * jnp.sin(beta)
     M, _, _ = robot.mass_constants()
     centripetal = M * v * m.rate("gamma")[i]
-    assert_close(lateral, centripetal, rtol=1e-6, name="sum of transverse forces on a circle",
+    # Measured: 1.8e-10 (lateral force) and 1.0e-9 (frame rate) relative, the distance from
+    # the steady state after 3.6 pi R of travel.
+    assert_close(lateral, centripetal, rtol=1e-8, name="sum of transverse forces on a circle",
                  unit="N")  # fmt: skip
-    assert_close(m.rate("gamma")[i], v * robot.steady_circle(R)["gamma_s"], rtol=1e-6,
+    assert_close(m.rate("gamma")[i], v * robot.steady_circle(R)["gamma_s"], rtol=5e-8,
                  name="steady frame rate", unit="rad/s")  # fmt: skip
 
 
