@@ -141,6 +141,66 @@ def test_straight_line_friction_is_longitudinal(paper_loads):
                  unit="N")  # fmt: skip
 
 
+# -- the smooth sign of the resistances (sign_width w) -------------------------------------
+@pytest.fixture(scope="module")
+def paper_loads_narrow_sign(paper_three):
+    """The paper run's loads with w = 1e-4 rad/s instead of the preset's 1e-3 (the motion
+    does not depend on w: the kinematics are driftless)."""
+    return loads_jit(nh.robocar_c80(sign_width=1e-4), paper_three)
+
+
+def test_drive_and_friction_do_not_depend_on_sign_width(
+    paper_three, paper_loads, paper_loads_narrow_sign
+):
+    """While the robot moves, M_n and every friction component are independent of w: the
+    spins psi' = v / r and alpha4' >= v / r exceed 0.33 rad/s at v_A > 0.05 m/s, where
+    tanh(psi' / w) = 1 to the last bit for both widths, and the steering resistance
+    M_o sgn(phi') acts on phi alone (no constraint involves phi'), so it moves M_s only.
+    Measured (w = 1e-3 -> 1e-4, 3,662 samples): both changes 0.0 (bitwise equal). Below
+    v_A ~ 20 w r = 3 mm/s the rolling-resistance sign is not saturated (all v_A > 0:
+    6.6e-4 N m on M_n, 2.2e-3 N on friction), so this fails if the threshold is dropped."""
+    a, b = paper_loads, paper_loads_narrow_sign
+    moving = np.asarray(paper_three.v_A) > 0.05
+    scale_n = float(jnp.max(jnp.abs(a.u[:, 0])))  # 238.5 N m
+    scale_f = float(jnp.max(jnp.abs(a.friction)))  # 865.7 N
+    # Nothing to measure against (0.0): 1e-13 of the peak (~450 ulp) admits a reordering of
+    # the linear solve; the smallest real w-dependence seen (6.6e-4 N m at v_A < 3 mm/s) is
+    # 7 decades above it.
+    assert_close(b.u[moving, 0], a.u[moving, 0], atol=1e-13 * scale_n,
+                 name="M_n with w = 1e-4 vs 1e-3 rad/s while moving", unit="N m")  # fmt: skip
+    assert_close(b.friction[moving], a.friction[moving], atol=1e-13 * scale_f,
+                 name="friction with w = 1e-4 vs 1e-3 rad/s while moving", unit="N")  # fmt: skip
+
+
+def test_steering_moment_depends_on_sign_width_only_where_phi_rate_is_small(
+    paper_three, paper_loads, paper_loads_narrow_sign
+):
+    """Documents where M_s is regularisation-dependent. It changes by exactly
+    M_o (tanh(phi' / w') - tanh(phi' / w)), so only where |phi'| < 3 w = 3e-3 rad/s by more
+    than M_o (1 - tanh 3) = 0.1996 N m (measured outside: 0.1974 N m). Inside that set
+    (after each arc phi' decays slowly: t = 19.1-22.4 s, 30.7-37.5 s) it changes by up to
+    31.0 N m of the 52.1 N m peak (measured). On the paper run 1,617 of 3,662 moving
+    samples have |phi'| < 3 w; 549 of them (on S1) have phi' = 0 exactly, where the
+    regularised M_s is 0 for every w."""
+    w, w_narrow = 1e-3, 1e-4
+    phid = np.asarray(paper_three.rate("phi"))
+    change = np.asarray(paper_loads_narrow_sign.u[:, 1] - paper_loads.u[:, 1])
+    # Measured: 3.6e-14 N m.
+    assert_close(change, M_O * (np.tanh(phid / w_narrow) - np.tanh(phid / w)), atol=1e-12,
+                 name="change of M_s = M_o (tanh(phi'/w') - tanh(phi'/w))", unit="N m")  # fmt: skip
+    slow = np.abs(phid) < 3 * w
+    bound = M_O * (1.0 - np.tanh(3.0))
+    worst_outside = float(np.max(np.abs(change[~slow])))
+    assert worst_outside <= bound, (
+        f"M_s [N m] changes by {worst_outside:.4g} where |phi'| >= 3 w; bound {bound:.4g}"
+    )
+    moving = np.asarray(paper_three.v_A) > 0.05
+    worst_inside = float(np.max(np.abs(change[slow & moving])))
+    assert worst_inside > 20.0, (
+        f"M_s [N m] should depend on w where |phi'| < 3 w (measured 31.0), got {worst_inside}"
+    )
+
+
 # Central differences with step 1e-4 x0 against autodiff, measured relative differences:
 # m1 3.1e-13 (peak M_n is linear in m1), h 8.2e-8 (roundoff: dM_n/dh is only 3.2e-3 N m/m),
 # r 5.6e-9, l 5.6e-8 (truncation, ~ step^2). Tolerances ~30-60x those.
