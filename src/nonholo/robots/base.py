@@ -70,6 +70,9 @@ class AbstractRobot(eqx.Module):
     - `smooth_sign_coordinates`: coordinates whose rate enters a resistance through the
       smooth sign tanh(rate / sign_width); where such a rate is within a few widths of zero
       the resistance, and any moment that balances it, depends on the regularisation.
+    - `kinematic_fields`: the parameters the geometry depends on (`initial_state`,
+      `geometry_rhs`, `kinematic_margin`); a sweep over any other parameter reuses the
+      solved geometry.
     - `kinematics_panels`: the kinematics figure, panel by panel: (series names, axis label).
     - `paper_figure`: the number of the paper's kinematics figure this robot reproduces.
 
@@ -85,6 +88,7 @@ class AbstractRobot(eqx.Module):
     actuators: ClassVar[tuple[Actuator, ...]]
     contacts: ClassVar[tuple[Part, ...]]
     smooth_sign_coordinates: ClassVar[tuple[str, ...]] = ()
+    kinematic_fields: ClassVar[tuple[str, ...]] = ()
     kinematics_panels: ClassVar[tuple[tuple[tuple[str, ...], str], ...]] = ()
     paper_figure: ClassVar[int | None] = None
     positive_fields: ClassVar[tuple[str, ...]] = ()

@@ -112,6 +112,7 @@ class ThreeWheelRobot(AbstractRobot):
         (("phi_dot",), "steering rate [rad/s]"),
         (("v_A",), "v_A [m/s]"),
     )
+    kinematic_fields: ClassVar[tuple[str, ...]] = ("l", "k", "r")
     paper_figure: ClassVar[int | None] = 6
     positive_fields: ClassVar[tuple[str, ...]] = (
         "l", "l2", "k", "r", "m1", "m2", "m4", "I_x2", "I_x4", "I_z1", "I_z2",

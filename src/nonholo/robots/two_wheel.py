@@ -55,7 +55,7 @@ class TwoWheelRobot(AbstractRobot):
     Mass properties (dynamics; not in the paper, see `pioneer_2dx`):
 
     - `m1`: body (kg), centre of gravity at `h` ahead of A on the body axis (m; negative:
-      behind the axle, between axle and caster, -l < h <= 0)
+      behind the axle; every static load stays positive for -l (1 + 2 m2 / m1) < h < m4 l / m1)
     - `m2`: each driving wheel with its gearmotor's moving parts (kg); `m4`: caster (kg)
     - `I_z1`: body yaw inertia about its centre of gravity (kg m^2)
     - `I_x2`: a driving wheel about the vertical axis; `I_z2`: its spin inertia (kg m^2)
@@ -115,6 +115,7 @@ class TwoWheelRobot(AbstractRobot):
         (("gamma",), "frame yaw [rad]"),
         (("v_A",), "v_A [m/s]"),
     )
+    kinematic_fields: ClassVar[tuple[str, ...]] = ("r", "l2", "r2", "l1", "l")
     paper_figure: ClassVar[int | None] = 7
     positive_fields: ClassVar[tuple[str, ...]] = (
         "r", "l2", "r2", "l1", "l", "mu", "g", "m1", "m2", "m4", "I_z1", "I_x2", "I_z2",
