@@ -43,11 +43,20 @@ def simulate(
     rtol: Annotated[float, typer.Option(help="relative tolerance of the ODE solver")] = 1e-10,
     atol: Annotated[float, typer.Option(help="absolute tolerance of the ODE solver")] = 1e-10,
     figures: Annotated[bool, typer.Option(help="write PNG figures")] = True,
+    with_events: Annotated[
+        bool,
+        typer.Option(help="also write the event instants (joins, knots; both one-sided values)"),
+    ] = False,
 ) -> None:
-    """Run one scenario: writes OUT/timeseries.nc and the figures (paper Figs. 5, 6 or 7)."""
+    """Run one scenario: writes OUT/timeseries.nc and the figures (paper Figs. 5-8).
+
+    Peaks, energy and the slip check come from the sampling grid plus every join and knot
+    instant, refined inside smooth pieces, so they do not depend on the scenario's dt."""
     for name, value in (("--rtol", rtol), ("--atol", atol)):
         if not (0.0 < value < 1.0):
             _fail(f"{name} must lie in (0, 1), got {value!r}")
+    if out_dir.exists() and not out_dir.is_dir():
+        _fail(f"--out: {out_dir} exists and is not a folder")
 
     with err.status("importing JAX ..."):
         import equinox as eqx
@@ -55,7 +64,8 @@ def simulate(
 
         import nonholo as nh
         from nonholo.config import ConfigError, load_scenario
-        from nonholo.io import motion_dataset, write_dataset
+        from nonholo.evaluate import STATUS, run
+        from nonholo.io import run_dataset, slip_report, write_dataset
 
     kinds = _robot_kinds()
     if robot not in kinds:
@@ -68,35 +78,44 @@ def simulate(
     settings = nh.SolverSettings(rtol=rtol, atol=atol)
     t = jnp.asarray(loaded.t)
     start = time.perf_counter()
-    with err.status(f"compiling and solving {robot} on '{loaded.name}' ({t.shape[0]} samples) ..."):
-        motion = eqx.filter_jit(nh.simulate)(model, loaded.scenario, t, settings)
-        motion.t.block_until_ready()
-    from nonholo.loads import loads
-
-    with err.status("inverse dynamics ..."):
-        run_loads = eqx.filter_jit(loads)(model, motion)
-        run_loads.u.block_until_ready()
+    with err.status(
+        f"compiling and solving {robot} on '{loaded.name}' ({t.shape[0]} samples + events) ..."
+    ):
+        result = eqx.filter_jit(run)(model, loaded.scenario, t, settings)
+        result.summary.ok.block_until_ready()
     elapsed = time.perf_counter() - start
-    status = "ok" if bool(motion.ok) else f"FAILED ({motion.result})"
+    summary = result.summary
+    status = STATUS[int(summary.status)]
     err.print(
-        f"solved in {elapsed:.1f} s (compile included): {int(motion.num_steps)} steps, {status}"
+        f"solved in {elapsed:.1f} s (compile included): {int(summary.num_steps)} steps, {status}"
     )
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    ds = motion_dataset(motion, model, loaded.name, run_loads)
+    ds = run_dataset(result, model, loaded.name, with_events=with_events)
     nc = out_dir / "timeseries.nc"
     write_dataset(ds, nc)
     written = [nc]
-    if figures:
+    if figures and bool(summary.ok):
         with err.status("drawing figures ..."):
             from nonholo import plotting
 
-            written += plotting.run_figures(ds, model, loaded.scenario.path, out_dir)
+            grid = ds if not with_events else run_dataset(result, model, loaded.name)
+            written += plotting.run_figures(grid, model, loaded.scenario.path, out_dir)
     for p in written:
         out.print(str(p))
-    if not bool(motion.ok):
-        err.print("[bold red]the solver failed: outputs are NaN[/]")
+    if not bool(summary.ok):
+        if status == "infeasible":
+            err.print(
+                "[bold red]infeasible:[/] the path is too tight for this robot: its kinematics "
+                f"turns singular (an angle reaches 87 deg) where E is at s_E = "
+                f"{float(summary.stop_s_E):.3f} m; "
+                "outputs are NaN"
+            )
+        else:
+            err.print(f"[bold red]the run failed ({status}): outputs are NaN[/]")
         raise typer.Exit(code=1)
+    for line in slip_report(result, model):
+        err.print(f"[bold yellow]warning:[/] {line}", highlight=False)
 
 
 def main() -> None:

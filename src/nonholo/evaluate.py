@@ -60,7 +60,9 @@ class Summary(eqx.Module):
     - `travel_time` (s): time of the profile's last knot
     - `regularised_fraction`: share of the moving grid samples (v_A > 0) where a resisted
       rate lies within a few smooth-sign widths of zero (moments there depend on the width)
-    - `status` (index into `STATUS`), `ok`, `num_steps` (ODE steps of the geometry)
+    - `status` (index into `STATUS`), `ok`, `num_steps` (ODE steps of the geometry);
+      `stop_s_E` (m): where E was when an infeasible run's kinematics turned singular (NaN
+      otherwise)
     """
 
     peak_slip_ratio: Float[Array, " nw"]
@@ -81,6 +83,7 @@ class Summary(eqx.Module):
     status: Int[Array, ""]
     ok: Bool[Array, ""]
     num_steps: Array
+    stop_s_E: Array
     robot_type: type = eqx.field(static=True)
 
     @property
@@ -239,6 +242,7 @@ def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Arra
         rms_drive_motor_torque=nan(rms_drive_motor), energy=nan(energy),
         peak_power=nan(peak[nw + nu + 1]), travel_time=profile.duration,
         regularised_fraction=nan(frac), status=status, ok=ok, num_steps=geometry.num_steps,
+        stop_s_E=geometry.s_E_stop,
         robot_type=type(robot),
     )  # fmt: skip
     return Run(samples=samples, motion=motion, loads=L, summary=summary)

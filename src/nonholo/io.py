@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path as FsPath
 
+import equinox as eqx
+import jax
 import numpy as np
 import xarray as xr
 
@@ -45,3 +47,69 @@ def write_dataset(ds: xr.Dataset, path: FsPath) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     ds.to_netcdf(tmp, engine="h5netcdf")
     tmp.replace(path)  # never leave a half-written file under the final name
+
+
+def run_dataset(run, robot, scenario_name: str, with_events: bool = False) -> xr.Dataset:
+    """A `nonholo.evaluate.Run` as a dataset on dimension ``t``: the user's grid, or with
+    ``with_events`` the grid and both one-sided values of every event merged in time order
+    (variable ``sample_kind``: 0 left limit, 1 grid, 2 right limit). The run's summary
+    (peaks, energy, status) goes into the attributes."""
+    if with_events:
+        motion, loads = run.in_time_order()
+        keep = np.asarray(run.samples.valid)[np.asarray(run.samples.order())]
+        cut = lambda tree: jax.tree.map(
+            lambda x: np.asarray(x)[keep] if eqx.is_array(x) and x.ndim >= 1
+            and x.shape[0] == keep.shape[0] else x, tree)  # fmt: skip
+        motion, loads = cut(motion), cut(loads)
+        kind = np.asarray(run.samples.rank)[np.asarray(run.samples.order())][keep]
+    else:
+        motion, loads = run.grid()
+        kind = None
+    ds = motion_dataset(motion, robot, scenario_name, loads)
+    if kind is not None:
+        ds["sample_kind"] = xr.Variable("t", kind.astype(np.int8), {
+            "units": "1", "long_name": "sample kind", "flag_values": [0, 1, 2],
+            "flag_meanings": "left_limit grid right_limit"})  # fmt: skip
+    ds.attrs.update(summary_attrs(run.summary, robot))
+    return ds
+
+
+def summary_attrs(summary, robot) -> dict:
+    """A run's `Summary` as flat netCDF attributes (``summary_<name>[_<part>]``)."""
+    from .evaluate import STATUS
+
+    out = {"summary_status": STATUS[int(summary.status)]}
+    for j, w in enumerate(robot.wheel_contacts):
+        out[f"summary_peak_slip_ratio_{w}"] = float(summary.peak_slip_ratio[j])
+        out[f"summary_peak_slip_time_{w}"] = float(summary.peak_slip_time[j])
+    for i, a in enumerate(robot.actuators):
+        out[f"summary_peak_{a.series}"] = float(summary.peak_torque[i])
+        if a.motor_series is not None:
+            out[f"summary_rms_{a.motor_series}"] = float(summary.rms_motor_torque[i])
+    out["summary_peak_drive_motor_torque"] = float(summary.peak_drive_motor_torque)
+    out["summary_energy"] = float(summary.energy)
+    out["summary_peak_power"] = float(summary.peak_power)
+    out["summary_regularised_fraction"] = float(summary.regularised_fraction)
+    return out
+
+
+def slip_report(run, robot) -> list[str]:
+    """One line per wheel that exceeds its friction limit: from when (the first sample,
+    grid or event, with slip ratio >= 1), its peak, and where."""
+    s = run.summary
+    lines = []
+    ratio = np.asarray(run.loads.slip_ratio)
+    t = np.asarray(run.samples.t)
+    valid = np.asarray(run.samples.valid)
+    for j, w in enumerate(robot.wheel_contacts):
+        peak = float(s.peak_slip_ratio[j])
+        if not peak >= 1.0:
+            continue
+        over = valid & (ratio[:, j] >= 1.0)
+        first = float(t[over].min()) if over.any() else float(s.peak_slip_time[j])
+        lines.append(
+            f"wheel {w} exceeds its friction limit mu N from t = {first:.3f} s (peak slip ratio "
+            f"{peak:.3g} at t = {float(s.peak_slip_time[j]):.3f} s, s_E = "
+            f"{float(s.peak_slip_s_E[j]):.3f} m): the no-slip model no longer describes the run"
+        )
+    return lines

@@ -1,0 +1,301 @@
+r"""The compute kernel of a sweep: the factored evaluation in fixed-size chunks.
+
+Every axis is of one kind (`nonholo.sweep.params.classify`):
+
+- geometry (path parameters, the robot's `kinematic_fields`): a new ODE solve;
+- profile and dynamics: a new `run_on_geometry` on the same solved geometry;
+- limit (``robot.mu``): no new computation at all; the loads do not depend on mu, so each
+  slip ratio is rescaled, ratio(mu) = ratio(mu_0) mu_0 / mu.
+
+In grid mode the runs form the product (geometries G) x (profile and dynamics variants E) x
+(friction values K). A chunk is a rectangle of that product: ``g_c`` geometries times ``e_c``
+variants (all K friction values broadcast), so each chunk solves ``g_c`` geometries and vmaps
+``run_on_geometry`` over its variants. In zip and lhs modes each run carries its own values;
+runs share one geometry if no geometry axis is swept, else each run solves its own.
+
+One function is compiled per sweep (fixed chunk shapes; the last chunk is padded with
+copies of its last run and the padding dropped), so no value retraces it. Each run is
+sampled on ``n`` instants from 0 to its own duration (the profile's, or the config's), with
+``n`` fixed by the longest run and the config's ``dt``, plus the events
+(`nonholo.sampling`); its summary equals a solo `nonholo.evaluate.run` on the same instants.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..evaluate import STATUS, run_on_geometry
+from ..geometry import solve_path_geometry
+from .params import apply
+
+KINDS = ("geometry", "profile", "dynamics", "limit")
+
+
+class VariableInfo(NamedTuple):
+    """A result variable: dtype, units, description and extra attributes (CF flags)."""
+
+    dtype: str
+    units: str
+    long_name: str
+    attrs: dict
+
+
+def result_variables(robot) -> dict[str, VariableInfo]:
+    """The per-run result variables of a sweep of ``robot``, named after its declarations."""
+    contacts = robot.wheel_contacts
+    f8 = lambda units, what: VariableInfo("float64", units, what, {})
+    out = {
+        "status": VariableInfo("int8", "1", "run status", {
+            "flag_values": list(range(len(STATUS))), "flag_meanings": " ".join(STATUS)}),
+        "slips": VariableInfo("bool", "1", "some wheel exceeds mu N (slip ratio >= 1)", {}),
+        "peak_slip_ratio": f8("1", "largest |friction| / (mu N) over wheels and the run"),
+        "slip_margin": f8("1", "1 - peak_slip_ratio (the run slips below 0)"),
+        "binding_wheel": VariableInfo("int8", "1", "wheel whose slip ratio peaks highest", {
+            "flag_values": list(range(len(contacts))), "flag_meanings": " ".join(contacts)}),
+        "binding_component": VariableInfo("int8", "1", "larger friction component there", {
+            "flag_values": [0, 1], "flag_meanings": "circumferential transverse"}),
+        "binding_time": f8("s", "time of the binding wheel's peak slip ratio"),
+        "binding_s_E": f8("m", "path position of E at the binding peak"),
+    }  # fmt: skip
+    for w in contacts:
+        out[f"peak_slip_ratio_{w}"] = f8("1", f"largest slip ratio of wheel {w}")
+    out["peak_drive_torque"] = f8("N m", "largest |drive moment|")
+    out["peak_drive_motor_torque"] = f8("N m", "largest |drive moment| at the motor side")
+    out["rms_drive_motor_torque"] = f8("N m", "RMS drive moment at the motor side")
+    for a in robot.actuators:
+        out[f"peak_{a.series}"] = f8("N m", f"largest |{a.description}|")
+        if a.motor_series is not None:
+            out[f"peak_{a.motor_series}"] = f8("N m", f"largest |{a.description}| at the motor")
+            out[f"rms_{a.motor_series}"] = f8("N m", f"RMS {a.description} at the motor")
+    out["energy"] = f8("J", "actuator energy over the run")
+    out["peak_power"] = f8("W", "largest |actuator power|")
+    out["travel_time"] = f8("s", "time of the profile's last knot")
+    out["regularised_fraction"] = f8("1", "share of moving samples in the smooth-sign band")
+    out["num_steps"] = VariableInfo("int32", "1", "ODE steps of the geometry solve", {})
+    return out
+
+
+def _summary_outputs(robot, s, mu_ratio) -> dict:
+    """Result variables of one run from its `Summary`; ``mu_ratio`` = mu_0 / mu."""
+    ratio = s.peak_slip_ratio * mu_ratio
+    peak = jnp.max(ratio)
+    b = jnp.argmax(s.peak_slip_ratio)
+    out = {
+        "status": s.status.astype(jnp.int8),
+        "slips": peak >= 1.0,
+        "peak_slip_ratio": peak,
+        "slip_margin": 1.0 - peak,
+        "binding_wheel": b.astype(jnp.int8),
+        "binding_component": s.peak_slip_component[b].astype(jnp.int8),
+        "binding_time": s.peak_slip_time[b],
+        "binding_s_E": s.peak_slip_s_E[b],
+    }
+    for j, w in enumerate(robot.wheel_contacts):
+        out[f"peak_slip_ratio_{w}"] = ratio[j]
+    out["peak_drive_torque"] = s.peak_drive_torque
+    out["peak_drive_motor_torque"] = s.peak_drive_motor_torque
+    out["rms_drive_motor_torque"] = s.rms_drive_motor_torque
+    for i, a in enumerate(robot.actuators):
+        out[f"peak_{a.series}"] = s.peak_torque[i]
+        if a.motor_series is not None:
+            out[f"peak_{a.motor_series}"] = s.peak_motor_torque[i]
+            out[f"rms_{a.motor_series}"] = s.rms_motor_torque[i]
+    out["energy"] = s.energy
+    out["peak_power"] = s.peak_power
+    out["travel_time"] = s.travel_time
+    out["regularised_fraction"] = s.regularised_fraction
+    out["num_steps"] = s.num_steps.astype(jnp.int32)
+    return out
+
+
+def _duration(plan, robot, scenario):
+    return plan.duration if plan.duration is not None else scenario.profile.duration
+
+
+class Evaluator:
+    """Chunks and the compiled chunk function of a sweep plan (`nonholo.sweep.config`).
+
+    - `num_chunks`, `chunk_runs(i)` (flat run indices, C order of ``plan.shape``),
+      `evaluate(i)` (result arrays for those runs), `compile()` (seconds), `variables`
+      (`result_variables`), `num_geometries` (distinct geometry solves of the whole sweep),
+      `num_samples` (grid instants per run), `estimated_bytes` (one chunk's working set).
+    """
+
+    def __init__(self, plan):
+        self.plan = plan
+        robot = plan.robot
+        self.variables = result_variables(robot)
+        values = plan.run_values() if plan.axes else {}
+        self._axes = list(plan.axes)
+        by_kind = {k: [a for a in self._axes if a.kind == k] for k in KINDS}
+        if plan.mode == "grid":
+            self._geo_axes = by_kind["geometry"]
+            self._var_axes = by_kind["profile"] + by_kind["dynamics"]
+            self._mu_axes = by_kind["limit"]
+            self.G = math.prod(len(a.values) for a in self._geo_axes)
+            self.E = math.prod(len(a.values) for a in self._var_axes)
+            self.K = math.prod(len(a.values) for a in self._mu_axes)
+        else:
+            R = plan.num_runs
+            self._geo_axes = by_kind["geometry"]
+            self._var_axes = by_kind["profile"] + by_kind["dynamics"] + by_kind["limit"]
+            self._mu_axes = []
+            self._runs = {a.param: np.asarray(values[a.param], float) for a in self._axes}
+            self.G, self.E, self.K = (R, 1, 1) if self._geo_axes else (1, R, 1)
+        per_chunk = max(1, plan.chunk // self.K)
+        if self.E <= per_chunk:
+            self.g_c, self.e_c = min(self.G, max(1, per_chunk // self.E)), self.E
+        else:
+            self.g_c, self.e_c = 1, per_chunk
+        self._e_blocks = math.ceil(self.E / self.e_c)
+        self.num_chunks = math.ceil(self.G / self.g_c) * self._e_blocks
+        self.num_geometries = self.G
+        self.num_samples = self._num_samples()
+        self._mu0 = float(np.asarray(robot.mu))
+        self._fn = None
+        per_run = (self.num_samples + 40) * 4 * 2_000  # samples x (1 + quad nodes) x bytes
+        self.estimated_bytes = int(self.g_c * self.e_c * per_run + self.g_c * 2_000_000)
+
+    # -- the index structure -----------------------------------------------------------------
+    def _geo_values(self, g: np.ndarray) -> np.ndarray:
+        if self.plan.mode != "grid":
+            return np.stack([self._runs[a.param][g] for a in self._geo_axes], -1) if (
+                self._geo_axes) else np.zeros((len(g), 0))  # fmt: skip
+        idx = np.unravel_index(g, [len(a.values) for a in self._geo_axes] or [1])
+        cols = [a.values[i] for a, i in zip(self._geo_axes, idx, strict=False)]
+        return np.stack(cols, -1) if cols else np.zeros((len(g), 0))
+
+    def _var_values(self, g: np.ndarray, e: np.ndarray) -> np.ndarray:
+        if self.plan.mode != "grid":
+            r = g if self._geo_axes else e  # (g_c, e_c) run indices
+            cols = [self._runs[a.param][r] for a in self._var_axes]
+            return np.stack(cols, -1) if cols else np.zeros(r.shape + (0,))
+        idx = np.unravel_index(e, [len(a.values) for a in self._var_axes] or [1])
+        cols = [a.values[i] for a, i in zip(self._var_axes, idx, strict=False)]
+        return np.stack(cols, -1) if cols else np.zeros(e.shape + (0,))
+
+    def _mu_values(self) -> np.ndarray:
+        return self._mu_axes[0].values if self._mu_axes else np.array([self._mu0])
+
+    def _chunk_indices(self, i):
+        gb, eb = divmod(i, self._e_blocks)
+        g = np.arange(gb * self.g_c, min((gb + 1) * self.g_c, self.G))
+        e = np.arange(eb * self.e_c, min((eb + 1) * self.e_c, self.E))
+        return g, e
+
+    def chunk_runs(self, i: int) -> np.ndarray:
+        g, e = self._chunk_indices(i)
+        if self.plan.mode != "grid":
+            return g if self._geo_axes else e
+        k = np.arange(self.K)
+        G, E, K = np.meshgrid(g, e, k, indexing="ij")
+        per_axis = {}
+        for axes, flat in ((self._geo_axes, G), (self._var_axes, E), (self._mu_axes, K)):
+            if axes:
+                for a, ix in zip(axes, np.unravel_index(flat, [len(a.values) for a in axes]),
+                                 strict=True):  # fmt: skip
+                    per_axis[a.label] = ix
+        if not self._axes:
+            return np.zeros(1, dtype=int)
+        idx = [per_axis[a.label] for a in self._axes]
+        return np.ravel_multi_index(idx, self.plan.shape).reshape(-1)
+
+    # -- sampling ------------------------------------------------------------------------------
+    def _num_samples(self) -> int:
+        """Instants per run: the longest run's duration over the config's dt, plus one."""
+        plan = self.plan
+        if plan.duration is not None:
+            longest = plan.duration
+        else:
+            profile_axes = [a for a in self._var_axes if a.kind == "profile"]
+            if not profile_axes:
+                longest = float(_duration(plan, plan.robot, plan.scenario))
+            else:
+                vals = self._all_profile_values(profile_axes)
+
+                def dur(v):
+                    _, sc = apply(plan.robot, plan.scenario, dict(zip(
+                        [a.param for a in profile_axes], v, strict=True)))  # fmt: skip
+                    return sc.profile.duration
+
+                longest = float(jnp.max(jax.jit(jax.vmap(dur))(jnp.asarray(vals))))
+        return max(2, int(math.ceil(longest / plan.dt - 1e-9)) + 1)
+
+    def _all_profile_values(self, profile_axes) -> np.ndarray:
+        if self.plan.mode != "grid":
+            return np.stack([self._runs[a.param] for a in profile_axes], -1)
+        mesh = np.meshgrid(*[a.values for a in profile_axes], indexing="ij")
+        return np.stack([m.reshape(-1) for m in mesh], -1)
+
+    # -- the compiled chunk function -----------------------------------------------------------
+    def _build(self):
+        plan = self.plan
+        robot0, scenario0, settings = plan.robot, plan.scenario, plan.settings
+        geo_names = [a.param for a in self._geo_axes]
+        var_names = [a.param for a in self._var_axes]
+        n = self.num_samples
+        broadcast_mu = plan.mode == "grid"
+
+        def one_geometry(gv, ev_block, mu):
+            robot_g, sc_g = apply(robot0, scenario0, dict(zip(geo_names, gv, strict=True)))
+
+            def variant(ev):
+                return apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
+
+            def end_distance(ev):
+                robot_e, sc_e = variant(ev)
+                return sc_e.profile.distance(_duration(plan, robot_e, sc_e))
+
+            sigma_end = jnp.max(jax.vmap(end_distance)(ev_block))
+            geometry = solve_path_geometry(robot_g, sc_g.path, sigma_end, settings)
+
+            def evaluate(ev):
+                robot_e, sc_e = variant(ev)
+                t = jnp.linspace(0.0, _duration(plan, robot_e, sc_e), n)
+                s = run_on_geometry(robot_e, sc_e, geometry, t).summary
+                if not broadcast_mu:  # zip / lhs: each run's own mu is already applied
+                    return jax.vmap(lambda m: _summary_outputs(robot_e, s, 1.0))(mu)
+                return jax.vmap(lambda m: _summary_outputs(robot_e, s, robot_e.mu / m))(mu)
+
+            return jax.vmap(evaluate)(ev_block)
+
+        fn = jax.vmap(one_geometry, in_axes=(0, 0, None))
+        return eqx.filter_jit(fn)
+
+    def _inputs(self, i):
+        g, e = self._chunk_indices(i)
+        gp = np.concatenate([g, np.full(self.g_c - len(g), g[-1])])
+        ep = np.concatenate([e, np.full(self.e_c - len(e), e[-1])])
+        gv = self._geo_values(gp)
+        G2 = np.repeat(gp[:, None], self.e_c, 1)
+        E2 = np.repeat(ep[None, :], self.g_c, 0)
+        ev = self._var_values(G2, E2)
+        return jnp.asarray(gv), jnp.asarray(ev), jnp.asarray(self._mu_values()), len(g), len(e)
+
+    def compile(self) -> float:
+        start = time.perf_counter()
+        if self._fn is None:
+            self._fn = self._build()
+        gv, ev, mu, _, _ = self._inputs(0)
+        jax.block_until_ready(self._fn(gv, ev, mu))
+        return time.perf_counter() - start
+
+    def evaluate(self, i: int, sharding=None) -> dict[str, np.ndarray]:
+        if self._fn is None:
+            self._fn = self._build()
+        gv, ev, mu, ng, ne = self._inputs(i)
+        if sharding is not None:
+            gv, ev = jax.device_put(gv, sharding), jax.device_put(ev, sharding)
+        out = self._fn(gv, ev, mu)  # each (g_c, e_c, K, ...)
+        out = {k: np.asarray(v)[:ng, :ne] for k, v in out.items()}
+        if self.plan.mode != "grid":
+            flat = {k: v.reshape((ng * ne,) + v.shape[3:]) for k, v in out.items()}
+            return flat
+        return {k: v.reshape((ng * ne * self.K,) + v.shape[3:]) for k, v in out.items()}

@@ -1,0 +1,94 @@
+"""Peaks and energies that do not depend on the sampling (events at joins and knots, peaks
+refined inside smooth pieces, Gauss-Legendre quadrature per interval), and their gradients.
+
+The references are the same quantities at a fine grid (dt = 2.5 ms) plus events; the
+uniform-grid maxima of the landed core, which missed spikes by up to 7 %, are checked to
+differ, so the tests can tell the two apart."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import nonholo as nh
+from conftest import assert_close
+from nonholo.evaluate import run
+from nonholo.loads import loads
+
+SETTINGS = nh.SolverSettings(rtol=1e-10, atol=1e-10)
+
+
+def two_wheel_case():
+    """Line 2 m / left arc R = 1 m, 120 deg / line 3 m / right arc R = 2.5 m, 60 deg / line
+    6 m, trapezoid to 1.5 m/s (accel 0.4, decel 0.5) over 12 m."""
+    path = nh.Path([nh.Line(2.0), nh.Arc(1.0, np.radians(120.0), "left"), nh.Line(3.0),
+                    nh.Arc(2.5, np.radians(60.0), "right"), nh.Line(6.0)])  # fmt: skip
+    return nh.Scenario(path, nh.TrapezoidProfile(1.5, 0.4, 0.5, 12.0))
+
+
+CASES = {
+    "three_wheel-paper": (nh.robocar_c80, nh.paper_scenario, 40.0),
+    "two_wheel-arcs": (nh.pioneer_2dx, two_wheel_case, 11.375),  # the trapezoid's duration
+}
+
+run_jit = eqx.filter_jit(run)
+
+
+def _summary(case, dt):
+    make_robot, make_scenario, T = CASES[case]
+    t = jnp.linspace(0.0, T, int(round(T / dt)) + 1)
+    return run_jit(make_robot(), make_scenario(), t, SETTINGS).summary
+
+
+def _figures(s):
+    return {
+        "peak slip ratio": (np.asarray(s.peak_slip_ratio), "1"),
+        "peak |moment|": (np.asarray(s.peak_torque), "N m"),
+        "peak |drive moment|": (np.asarray(s.peak_drive_torque), "N m"),
+        "energy": (np.asarray(s.energy), "J"),
+    }
+
+
+@pytest.fixture(scope="module", params=list(CASES))
+def reference(request):
+    return request.param, _summary(request.param, 0.0025)
+
+
+def test_coarse_grid_gives_the_fine_answer(reference):
+    """At dt = 100 ms peaks and energy agree with the dt = 2.5 ms reference to 1e-6 relative
+    (measured: peaks to 1e-12, energy to 3e-7 (two-wheeled) and 3e-8 (three-wheeled))."""
+    case, ref = reference
+    coarse = _summary(case, 0.1)
+    assert int(coarse.status) == 0 and int(ref.status) == 0
+    for name, (value, unit) in _figures(coarse).items():
+        expected = _figures(ref)[name][0]
+        assert_close(value, expected, rtol=1e-6, name=f"{case}: {name} at dt = 100 ms", unit=unit)
+
+
+def test_a_uniform_grid_alone_misses_the_spikes():
+    """The landed core's sampled maximum of the two-wheeled robot's slip ratio at dt = 10 ms
+    (0.869) was 7 % below the converged 0.938: check the events reproduce the converged value
+    and the uniform grid alone does not."""
+    case = "two_wheel-arcs"
+    make_robot, make_scenario, T = CASES[case]
+    robot, sc = make_robot(), make_scenario()
+    t = jnp.linspace(0.0, T, int(round(T / 0.01)) + 1)
+    m = eqx.filter_jit(nh.simulate)(robot, sc, t, SETTINGS)
+    grid_peak = float(jnp.max(eqx.filter_jit(loads)(robot, m).slip_ratio))
+    s = _summary(case, 0.1)
+    assert_close(s.peak_slip_ratio[0], 0.9386, rtol=2e-4, name="two-wheel peak slip (events)",
+                 unit="1")  # fmt: skip
+    assert grid_peak < 0.95 * float(s.peak_slip_ratio[0]), grid_peak
+
+
+def test_peaks_sit_on_events_or_are_refined(reference):
+    """The three-wheeled steering moment peaks 4.4 ms after E leaves A2 (a smooth maximum
+    inside a piece): its location is found to well below a grid step."""
+    case, ref = reference
+    if not case.startswith("three"):
+        pytest.skip("three-wheeled case only")
+    coarse = _summary(case, 0.1)
+    assert_close(coarse.peak_torque_time[1], ref.peak_torque_time[1], atol=1e-5,
+                 name="time of the peak steering moment", unit="s")  # fmt: skip
+    assert 27.0 < float(coarse.peak_torque_time[1]) < 27.01
