@@ -27,6 +27,7 @@ from .paths import Path as Path  # noqa: E402
 from .paths import paper_path as paper_path  # noqa: E402
 from .profiles import AbstractProfile as AbstractProfile  # noqa: E402
 from .profiles import KnotProfile as KnotProfile  # noqa: E402
+from .profiles import TimeScaledProfile as TimeScaledProfile  # noqa: E402
 from .profiles import TrapezoidProfile as TrapezoidProfile  # noqa: E402
 from .profiles import paper_profile as paper_profile  # noqa: E402
 from .robots import AbstractRobot as AbstractRobot  # noqa: E402

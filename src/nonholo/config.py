@@ -15,7 +15,7 @@ anything is compiled. Errors name the offending key and the accepted range.
 
     [profile]           # either piecewise-linear knots of the speed of A ...
     kind = "knots"
-    t = [0.0, 5.0, 40.0]   # s, strictly increasing
+    t = [0.0, 5.0, 40.0]   # s, >= 0, strictly increasing (speed held at v[0] before t[0])
     v = [0.0, 0.5, 0.5]    # m/s, >= 0
     # ... or a trapezoidal move:
     # kind = "trapezoid"; cruise_speed = 1.0; accel = 0.5; decel = 0.5; distance = 10.0
@@ -93,8 +93,11 @@ class PathSpec(_Model):
 
 
 class KnotProfileSpec(_Model):
+    """Speed knots of A: times ``t`` (s, >= 0, strictly increasing; time runs from 0 and the
+    speed is held at ``v[0]`` before ``t[0]``) and speeds ``v`` (m/s, >= 0)."""
+
     kind: Literal["knots"]
-    t: Annotated[list[float], Field(min_length=2)]
+    t: Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2)]
     v: Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2)]
 
     @model_validator(mode="after")
@@ -105,8 +108,6 @@ class KnotProfileSpec(_Model):
             )
         if np.any(np.diff(self.t) <= 0):
             raise ValueError(f"t must be strictly increasing, got {self.t}")
-        if self.t[0] < 0:
-            raise ValueError(f"t must start at or after 0 s, got {self.t[0]}")
         return self
 
     def build(self):
