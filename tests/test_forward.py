@@ -1,6 +1,9 @@
 """Forward dynamics driven by the inverse-dynamics torques keeps E on the path, and clothoid
 transitions make the two-wheeled robot's torques continuous."""
 
+import dataclasses
+
+import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -18,11 +21,26 @@ TS = jnp.linspace(0.0, 40.0, 401)
 
 def test_three_wheel_open_loop_forward_dynamics_stays_on_path():
     run = eqx.filter_jit(simulate_forward)(nh.robocar_c80(), nh.paper_scenario(), TS, SETTINGS)
-    assert not bool(jnp.any(jnp.isnan(run.q))), f"forward run failed: {run.result}"
+    assert bool(run.ok), f"forward run failed: {run.result}"
+    assert bool(run.result == dfx.RESULTS.successful), run.result
     assert_close(run.drift, 0.0, atol=1e-4, name="open-loop drift of E (three-wheeled)",
                  unit="m")  # fmt: skip
     assert_close(run.constraint_residual, 0.0, atol=1e-5, name="no-slip residual, forward run",
                  unit="m/s")  # fmt: skip
+
+
+def test_failed_forward_run_says_so_and_is_nan():
+    """A run that exhausts its step budget is not ok, keeps the solver's verdict, and every
+    float output is NaN (diffrax alone leaves inf after the failure, which reads as a drift)."""
+    few_steps = nh.SolverSettings(rtol=1e-8, atol=1e-8, max_steps=5)
+    run = eqx.filter_jit(simulate_forward)(nh.robocar_c80(), nh.paper_scenario(), TS, few_steps)
+    assert not bool(run.ok), "a run stopped after 5 steps reports ok"
+    assert bool(run.result == dfx.RESULTS.max_steps_reached), run.result
+    assert int(run.num_steps) == 5, int(run.num_steps)
+    floats = [f.name for f in dataclasses.fields(run) if eqx.is_inexact_array(getattr(run, f.name))]
+    assert {"q", "qd", "p_E", "drift", "constraint_residual"} <= set(floats), floats
+    for name in floats:
+        assert bool(jnp.all(jnp.isnan(getattr(run, name)))), f"{name} of a failed run is not NaN"
 
 
 @pytest.mark.slow
@@ -36,6 +54,7 @@ def test_two_wheel_forward_dynamics_with_pd_on_the_actuated_coordinates(transiti
     sc = nh.Scenario(nh.paper_path(transition=transition), nh.paper_profile())
     kp, kd = jnp.array([3.0, 3.0, 0.02]), jnp.array([0.35, 0.35, 0.004])
     run = eqx.filter_jit(simulate_forward)(robot, sc, TS, SETTINGS, kp, kd)
+    assert bool(run.ok), f"forward run failed: {run.result}"
     bound = 1e-6 if transition else 1e-3
     assert_close(run.drift, 0.0, atol=bound, name="drift of E with PD (two-wheeled)", unit="m")
 

@@ -18,7 +18,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._types import Array, Float
+from ._types import Array, Bool, Float
 from .geometry import SolverSettings
 from .lagrange import forward_dynamics, inverse_dynamics
 from .motion import kinematics_at
@@ -26,8 +26,15 @@ from .scenario import Scenario
 
 
 class ForwardRun(eqx.Module):
-    """Result of `simulate_forward` at times ``t``: robot coordinates and rates, the robot's
-    and the reference's E (m), their distance (m), the no-slip residual (m/s), solver result."""
+    """Result of `simulate_forward` at times ``t`` (leading axis ``n``; SI units).
+
+    - `t` (s); `q`, `qd`: the robot's generalised coordinates and their rates
+    - `p_E`, `p_E_ref`: the robot's E and the reference E (m), shape (n, 2)
+    - `drift`: their distance (m); `constraint_residual`: max |A(q) qd| per sample (m/s)
+    - `result`: the ODE solver's verdict; `num_steps`; `ok`: solver succeeded and all finite.
+      When `ok` is false every float output is NaN (as in `Motion`): diffrax fills the
+      samples after a failure with inf, which would read as a plausible divergence.
+    """
 
     t: Float[Array, " n"]
     q: Float[Array, "n nq"]
@@ -38,6 +45,7 @@ class ForwardRun(eqx.Module):
     constraint_residual: Float[Array, " n"]
     result: dfx.RESULTS
     num_steps: Array
+    ok: Bool[Array, ""]
 
 
 def simulate_forward(
@@ -87,8 +95,11 @@ def simulate_forward(
     p_E = jax.vmap(lambda q: robot.points(q)["E"])(q)
     p_E_ref = jax.vmap(lambda q: robot.points(q)["E"])(q_ref)
     residual = jax.vmap(lambda q, qd: jnp.max(jnp.abs(robot.constraints(q) @ qd)))(q, qd)
-    return ForwardRun(
+    floats = dict(
         t=t, q=q, qd=qd, p_E=p_E, p_E_ref=p_E_ref,
         drift=jnp.linalg.norm(p_E - p_E_ref, axis=1), constraint_residual=residual,
-        result=sol.result, num_steps=sol.stats["num_steps"],
     )  # fmt: skip
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in floats.values()]))
+    ok = (sol.result == dfx.RESULTS.successful) & finite
+    floats = {k: jnp.where(ok, x, jnp.nan) for k, x in floats.items()}
+    return ForwardRun(**floats, result=sol.result, num_steps=sol.stats["num_steps"], ok=ok)
