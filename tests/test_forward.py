@@ -59,6 +59,23 @@ def test_two_wheel_forward_dynamics_with_pd_on_the_actuated_coordinates(transiti
     assert_close(run.drift, 0.0, atol=bound, name="drift of E with PD (two-wheeled)", unit="m")
 
 
+def test_two_wheel_forward_dynamics_with_pd_over_the_first_clothoids():
+    """The default suite's share of the slow check above: the clothoid path from rest through
+    S1, A1 and both its clothoids (0 .. 15 s, sigma to 6.25 m), the same gains and sampling.
+    Measured: drift 1.6e-9 m (at E's entry into the first clothoid), no-slip residual
+    1.3e-7 m/s."""
+    robot = nh.pioneer_2dx()
+    sc = nh.Scenario(nh.paper_path(transition=0.5), nh.paper_profile())
+    kp, kd = jnp.array([3.0, 3.0, 0.02]), jnp.array([0.35, 0.35, 0.004])
+    ts = jnp.linspace(0.0, 15.0, 151)
+    run = eqx.filter_jit(simulate_forward)(robot, sc, ts, SETTINGS, kp, kd)
+    assert bool(run.ok), f"forward run failed: {run.result}"
+    assert_close(run.drift, 0.0, atol=3e-8, name="drift of E with PD (two-wheeled, 15 s)",
+                 unit="m")  # fmt: skip
+    assert_close(run.constraint_residual, 0.0, atol=2e-6, name="no-slip residual, forward run",
+                 unit="m/s")  # fmt: skip
+
+
 def test_clothoid_transitions_make_torques_continuous():
     """Differential torque (tau_3 - tau_2) / 2, which turns the two-wheeled robot: a jump at
     each line-arc join (its sampled peak rate doubles when the sampling is halved); with
