@@ -20,12 +20,13 @@ TS = jnp.linspace(0.0, 40.0, 401)
 
 
 def test_three_wheel_open_loop_forward_dynamics_stays_on_path():
+    """Measured over the paper run: drift 4.3e-6 m, no-slip residual 3.1e-7 m/s."""
     run = eqx.filter_jit(simulate_forward)(nh.robocar_c80(), nh.paper_scenario(), TS, SETTINGS)
     assert bool(run.ok), f"forward run failed: {run.result}"
     assert bool(run.result == dfx.RESULTS.successful), run.result
-    assert_close(run.drift, 0.0, atol=1e-4, name="open-loop drift of E (three-wheeled)",
+    assert_close(run.drift, 0.0, atol=5e-5, name="open-loop drift of E (three-wheeled)",
                  unit="m")  # fmt: skip
-    assert_close(run.constraint_residual, 0.0, atol=1e-5, name="no-slip residual, forward run",
+    assert_close(run.constraint_residual, 0.0, atol=4e-6, name="no-slip residual, forward run",
                  unit="m/s")  # fmt: skip
 
 
@@ -49,13 +50,14 @@ def test_two_wheel_forward_dynamics_with_pd_on_the_actuated_coordinates(transiti
     """Open loop, the zero-offset caster's swivel (a double integrator of tiny inertia) drifts
     (23 cm at 40 s even with clothoids); a light PD term on the actuated coordinates keeps E
     within micrometres. On the paper path beta' jumps at every line-arc join, which needs an
-    impulsive swivel moment that no sampled torque supplies: the drift is larger there."""
+    impulsive swivel moment that no sampled torque supplies: the drift is larger there.
+    Measured over 40 s: 3.2e-9 m with clothoids, 3.7e-5 m with joins."""
     robot = nh.pioneer_2dx()
     sc = nh.Scenario(nh.paper_path(transition=transition), nh.paper_profile())
     kp, kd = jnp.array([3.0, 3.0, 0.02]), jnp.array([0.35, 0.35, 0.004])
     run = eqx.filter_jit(simulate_forward)(robot, sc, TS, SETTINGS, kp, kd)
     assert bool(run.ok), f"forward run failed: {run.result}"
-    bound = 1e-6 if transition else 1e-3
+    bound = 5e-8 if transition else 4e-4
     assert_close(run.drift, 0.0, atol=bound, name="drift of E with PD (two-wheeled)", unit="m")
 
 
