@@ -45,13 +45,8 @@ def test_no_slip_constraints_hold(paper_run):
     assert_close(res, 0.0, atol=1e-8, name=f"{robot.kind}: no-slip residual A(q) qd", unit="m/s")
 
 
-def test_starts_and_ends_at_rest(paper_run):
-    robot, m = paper_run
-    for i in (0, -1):
-        assert_close(
-            m.omega[i], 0.0, atol=1e-12, name=f"{robot.kind}: wheel speeds at rest", unit="rad/s"
-        )
-        assert_close(m.qd[i], 0.0, atol=1e-12, name=f"{robot.kind}: rates at rest", unit="SI")
+# No "starts and ends at rest" test: qd = z'(sigma) v and the wheel speeds are linear in qd,
+# so where v = 0 they are exactly 0 whenever the run is ok (finite), by construction.
 
 
 def _long_arc_run(robot, R, v=0.8, turn="left"):
@@ -252,22 +247,62 @@ def test_run_that_ends_before_the_last_joins():
 def test_robot_that_never_moves():
     ts = jnp.linspace(0.0, 5.0, 11)
     sc = nh.Scenario(nh.paper_path(), nh.KnotProfile([0.0, 5.0], [0.0, 0.0]))
-    m = eqx.filter_jit(nh.simulate)(nh.robocar_c80(), sc, ts, nh.PRECISE)
+    robot = nh.robocar_c80()
+    m = eqx.filter_jit(nh.simulate)(robot, sc, ts, nh.PRECISE)
     assert bool(m.ok), m.result
-    assert_close(m.qd, 0.0, atol=0.0, name="rates at rest", unit="SI")
+    # (qd = z' v = 0 holds by construction once the run is ok; the pose is what can go wrong.)
+    y0 = robot.initial_state(sc.path, 0.0)
+    q0 = robot.coordinates(y0, sc.path.heading(y0[0]))
+    assert_close(m.q, jnp.broadcast_to(q0, m.q.shape), atol=0.0, name="pose at rest", unit="SI")
+    # E = A + l e(gamma) + k e(gamma + phi) rounds to within 1 ulp of the path start.
+    assert_close(m.p_E, sc.path.position(0.0), atol=1e-15, name="E at rest", unit="m")
 
 
-def test_vmap_over_profile_parameters_geometry_is_speed_independent():
-    """Driftless kinematics: moves of the same distance at different speeds end in the same
-    pose, whatever the cruise speed and accelerations (vmap over profile parameters)."""
-    path = nh.paper_path()
-    ts = jnp.linspace(0.0, 60.0, 301)
+def _trapezoid_time_at(sigma, cruise_speed, accel, distance):
+    """Time (s) at which a symmetric trapezoidal move from rest at t = 0 (accel = decel) has
+    travelled ``sigma`` (m), from the closed form of the trapezoid, not from the profile
+    class: ramps of length v_p^2 / (2 a) at either end (they meet if the cruise speed is out
+    of reach, v_p = sqrt(D a)), cruise at v_p between."""
+    v_p = min(cruise_speed, np.sqrt(distance * accel))
+    ramp = v_p**2 / (2 * accel)
+    t_end = 2 * v_p / accel + (distance - 2 * ramp) / v_p
+    if sigma <= ramp:
+        return np.sqrt(2 * sigma / accel)
+    if sigma <= distance - ramp:
+        return v_p / accel + (sigma - ramp) / v_p
+    return t_end - np.sqrt(2 * (distance - sigma) / accel)
 
-    def final_q(vc, acc):
-        profile = nh.TrapezoidProfile(cruise_speed=vc, accel=acc, decel=acc, distance=15.0)
-        return nh.simulate(nh.robocar_c80(), nh.Scenario(path, profile), ts, nh.PRECISE).q[-1]
 
-    q = jax.jit(jax.vmap(final_q))(jnp.array([0.4, 0.8, 1.2]), jnp.array([0.2, 0.5, 0.9]))
-    for i in (1, 2):
-        assert_close(q[i], q[0], atol=1e-8, name="final pose for different speed profiles",
+def test_vmap_over_profile_parameters_pose_depends_on_distance_only():
+    """Driftless kinematics: the pose is a function of the distance travelled, whatever the
+    speed history. Each profile (vmap over cruise speed and acceleration, one triangular) is
+    sampled at the times it reaches the same distances, on its ramps and its cruise, at very
+    different times (14.95 m at 13.5 s or at 38.8 s); there the distance-domain `simulate`
+    must agree with an integration in time (`solve_time_domain`), which a speed dependence
+    would break (a relative one of 1e-6 v fails it by 1.8e-5 m).
+    Measured: distance at those times 3.6e-15 m, s_E 8.3e-11 m, coordinates 1.6e-9 (phi)."""
+    robot, path, D = nh.robocar_c80(), nh.paper_path(), 15.0
+    vc = np.array([0.4, 0.8, 1.2, 2.0])  # the last does not reach its cruise speed
+    acc = np.array([0.2, 0.5, 0.9, 0.2])
+    sigma = np.array([0.0, 0.05, 1.0, 3.0, 6.0, 9.0, 12.0, 14.0, 14.95])
+    ts = np.array(
+        [[_trapezoid_time_at(x, v, a, D) for x in sigma] for v, a in zip(vc, acc, strict=True)]
+    )
+    assert np.all(np.diff(ts, axis=1) > 0) and np.ptp(ts[:, -1]) > 20.0
+
+    def run(vc, acc, ts):
+        sc = nh.Scenario(path, nh.TrapezoidProfile(cruise_speed=vc, accel=acc, decel=acc,
+                                                   distance=D))  # fmt: skip
+        m = nh.simulate(robot, sc, ts, nh.PRECISE)
+        y = nh.solve_time_domain(robot, sc, ts, nh.PRECISE).y
+        return m, y, jax.vmap(lambda y: robot.coordinates(y, path.heading(y[0])))(y)
+
+    m, y_t, q_t = jax.jit(jax.vmap(run))(jnp.asarray(vc), jnp.asarray(acc), jnp.asarray(ts))
+    assert bool(jnp.all(m.ok)), m.result
+    assert_close(m.sigma, np.broadcast_to(sigma, ts.shape), atol=1e-13,
+                 name="distance of A at the closed-form times", unit="m")  # fmt: skip
+    assert_close(m.s_E, y_t[..., 0], atol=2e-9, name="s_E, distance vs time domain", unit="m")
+    for i, name in enumerate(robot.coordinate_names):
+        assert_close(m.q[..., i], q_t[..., i], atol=3e-8,
+                     name=f"{name} at equal distance, distance vs time domain",
                      unit="SI")  # fmt: skip
