@@ -18,14 +18,16 @@ def test_runs_succeed(paper_run):
 
 
 def test_E_stays_on_guide_path(paper_run):
+    """Measured: 2.9e-10 m (three-wheeled), 2.2e-10 m (two-wheeled)."""
     robot, m = paper_run
     on_path = jax.vmap(nh.paper_path().position)(m.s_E)
     err = jnp.linalg.norm(m.p_E - on_path, axis=1)
-    assert_close(err, 0.0, atol=1e-6, name=f"{robot.kind}: distance of E from the path", unit="m")
+    assert_close(err, 0.0, atol=5e-9, name=f"{robot.kind}: distance of E from the path", unit="m")
 
 
 def test_E_velocity_is_tangent_to_path(paper_run):
-    """The velocity of E (from the coordinates' rates) is along the path with speed ds_E/dt."""
+    """The velocity of E (from the coordinates' rates) is along the path with speed ds_E/dt.
+    A pointwise identity of the model (no integration error): measured 4.4e-16 m/s."""
     robot, m = paper_run
     path = nh.paper_path()
     vel_E = jax.vmap(lambda q, qd: jax.jvp(lambda q: robot.points(q)["E"], (q,), (qd,))[1])(
@@ -35,14 +37,15 @@ def test_E_velocity_is_tangent_to_path(paper_run):
         m.s_E
     )
     expected = tangent * m.s_E_d[:, None]
-    assert_close(vel_E, expected, atol=1e-8, name=f"{robot.kind}: velocity of E", unit="m/s")
+    assert_close(vel_E, expected, atol=1e-14, name=f"{robot.kind}: velocity of E", unit="m/s")
 
 
 def test_no_slip_constraints_hold(paper_run):
-    """A(q) qd = 0 with A written independently of the kinematic ODE (the dynamics uses it)."""
+    """A(q) qd = 0 with A written independently of the kinematic ODE (the dynamics uses it).
+    Pointwise, so at round-off: measured 3.3e-16 m/s."""
     robot, m = paper_run
     res = jax.vmap(lambda q, qd: robot.constraints(q) @ qd)(m.q, m.qd)
-    assert_close(res, 0.0, atol=1e-8, name=f"{robot.kind}: no-slip residual A(q) qd", unit="m/s")
+    assert_close(res, 0.0, atol=1e-14, name=f"{robot.kind}: no-slip residual A(q) qd", unit="m/s")
 
 
 # No "starts and ends at rest" test: qd = z'(sigma) v and the wheel speeds are linear in qd,
@@ -67,15 +70,17 @@ def _long_arc_run(robot, R, v=0.8, turn="left"):
 @pytest.mark.parametrize("R", [1.5, 3.0, 8.0])
 @pytest.mark.parametrize("turn", ["left", "right"])
 def test_steady_state_on_circle_three_wheel(R, turn):
+    """Settled after 1.85 turns: measured relative errors 7e-10 (phi), 8.3e-10 (frame rate) and
+    a steering rate of 4e-10 rad/s, all at R = 1.5 m."""
     robot = nh.robocar_c80()
     m, v, _ = _long_arc_run(robot, R, turn=turn)
     sign = 1.0 if turn == "left" else -1.0
     ref = robot.steady_circle(R)
-    assert_close(m.coord("phi"), sign * ref["phi"], rtol=1e-6, name=f"phi on R={R}", unit="rad")
+    assert_close(m.coord("phi"), sign * ref["phi"], rtol=3e-8, name=f"phi on R={R}", unit="rad")
     assert_close(
         m.rate("gamma"),
         sign * ref["gamma_s"] * v,
-        rtol=1e-6,
+        rtol=3e-8,
         name=f"frame rate on R={R}",
         unit="rad/s",
     )
@@ -84,14 +89,15 @@ def test_steady_state_on_circle_three_wheel(R, turn):
 
 @pytest.mark.parametrize("R", [1.0, 3.0, 8.0])
 def test_steady_state_on_circle_two_wheel(R):
+    """Measured relative errors of frame rate and theta: 2.2e-9 at R = 8 m (settles slowest)."""
     robot = nh.pioneer_2dx()
     m, v, path = _long_arc_run(robot, R)
     ref = robot.steady_circle(R)
     assert_close(
-        m.rate("gamma"), ref["gamma_s"] * v, rtol=1e-6, name=f"frame rate on R={R}", unit="rad/s"
+        m.rate("gamma"), ref["gamma_s"] * v, rtol=3e-8, name=f"frame rate on R={R}", unit="rad/s"
     )
     theta = path.heading(m.s_E) - m.coord("gamma")
-    assert_close(theta, ref["theta"], rtol=1e-6, name=f"theta on R={R}", unit="rad")
+    assert_close(theta, ref["theta"], rtol=3e-8, name=f"theta on R={R}", unit="rad")
 
 
 # -- the paper's reported values, MODELS.md section 6 -----------------------------------------
@@ -132,6 +138,8 @@ def test_paper_two_wheel_frame_rate_plateau(paper_two):
 # -- independent integration in time ----------------------------------------------------------
 @pytest.mark.parametrize("robot", [nh.robocar_c80(), nh.pioneer_2dx()], ids=lambda r: r.kind)
 def test_time_domain_integration_agrees(robot, ts):
+    """Both solves at PRECISE over the paper run. Measured worst state errors: 8.6e-9 rad (phi,
+    three-wheeled), 2.6e-8 rad (the wheel spins alpha_2, alpha_3, two-wheeled)."""
     sc = nh.paper_scenario()
     geo_t = eqx.filter_jit(nh.solve_time_domain)(robot, sc, ts, nh.PRECISE)
     sigma = jax.vmap(sc.profile.distance)(ts)
@@ -141,8 +149,7 @@ def test_time_domain_integration_agrees(robot, ts):
         assert_close(
             geo_t.y[:, i],
             geo_s.y[:, i],
-            atol=1e-6,
-            rtol=1e-6,
+            atol=3e-7,
             name=f"{robot.kind}: {name}, time vs distance domain",
             unit="SI",
         )
