@@ -4,6 +4,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import xarray as xr
@@ -65,7 +67,8 @@ def test_simulate_writes_timeseries_with_units(paper_out, paper_three):
     ]:  # fmt: skip
         assert name in ds, f"{name} missing from timeseries.nc"
         assert ds[name].attrs["units"] == unit, f"{name} units {ds[name].attrs['units']}"
-    assert_close(ds.friction_limit_2z.values, 1024.2, atol=0.1, name="mu N of 2z", unit="N")
+    # The paper quotes 1024.2 N, to 0.1 N: within half a unit of its last digit (1024.164 N).
+    assert_close(ds.friction_limit_2z.values, 1024.2, atol=0.05, name="mu N of 2z", unit="N")
     for fig in ("fig5_path.png", "fig6_kinematics.png", "fig8_loads.png"):
         assert (paper_out / fig).stat().st_size > 10_000, f"{fig} missing or empty"
 
@@ -142,11 +145,12 @@ def test_bad_scenario_file_names_the_key(tmp_path):
 
 
 def test_paper_toml_equals_paper_preset():
+    """sweeps/scenarios/paper.toml is `--scenario paper` written out: the same path, the same
+    speed profile (knots; speed, acceleration and distance at every sample time) and the same
+    sampling. Measured: path 0 m, profile 0 (the same numbers through the same code)."""
     loaded = load_scenario(str(REPO / "sweeps" / "scenarios" / "paper.toml"))
     ref = nh.paper_scenario()
     s = np.linspace(-1.0, 25.0, 57)
-    import jax
-
     assert_close(
         jax.vmap(loaded.scenario.path.position)(s),
         jax.vmap(ref.path.position)(s),
@@ -155,3 +159,15 @@ def test_paper_toml_equals_paper_preset():
         unit="m",
     )
     assert_close(loaded.t, np.linspace(0, 40, 4001), atol=1e-12, name="sample times", unit="s")
+    profile = loaded.scenario.profile
+    for got, want, name, unit in zip(profile.knots(), ref.profile.knots(), ("times", "speeds"),
+                                     ("s", "m/s"), strict=True):  # fmt: skip
+        assert np.shape(got) == np.shape(want), f"paper.toml: {np.shape(got)} knot {name}"
+        assert_close(got, want, atol=1e-12, name=f"paper.toml knot {name}", unit=unit)
+    t = jnp.asarray(loaded.t)
+    for i, (name, unit) in enumerate((("speed", "m/s"), ("acceleration", "m/s^2"),
+                                      ("distance", "m"))):  # fmt: skip
+        assert_close(jax.vmap(profile.evaluate)(t)[i], jax.vmap(ref.profile.evaluate)(t)[i],
+                     atol=1e-12, name=f"paper.toml {name} of A", unit=unit)  # fmt: skip
+    # 0.5*5*0.5 + 13.5*0.5 + 3*0.75 + 8.5*1 + 7.5*0.5 = 22.5 m, by hand from the knots.
+    assert_close(profile.distance(40.0), 22.5, atol=1e-12, name="paper.toml distance", unit="m")
