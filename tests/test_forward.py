@@ -1,6 +1,9 @@
 """Forward dynamics driven by the inverse-dynamics torques keeps E on the path, and clothoid
 transitions make the two-wheeled robot's torques continuous."""
 
+import dataclasses
+
+import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -17,12 +20,28 @@ TS = jnp.linspace(0.0, 40.0, 401)
 
 
 def test_three_wheel_open_loop_forward_dynamics_stays_on_path():
+    """Measured over the paper run: drift 4.3e-6 m, no-slip residual 3.1e-7 m/s."""
     run = eqx.filter_jit(simulate_forward)(nh.robocar_c80(), nh.paper_scenario(), TS, SETTINGS)
-    assert not bool(jnp.any(jnp.isnan(run.q))), f"forward run failed: {run.result}"
-    assert_close(run.drift, 0.0, atol=1e-4, name="open-loop drift of E (three-wheeled)",
+    assert bool(run.ok), f"forward run failed: {run.result}"
+    assert bool(run.result == dfx.RESULTS.successful), run.result
+    assert_close(run.drift, 0.0, atol=5e-5, name="open-loop drift of E (three-wheeled)",
                  unit="m")  # fmt: skip
-    assert_close(run.constraint_residual, 0.0, atol=1e-5, name="no-slip residual, forward run",
+    assert_close(run.constraint_residual, 0.0, atol=4e-6, name="no-slip residual, forward run",
                  unit="m/s")  # fmt: skip
+
+
+def test_failed_forward_run_says_so_and_is_nan():
+    """A run that exhausts its step budget is not ok, keeps the solver's verdict, and every
+    float output is NaN (diffrax alone leaves inf after the failure, which reads as a drift)."""
+    few_steps = nh.SolverSettings(rtol=1e-8, atol=1e-8, max_steps=5)
+    run = eqx.filter_jit(simulate_forward)(nh.robocar_c80(), nh.paper_scenario(), TS, few_steps)
+    assert not bool(run.ok), "a run stopped after 5 steps reports ok"
+    assert bool(run.result == dfx.RESULTS.max_steps_reached), run.result
+    assert int(run.num_steps) == 5, int(run.num_steps)
+    floats = [f.name for f in dataclasses.fields(run) if eqx.is_inexact_array(getattr(run, f.name))]
+    assert {"q", "qd", "p_E", "drift", "constraint_residual"} <= set(floats), floats
+    for name in floats:
+        assert bool(jnp.all(jnp.isnan(getattr(run, name)))), f"{name} of a failed run is not NaN"
 
 
 @pytest.mark.slow
@@ -31,13 +50,32 @@ def test_two_wheel_forward_dynamics_with_pd_on_the_actuated_coordinates(transiti
     """Open loop, the zero-offset caster's swivel (a double integrator of tiny inertia) drifts
     (23 cm at 40 s even with clothoids); a light PD term on the actuated coordinates keeps E
     within micrometres. On the paper path beta' jumps at every line-arc join, which needs an
-    impulsive swivel moment that no sampled torque supplies: the drift is larger there."""
+    impulsive swivel moment that no sampled torque supplies: the drift is larger there.
+    Measured over 40 s: 3.2e-9 m with clothoids, 3.7e-5 m with joins."""
     robot = nh.pioneer_2dx()
     sc = nh.Scenario(nh.paper_path(transition=transition), nh.paper_profile())
     kp, kd = jnp.array([3.0, 3.0, 0.02]), jnp.array([0.35, 0.35, 0.004])
     run = eqx.filter_jit(simulate_forward)(robot, sc, TS, SETTINGS, kp, kd)
-    bound = 1e-6 if transition else 1e-3
+    assert bool(run.ok), f"forward run failed: {run.result}"
+    bound = 5e-8 if transition else 4e-4
     assert_close(run.drift, 0.0, atol=bound, name="drift of E with PD (two-wheeled)", unit="m")
+
+
+def test_two_wheel_forward_dynamics_with_pd_over_the_first_clothoids():
+    """The default suite's share of the slow check above: the clothoid path from rest through
+    S1, A1 and both its clothoids (0 .. 15 s, sigma to 6.25 m), the same gains and sampling.
+    Measured: drift 1.6e-9 m (at E's entry into the first clothoid), no-slip residual
+    1.3e-7 m/s."""
+    robot = nh.pioneer_2dx()
+    sc = nh.Scenario(nh.paper_path(transition=0.5), nh.paper_profile())
+    kp, kd = jnp.array([3.0, 3.0, 0.02]), jnp.array([0.35, 0.35, 0.004])
+    ts = jnp.linspace(0.0, 15.0, 151)
+    run = eqx.filter_jit(simulate_forward)(robot, sc, ts, SETTINGS, kp, kd)
+    assert bool(run.ok), f"forward run failed: {run.result}"
+    assert_close(run.drift, 0.0, atol=3e-8, name="drift of E with PD (two-wheeled, 15 s)",
+                 unit="m")  # fmt: skip
+    assert_close(run.constraint_residual, 0.0, atol=2e-6, name="no-slip residual, forward run",
+                 unit="m/s")  # fmt: skip
 
 
 def test_clothoid_transitions_make_torques_continuous():
