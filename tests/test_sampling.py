@@ -92,3 +92,34 @@ def test_peaks_sit_on_events_or_are_refined(reference):
     assert_close(coarse.peak_torque_time[1], ref.peak_torque_time[1], atol=1e-5,
                  name="time of the peak steering moment", unit="s")  # fmt: skip
     assert 27.0 < float(coarse.peak_torque_time[1]) < 27.01
+
+
+def _two_wheel_summary(R, vc, dt=0.1):
+    path = nh.Path([nh.Line(2.0), nh.Arc(R, np.radians(120.0), "left"), nh.Line(3.0),
+                    nh.Arc(2.5, np.radians(60.0), "right"), nh.Line(6.0)])  # fmt: skip
+    sc = nh.Scenario(path, nh.TrapezoidProfile(vc, 0.4, 0.5, 12.0))
+    t = jnp.linspace(0.0, 11.5, int(round(11.5 / dt)) + 1)
+    return run(nh.pioneer_2dx(), sc, t, SETTINGS).summary
+
+
+def test_gradients_of_peaks_and_energy_match_finite_differences():
+    """d/d(arc radius) and d/d(cruise speed) of the peak slip ratio of wheel 2 (it sits on
+    the event where E enters the arc), the peak swivel moment, the peak drive moment and
+    the energy, against central differences (relative step 1e-4; the solves' own error,
+    1e-10, then contributes 1e-6), to 1e-5 relative.
+    (The grid is fixed at 0 .. 11.5 s, past the end of the runs at vc = 1.5 +- 1e-4.)"""
+
+    def figures(p):
+        s = _two_wheel_summary(p[0], p[1])
+        return jnp.stack([s.peak_slip_ratio[0], s.peak_torque[2], s.peak_drive_torque, s.energy])
+
+    p0 = jnp.array([1.0, 1.5])
+    jac = jax.jit(jax.jacrev(figures))(p0)
+    f = jax.jit(figures)
+    names = ["peak slip ratio of wheel 2", "peak swivel moment", "peak drive moment", "energy"]
+    for j, what in enumerate(["arc radius", "cruise speed"]):
+        h = 1e-4 * p0[j]
+        e = jnp.zeros(2).at[j].set(h)
+        fd = (f(p0 + e) - f(p0 - e)) / (2 * h)
+        for i, name in enumerate(names):
+            assert_close(jac[i, j], fd[i], rtol=1e-5, name=f"d {name} / d {what}", unit="per unit")

@@ -1,0 +1,55 @@
+"""Failures are data: every result type says whether it is ok and why not, failed runs are
+NaN, a path too tight for the robot stops early as infeasible, and a new tolerance does not
+retrace."""
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+import nonholo as nh
+from nonholo.evaluate import INFEASIBLE, OK, run
+from nonholo.loads import loads
+
+SETTINGS = nh.SolverSettings(rtol=1e-8, atol=1e-8)
+T = jnp.linspace(0.0, 20.0, 201)
+
+
+def _tight():
+    """A half circle of R = 0.3 m: the C80 (l = 0.7 m, k = 0.3 m) cannot follow it (its
+    steady steering angle would need sin(phi) = l / sqrt(R^2 - k^2) > 1)."""
+    path = nh.Path([nh.Line(2.0), nh.Arc(0.3, np.pi, "left"), nh.Line(5.0)])
+    return nh.Scenario(path, nh.KnotProfile([0.0, 2.0, 20.0], [0.0, 0.5, 0.5]))
+
+
+def test_infeasible_path_stops_early_and_says_where():
+    robot = nh.robocar_c80()
+    r = eqx.filter_jit(run)(robot, _tight(), T, SETTINGS)
+    s = r.summary
+    assert int(s.status) == INFEASIBLE and not bool(s.ok)
+    # It stops on the arc, a little after E enters it at s_E = 2 m, in a few hundred steps
+    # (the landed core ran 65,540 steps into max_steps on such a path).
+    assert 2.0 < float(s.stop_s_E) < 2.0 + 0.3 * np.pi, float(s.stop_s_E)
+    assert int(s.num_steps) < 500, int(s.num_steps)
+    assert np.all(np.isnan(np.asarray(s.peak_slip_ratio)))
+    m = eqx.filter_jit(nh.simulate)(robot, _tight(), T, SETTINGS)
+    assert not bool(m.ok) and np.all(np.isnan(np.asarray(m.q)))
+    L = eqx.filter_jit(loads)(robot, m)
+    assert not bool(L.ok) and np.all(np.isnan(np.asarray(L.u)))
+
+
+def test_feasible_run_is_ok_with_finite_outputs():
+    robot = nh.robocar_c80()
+    sc = nh.Scenario(nh.paper_path(), nh.KnotProfile([0.0, 2.0, 20.0], [0.0, 0.5, 0.5]))
+    r = eqx.filter_jit(run)(robot, sc, T, SETTINGS)
+    assert int(r.summary.status) == OK and bool(r.loads.ok) and bool(r.motion.ok)
+    assert np.isnan(float(r.summary.stop_s_E))
+    assert np.all(np.isfinite(np.asarray(r.summary.peak_slip_ratio)))
+
+
+def test_new_tolerances_do_not_retrace():
+    f = eqx.filter_jit(eqx.debug.assert_max_traces(nh.simulate, max_traces=1))
+    robot, sc = nh.robocar_c80(), nh.paper_scenario()
+    t = jnp.linspace(0.0, 10.0, 11)
+    for tol in (1e-6, 1e-8, 1e-9):
+        m = f(robot, sc, t, nh.SolverSettings(rtol=tol, atol=tol))
+        assert bool(m.ok)
