@@ -1,0 +1,12 @@
+"""Parameter sweeps from config files (issue 6): the config schema and plan, and the
+dotted parameter names with what they change. See sweeps/README.md for the file format."""
+
+from .config import Axis as Axis
+from .config import SweepPlan as SweepPlan
+from .config import load_sweep as load_sweep
+from .config import sweep_from_dict as sweep_from_dict
+from .params import apply as apply
+from .params import classify as classify
+from .params import parameter_names as parameter_names
+from .params import units as units
+from .params import validate_names as validate_names
