@@ -68,7 +68,8 @@ def test_shipped_configs_load(name, kind, shape, dims, kinds):
     assert plan.shape == shape and plan.dims == dims
     assert plan.num_runs == math.prod(shape)
     assert tuple(a.kind for a in plan.axes) == kinds
-    assert plan.mode == "grid" and plan.duration == 40.0
+    assert plan.mode == "grid"
+    assert plan.duration == (40.0 if name == "paper" else None)  # None: each run's profile
     assert plan.chunk == min(4096, plan.num_runs)
     text = (SWEEPS / f"{name}.toml").read_text()
     assert plan.config_text == text
@@ -354,7 +355,7 @@ def test_inline_and_file_scenarios(tmp_path):
     )
     plan = sweep_from_dict(inline)
     assert plan.scenario_name == "inline" and plan.axes[0].units == "m/s"
-    assert plan.duration == pytest.approx(float(plan.scenario.profile.duration))
+    assert plan.duration is None
     (tmp_path / "sub").mkdir()
     (tmp_path / "sub" / "s.toml").write_text(
         (SWEEPS / "scenarios" / "clothoid_s_curve.toml").read_text()
@@ -498,5 +499,5 @@ def test_sampling_limits():
     with pytest.raises(ConfigError, match="sampling.dt: must be <= the duration"):
         sweep_from_dict(_base(sampling={"dt": 5.0, "duration": 2.0}))
     slow = _base(sampling={"dt": 1e-4}, axes=[{"param": "profile.speed_scale", "values": [0.1]}])
-    with pytest.raises(ConfigError, match=r"sampling.dt: 4000000 samples per run"):
+    with pytest.raises(ConfigError, match=r"sampling.dt: 4000000 samples in the longest run"):
         sweep_from_dict(slow)

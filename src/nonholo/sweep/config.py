@@ -9,7 +9,7 @@ axes to sweep; loaded into a `SweepPlan` (host side, before anything is compiled
     preset = "paper"                   # or file = "scenarios/x.toml" (relative to this file),
                                        # or inline [scenario.path] and [scenario.profile]
     [sampling]
-    dt = 0.05                          # s; duration (s) defaults to the profile's
+    dt = 0.05                          # s; duration (s) defaults to each run's profile
     [solver]
     rtol = 1e-8
     atol = 1e-8
@@ -190,8 +190,8 @@ class SweepPlan:
     - `config_text`, `config_sha256`: the file's text and the SHA-256 of its bytes.
     - `source`: where it came from (the file's path); `scenario_name`: ``"paper"``, the
       ``file`` as written, or ``"inline"``.
-    - `dt` (s), `duration` (s; the base profile's duration unless given; with
-      ``profile.speed_scale`` = c a run covers duration / c).
+    - `dt` (s); `duration` (s): the sampled time of every run, or None: each run samples
+      its own profile's duration (with ``profile.speed_scale`` = c, the base duration / c).
     - `mode`: ``"grid"``, ``"zip"`` or ``"lhs"``; `chunk`: runs per compiled batch (at most
       the number of runs).
     - `series`: time-series names to keep for `series_runs` evenly spread runs (0: none).
@@ -209,7 +209,7 @@ class SweepPlan:
     scenario: Scenario
     scenario_name: str
     dt: float
-    duration: float
+    duration: float | None
     settings: SolverSettings
     mode: str
     axes: tuple[Axis, ...]
@@ -442,15 +442,17 @@ def _latin_hypercube(axes: list[AxisSection], n: int, seed: int) -> list[np.ndar
     return out
 
 
-def _check_admissible(robot, scenario, axes: list[Axis], mode: str, source: str) -> None:
+def _check_admissible(robot, scenario, axes: list[Axis], mode: str, source: str) -> float:
     """Build the robot and scenario where a bad value is most likely and let the models'
     own checks speak: each axis alone at its extremes (the others at the base values), then
     every corner of the axes' box (grid: these are runs; lhs: the box it samples) or, for
-    zip, the runs at each axis's extremes."""
+    zip, the runs at each axis's extremes. Returns the longest profile duration among them
+    (s), speed scale included."""
+    longest = [float(scenario.profile.duration)]
 
     def check(values: dict, key: str):
         try:
-            P.check_values(robot, scenario, values)
+            longest.append(P.check_values(robot, scenario, values))
         except ValueError as err:
             at = ", ".join(f"{k} = {v:g}" for k, v in values.items())
             raise _error(source, key, f"not admissible at {at}: {err}") from None
@@ -458,16 +460,15 @@ def _check_admissible(robot, scenario, axes: list[Axis], mode: str, source: str)
     for i, a in enumerate(axes):
         for v in dict.fromkeys((float(a.values.min()), float(a.values.max()))):
             check({a.param: v}, f"axes.{i}")
-    if len(axes) < 2:
-        return
-    if mode == "zip":
+    if len(axes) >= 2 and mode == "zip":
         rows = {int(j) for a in axes for j in (np.argmin(a.values), np.argmax(a.values))}
         for j in sorted(rows):
             check({a.param: float(a.values[j]) for a in axes}, "axes")
-    elif len(axes) <= 6:  # 64 builds at most (about 10 ms each)
+    elif 2 <= len(axes) <= 6:  # 64 builds at most (about 10 ms each)
         extremes = [(float(a.values.min()), float(a.values.max())) for a in axes]
         for corner in itertools.product(*extremes):
             check({a.param: v for a, v in zip(axes, corner, strict=True)}, "axes")
+    return max(longest)
 
 
 def sweep_from_dict(
@@ -565,23 +566,22 @@ def sweep_from_dict(
     )
     if num_runs > MAX_RUNS:
         raise _error(source, "axes", f"{num_runs} runs; at most {MAX_RUNS}")
-    _check_admissible(robot, scenario, axes, mode, source)
+    longest = _check_admissible(robot, scenario, axes, mode, source)
 
     # Sampling and solver.
-    duration = spec.sampling.duration
-    if duration is None:
-        duration = float(scenario.profile.duration)
-    dt = spec.sampling.dt
-    if dt > duration:
-        raise _error(source, "sampling.dt", f"must be <= the duration {duration:g} s, got {dt:g}")
-    # With a speed scale c a run covers duration / c: the slowest run has the most samples.
-    c_min = min((float(a.values.min()) for a in axes if a.param == P.SPEED_SCALE), default=1.0)
-    if duration / (c_min * dt) > MAX_SAMPLES:
+    # Without a duration each run samples its own profile (a speed scale c stretches it by
+    # 1/c); the longest run (at the axes' extremes) has the most samples.
+    dt, duration = spec.sampling.dt, spec.sampling.duration
+    span = duration if duration is not None else longest
+    shortest = duration if duration is not None else float(scenario.profile.duration)
+    if dt > shortest:
+        raise _error(source, "sampling.dt", f"must be <= the duration {shortest:g} s, got {dt:g}")
+    if span / dt > MAX_SAMPLES:
         raise _error(
             source,
             "sampling.dt",
-            f"{duration / (c_min * dt):.0f} samples per run "
-            f"(duration / (speed_scale dt)) is too many; at most {MAX_SAMPLES}",
+            f"{span / dt:.0f} samples in the longest run ({span:g} s) is too many; "
+            f"at most {MAX_SAMPLES}",
         )
     solver = {"rtol": spec.solver.rtol, "atol": spec.solver.atol}
     if spec.solver.max_steps is not None:
@@ -624,7 +624,7 @@ def sweep_from_dict(
         scenario=scenario,
         scenario_name=scenario_name,
         dt=float(dt),
-        duration=float(duration),
+        duration=None if duration is None else float(duration),
         settings=settings,
         mode=mode,
         axes=tuple(axes),

@@ -240,11 +240,13 @@ def _recheck(tree) -> None:
             _recheck(x)
 
 
-def check_values(robot: AbstractRobot, scenario: Scenario, values: Mapping[str, float]) -> None:
+def check_values(robot: AbstractRobot, scenario: Scenario, values: Mapping[str, float]) -> float:
     """Host side: raise `ValueError` (the model's own message) if the robot or scenario with
     these concrete values is not admissible (a radius <= 0, mu <= 0, knot times out of order,
-    a two-wheeler that tips, a speed scale <= 0, ...)."""
+    a two-wheeler that tips, a speed scale <= 0, ...); else return the profile's duration (s),
+    speed scale included."""
     values = dict(values)
+    c = 1.0
     if SPEED_SCALE in values:
         c = float(values.pop(SPEED_SCALE))
         if not c > 0:
@@ -252,3 +254,4 @@ def check_values(robot: AbstractRobot, scenario: Scenario, values: Mapping[str, 
     r, s = apply(robot, scenario, {k: jnp.asarray(v, dtype=float) for k, v in values.items()})
     _recheck(r)
     _recheck(s)
+    return float(s.profile.duration) / c
