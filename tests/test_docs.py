@@ -91,7 +91,7 @@ _OUTSIDE = [
     (re.compile(r"/work\b"), "an absolute path under /work"),
     (re.compile(r"\bshared/"), "a path into a shared folder"),
     (re.compile(r"shared notes", re.I), "the project's shared notes"),
-    (re.compile(r"MODELS\.md"), "MODELS.md (the project's notes, not in the repository)"),
+    (re.compile(r"MODELS\.md"), "docs/models.md (the project's notes, not in the repository)"),
     (re.compile(r"DESIGN\.md"), "DESIGN.md (the project's notes, not in the repository)"),
     (re.compile(r"\bspec/"), "a spec/ folder outside the repository"),
     (re.compile(r"file://"), "a file URL"),

@@ -32,7 +32,7 @@ def run_and_loads(request, paper_three, paper_two, paper_loads, paper_loads_two)
     return nh.pioneer_2dx(), paper_two, paper_loads_two
 
 
-# Table 1 (MODELS.md section 3) worked out by hand, so that the closed-form reference does
+# Table 1 (docs/models.md) worked out by hand, so that the closed-form reference does
 # not go through `mass_constants` / `normal_loads` of the code under test.
 R, L, I_Z2, I_X4, M_O, F_ROLL, W_SIGN = 0.15, 0.70, 2.8, 10.2, 40.36, 0.02, 1e-3
 M_TOTAL = 1036.0  # m1 + 2 m2 + m4 = 980 + 32 + 24 kg
@@ -54,7 +54,7 @@ def test_mass_constants_and_loads_match_table1():
 
 
 def _closed_form(m):
-    """MODELS.md section 4, closed (reduced) form of M_n and M_s, with Table 1's numbers."""
+    """docs/models.md, closed (reduced) form of M_n and M_s, with Table 1's numbers."""
     phi, phid, phidd = m.coord("phi"), m.rate("phi"), m.accel("phi")
     psid, psidd = m.rate("psi"), m.accel("psi")
     c2 = jnp.cos(phi) ** 2

@@ -100,7 +100,7 @@ def test_steady_state_on_circle_two_wheel(R):
     assert_close(theta, ref["theta"], rtol=3e-8, name=f"theta on R={R}", unit="rad")
 
 
-# -- the paper's reported values, MODELS.md section 6 -----------------------------------------
+# -- the paper's reported values, docs/models.md -----------------------------------------
 def _at(m, t):
     return float(m.t.__array__().searchsorted(t))
 

@@ -284,7 +284,7 @@ def paper_path(
     S3: ScalarLike = 8.0,
     transition: ScalarLike | None = None,
 ) -> Path:
-    """The paper's guide path (MODELS.md section 1): line S1, left arc A1 of radius R1 through
+    """The paper's guide path (docs/models.md): line S1, left arc A1 of radius R1 through
     90 deg, line S2, right arc A2 of radius R2 through 90 deg, line S3. Lengths in m.
 
     S2 = 6.439 m makes E of the three-wheeled robot enter A2 at t = 22.4 s, as in the paper;

@@ -309,7 +309,7 @@ class TimeScaledProfile(AbstractProfile):
 
 
 def paper_profile() -> KnotProfile:
-    """The paper's speed profile of A (MODELS.md section 1), 0 .. 40 s."""
+    """The paper's speed profile of A (docs/models.md), 0 .. 40 s."""
     return KnotProfile(
         t=[0.0, 5.0, 18.5, 21.5, 30.0, 37.5, 40.0],
         v=[0.0, 0.5, 0.5, 1.0, 1.0, 0.0, 0.0],

@@ -24,6 +24,6 @@ class Scenario(eqx.Module):
 
 
 def paper_scenario(R1=2.0, R2=3.0) -> Scenario:
-    """The paper's scenario (MODELS.md section 1): `paper_path` and `paper_profile`, 0 .. 40 s.
+    """The paper's scenario (docs/models.md): `paper_path` and `paper_profile`, 0 .. 40 s.
     The arc radii are arguments so that they can be swept (vmap) or differentiated."""
     return Scenario(paper_path(R1=R1, R2=R2), paper_profile())

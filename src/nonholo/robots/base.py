@@ -1,7 +1,7 @@
 r"""The interface every robot implements.
 
 A robot is an `eqx.Module` whose physical parameters are array leaves. Its kinematics is a
-driftless ODE in the distance $\sigma$ travelled by point A (MODELS.md sections 2-3):
+driftless ODE in the distance $\sigma$ travelled by point A (docs/models.md):
 the *geometry state* ``y`` holds the path parameter $s$ of the sensor point E first, then
 whatever the robot integrates. From ``y`` the robot builds its generalised coordinates ``q``;
 rates and accelerations follow by the chain rule (`nonholo.motion`). For the dynamics the

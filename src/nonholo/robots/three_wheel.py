@@ -1,11 +1,11 @@
 r"""Three-wheeled robot (Robocar C80): rear differential drive, front steered wheel.
 
-Geometry (MODELS.md section 3): A is the midpoint of the rear driving axle (wheels 2 left,
+Geometry (docs/models.md): A is the midpoint of the rear driving axle (wheels 2 left,
 3 right), $\gamma$ the frame yaw; the steering axis and the centre of the steered ("torsion")
 wheel 4 are at $S = A + l\,e(\gamma)$; the steering angle is $\varphi$; the sensor point
 $E = S + k\,e(\gamma + \varphi)$ rides on the steering assembly and follows the guide path.
 
-Generalised coordinates (MODELS.md section 4), units m and rad:
+Generalised coordinates (docs/models.md), units m and rad:
 $q = [x_A, y_A, \gamma, \alpha_4, \psi, \varphi]$, with $\psi$ the spin of the substitute
 wheel 2z at A ($\alpha_{2,3} = \psi \mp (l_2/r)\gamma$) and $\alpha_4$ the spin of wheel 4.
 
@@ -42,7 +42,7 @@ def _f():
 
 
 class ThreeWheelRobot(AbstractRobot):
-    """Parameters of the three-wheeled robot (SI units; MODELS.md Table 1 for ``robocar_c80``).
+    """Parameters of the three-wheeled robot (SI units; docs/models.md, Table 1 for ``robocar_c80``).
 
     - `l`: rear axle A -> steering axis / centre of wheel 4 (m)
     - `h`: A -> centre of gravity of the frame (m) (the paper's l1 in eq. 6)
@@ -204,7 +204,7 @@ class ThreeWheelRobot(AbstractRobot):
             ]
         )
 
-    # -- dynamics (MODELS.md section 4) -------------------------------------------------------
+    # -- dynamics (docs/models.md) -------------------------------------------------------
     actuators: ClassVar[tuple[Actuator, ...]] = (
         Actuator("M_n", "drive_torque", "drive_motor_torque", "drive moment M_n on psi"),
         Actuator("M_s", "steer_torque", "steer_motor_torque", "steering moment M_s on phi"),
@@ -235,7 +235,7 @@ class ThreeWheelRobot(AbstractRobot):
 
     def normal_loads(self) -> Array:
         r"""Static normal loads on the substitute wheel 2z and on wheel 4 (N), from the moment
-        balance about the rear axle (MODELS.md section 4): frame weight $m_1 g$ at $h$ ahead
+        balance about the rear axle (docs/models.md): frame weight $m_1 g$ at $h$ ahead
         of A, wheel 4 with its weight $m_4 g$ at $l$, driving wheels $2 m_2 g$ at A:
 
             N_4  = m4 g + m1 g h / l
@@ -291,13 +291,13 @@ class ThreeWheelRobot(AbstractRobot):
     # -- closed forms ------------------------------------------------------------------------
     def steady_circle(self, radius) -> dict[str, Array]:
         """Steady state with E on a circle of ``radius`` (m): steering angle phi (rad) and
-        frame rate per unit speed of A, dgamma/dsigma (1/m). MODELS.md section 3."""
+        frame rate per unit speed of A, dgamma/dsigma (1/m). docs/models.md."""
         phi = jnp.arcsin(self.l / jnp.sqrt(radius**2 - self.k**2))
         return {"phi": phi, "gamma_s": jnp.tan(phi) / self.l}
 
 
 def robocar_c80(**overrides) -> ThreeWheelRobot:
-    """The Robocar C80 of the paper's Table 1 (MODELS.md section 3), with optional overrides.
+    """The Robocar C80 of the paper's Table 1 (docs/models.md), with optional overrides.
 
     With Table 1's h = l / 2 = 0.35 m the static normal loads are N_2z = (32 + 490) 9.81 =
     5120.82 N and N_4 = (24 + 490) 9.81 = 5042.34 N, so mu N = 1024.2 / 1008.5 N, the

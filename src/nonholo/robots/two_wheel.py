@@ -1,6 +1,6 @@
 r"""Two-wheeled robot (Pioneer 2-DX): differential drive with a trailing caster wheel.
 
-Geometry (MODELS.md section 2): A is the midpoint of the driving axle (wheel 2 left, wheel 3
+Geometry (docs/models.md): A is the midpoint of the driving axle (wheel 2 left, wheel 3
 right, radius r, half track l2), $\gamma$ the frame yaw; the sensor point
 $E = A + l_1 e(\gamma)$ lies on the body axis; the trailing wheel 4 (radius r2) touches the
 ground at $C = A - l\,e(\gamma)$ (caster offset neglected). Its swivel angle $\beta$
@@ -201,7 +201,7 @@ class TwoWheelRobot(AbstractRobot):
             ]
         )
 
-    # -- dynamics (beyond the paper; MODELS.md section 5) --------------------------------------
+    # -- dynamics (beyond the paper; docs/models.md) --------------------------------------
     #: tau_2, tau_3: drive moments on wheels 2 and 3; tau_beta: the aligning moment on the
     #: swivel that keeps the caster rolling along its velocity (supplied by its trail).
     actuators: ClassVar[tuple[Actuator, ...]] = (
@@ -293,7 +293,7 @@ class TwoWheelRobot(AbstractRobot):
 
 
 def pioneer_2dx(**overrides) -> TwoWheelRobot:
-    """The Pioneer 2-DX of the paper (MODELS.md section 2). The paper's Table 2 is missing,
+    """The Pioneer 2-DX of the paper (docs/models.md). The paper's Table 2 is missing,
     so every value is an assumption, documented here:
 
     - r = 0.0825 m: the Pioneer 2-DX's 16.5 cm driving wheels.
