@@ -1,11 +1,51 @@
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.flatten_util import ravel_pytree
 from scipy.integrate import quad
 
 import nonholo as nh
 from conftest import assert_close
+
+# One-sided finite differences: relative step (of each parameter's magnitude, at least 1).
+# Measured (x86-64 CPU, jax 0.10.2), the second-order stencil's error is truncation-limited:
+# worst 9.6e-10 relative on the paper path and 4.7e-10 on the clothoid path at 1e-5, 6.6e-9 at
+# 3e-5 (the error goes as the step squared).
+FD_STEP = 1e-5
+# Tolerance of autodiff against one-sided finite differences: 20-50x the worst error measured.
+FD_RTOL = 2e-8
+
+CLOTHOID_PATH = nh.Path(
+    [nh.Clothoid(1.5, 0.3, 0.8), nh.Arc(1.25, 1.2, "left"), nh.Clothoid(2.0, 0.8, -0.5),
+     nh.Arc(2.0, 2.0, "right"), nh.Line(3.0)],
+    x0=0.3, y0=-0.2, heading0=0.4,
+)  # fmt: skip
+
+
+def one_sided_derivatives(f, x, s, left, boundary, step):
+    r"""Autodiff and one-sided finite differences of ``f(x, s, left)`` (a vector) with respect
+    to the parameter vector ``x`` and the arc length ``s``, where ``s`` lies exactly on the
+    moving join ``boundary(x)``: in ``s`` forward for the right side and backward for the
+    left; in each parameter in the direction that keeps the sample inside the chosen segment
+    (the join moving away from it; forward when it does not move). Stencil
+    $(-3 f(x) + 4 f(x + \delta) - f(x + 2\delta)) / (2\delta)$, $\delta$ signed. The join's
+    derivative (autodiff of the code under test) only picks the direction: a wrong direction
+    makes the check fail. The same helper as in test_profiles.py. Returns the Jacobians
+    ``(m, p + 1)`` (last column: ``s``) and the join's value."""
+    jx, js = jax.jacfwd(f, argnums=(0, 1))(x, s, left)
+    b, db = jax.value_and_grad(boundary)(x)
+    away = jnp.where(left, jnp.sign(db), -jnp.sign(db))
+    steps = jnp.where(db == 0, 1.0, away) * step * jnp.maximum(jnp.abs(x), 1.0)
+    k = jnp.arange(3.0)
+    X = x + k[:, None, None] * jnp.diag(steps)[None]
+    F = jax.vmap(jax.vmap(lambda xx: f(xx, s, left)))(X)
+    fd_x = ((-3.0 * F[0] + 4.0 * F[1] - F[2]) / (2.0 * steps[:, None])).T
+    ds = jnp.where(left, -step, step)
+    Fs = jax.vmap(lambda kk: f(x, s + kk * ds, left))(k)
+    fd_s = (-3.0 * Fs[0] + 4.0 * Fs[1] - Fs[2]) / (2.0 * ds)
+    return jnp.concatenate([jx, js[:, None]], 1), jnp.concatenate([fd_x, fd_s[:, None]], 1), b
 
 
 def _numeric_position(path, s):
@@ -63,7 +103,7 @@ def test_position_matches_quadrature_of_heading(s):
     assert_close(
         path.position(s),
         _numeric_position(path, s),
-        atol=1e-10,
+        atol=1e-13,  # measured 1.8e-15 m
         name=f"path position at s={s}",
         unit="m",
     )
@@ -78,15 +118,17 @@ def test_heading_is_continuous_and_curvature_is_its_derivative():
             nh.Clothoid(1.0, 0.5, 0.0),
         ]
     )
-    for b in np.asarray(path.boundaries)[1:-1]:
-        eps = 1e-9
+    for b in np.asarray(path.boundaries):
+        # The formulas of the two pieces meeting at a join agree there, to rounding: a
+        # segment's start pose is the previous one's end (measured: equal, error 0).
         assert_close(
-            path.heading(b + eps),
-            path.heading(b - eps),
-            atol=1e-8,
-            name=f"heading jump at join s={b}",
-            unit="rad",
-        )
+            path.heading(b, left=True), path.heading(b), atol=1e-15,
+            name=f"heading jump at join s={b}", unit="rad",
+        )  # fmt: skip
+        assert_close(
+            path.position(b, left=True), path.position(b), atol=1e-15,
+            name=f"position jump at join s={b}", unit="m",
+        )  # fmt: skip
     s = jnp.linspace(0.05, float(path.length) - 0.05, 37)
     dtheta = jax.vmap(jax.grad(path.heading))(s)
     assert_close(dtheta, jax.vmap(path.curvature)(s), atol=1e-12, name="dheading/ds", unit="1/m")
@@ -114,6 +156,76 @@ def test_path_is_differentiable_in_radius():
     assert_close(g, 1.0, rtol=1e-12, name="d x_end(A1) / d R1", unit="-")
 
 
+def test_heading_derivative_at_the_first_join_takes_a_side():
+    """Issue 9: grad(heading) at s = 1.75 m of the paper path was 0.25 1/m, the average of the
+    line's 0 and the arc's 0.5."""
+    path = nh.paper_path()
+    assert float(jax.grad(path.heading)(1.75)) == 0.5  # the arc that starts there
+    assert float(jax.grad(path.heading)(1.75, True)) == 0.0  # the line that ends there
+    assert float(path.curvature(1.75)) == 0.5 and float(path.curvature(1.75, True)) == 0.0
+    # d heading / d R1 at the end of A1 (s = 1.75 + pi): on A1 theta = (s - 1.75) / R1, so
+    # -pi / 4 rad/m; on S2 theta = pi / 2, so 0
+    s_end = 1.75 + np.pi
+    dR = jax.grad(lambda R, left: nh.paper_path(R1=R).heading(s_end, left))
+    assert_close(dR(2.0, True), -np.pi / 4, rtol=1e-15, name="d heading / d R1, left", unit="1/m")
+    assert float(dR(2.0, False)) == 0.0
+
+
+@pytest.mark.parametrize("name", ["paper", "clothoids"])
+def test_one_sided_derivatives_at_every_join(name):
+    """At every join (and both ends), both sides: d(heading, curvature, position)/d(s and
+    every parameter: lengths, radii, angles, clothoid curvatures, start pose) by autodiff
+    equal the one-sided finite differences of the side the sample belongs to."""
+    path = nh.paper_path() if name == "paper" else CLOTHOID_PATH
+    x, unravel = ravel_pytree(path)
+
+    def f(x, s, left):
+        p = unravel(x)
+        return jnp.concatenate(
+            [p.heading(s, left)[None], p.curvature(s, left)[None], p.position(s, left)]
+        )
+
+    @eqx.filter_jit
+    def check(x, s, left, k):
+        return one_sided_derivatives(f, x, s, left, lambda x: unravel(x).boundaries[k], FD_STEP)
+
+    n = len(path.segments)
+    for k, s in enumerate(np.asarray(path.boundaries)):
+        for left in (False, True):
+            auto, fd, b = check(x, jnp.asarray(s), jnp.asarray(left), jnp.asarray(k))
+            assert float(b) == s, "the sample must sit exactly on the join"
+            # the piece numbering of the geometry solve: sum(s >= joins)
+            assert int(path.piece_index(s, left)) == (max(k - 1, 0) if left else min(k, n))
+            scale = np.maximum(np.abs(np.asarray(fd)), 1.0)
+            side = "left" if left else "right"
+            assert_close(
+                np.asarray(auto) / scale, np.asarray(fd) / scale, atol=FD_RTOL,
+                name=f"{name}: d(heading, kappa, x, y) at join {k} (s = {s:.4f} m), {side}",
+                unit="-",
+            )  # fmt: skip
+
+
+def test_locate_and_piece_index():
+    path = nh.paper_path()
+    b = np.asarray(path.boundaries)
+    n = len(path.segments)
+    idx, u = path.locate(b[2])
+    assert (int(idx), float(u)) == (2, 0.0)
+    idx, u = path.locate(b[2], left=True)
+    assert (int(idx), float(u)) == (1, b[2] - b[1])
+    idx, u = path.locate(-0.5)
+    assert (int(idx), float(u)) == (0, -0.5)
+    idx, u = path.locate(b[-1] + 2.0)
+    assert int(idx) == n
+    assert_close(u, 2.0, rtol=1e-14, name="u past the end", unit="m")
+    # left may be traced: chosen per sample under vmap
+    sides = jnp.array([False, True, False, True])
+    pieces = jax.vmap(path.piece_index)(jnp.asarray(b[[1, 1, 3, 3]]), sides)
+    assert pieces.tolist() == [1, 0, 3, 2]
+    kappa = jax.vmap(path.curvature)(jnp.asarray(b[[1, 1]]), sides[:2])
+    assert kappa.tolist() == [0.5, 0.0]
+
+
 @pytest.mark.parametrize(
     "make, match",
     [
@@ -124,6 +236,7 @@ def test_path_is_differentiable_in_radius():
         (lambda: nh.Clothoid(1.0, 0.0, float("inf")), r"Clothoid\.kappa1"),
         (lambda: nh.Path([]), r"Path\.segments must hold at least one segment"),
         (lambda: nh.Path([nh.Line(1.0), 3.0]), r"Path\.segments\[1\]"),
+        (lambda: nh.paper_path().heading(jnp.ones(2)), r"Path\.heading: s must be a scalar"),
     ],
 )
 def test_bad_path_input_raises(make, match):

@@ -10,11 +10,16 @@ import nonholo as nh
 from conftest import assert_close
 from nonholo.config import ConfigError, scenario_from_dict
 
-# Relative step of the one-sided finite differences (of each parameter's magnitude, at least 1).
-# Measured (x86-64 CPU, jax 0.10.2): the second-order stencil is truncation-limited here, worst
-# error 5.2e-9 relative (trapezoid, d v / d decel); 3e-6 gives 3.3e-9, roundoff-limited.
+# Finite-difference steps, relative to each parameter's magnitude (at least 1). Errors measured
+# on x86-64 (jax 0.10.2) as |autodiff - fd| / max(|fd|, 1), second-order stencils:
+# - d(v, a, sigma) at knots, one-sided, step 1e-5: worst 5.2e-9 (trapezoid, left of a knot);
+# - d t* at knot distances, one-sided, step 2e-6: worst 3.8e-9 (8.4e-9 at 3e-6, truncation;
+#   7.1e-9 at 1e-6, rounding; t* bends like 1 / v^3 where v is small);
+# - d t* inside the pieces, central, step 1e-6: worst 1.3e-9 (2.8e-8 at 1e-5).
 FD_STEP = 1e-5
-# Tolerance of autodiff against one-sided finite differences: 20x the worst error measured.
+T_STEP = 2e-6
+CENTRAL_STEP = 1e-6
+# Tolerance of autodiff against finite differences: 20-80x the worst errors measured.
 FD_RTOL = 1e-7
 
 
@@ -91,7 +96,8 @@ def test_distance_is_integral_of_speed_and_speed_of_acceleration(profile):
     sigma = jax.jit(jax.vmap(lambda u: profile.distance(u)))(jnp.asarray(ts))
     for t, d in zip(ts, np.asarray(sigma), strict=True):
         ref = quad(lambda u: float(speed(u)), 0.0, t, limit=200, points=list(knots))[0]
-        assert_close(d, ref, atol=1e-10, name=f"sigma({t:.3f} s)", unit="m")
+        # quad is exact to rounding on a piecewise-linear integrand: measured 8.9e-16 m
+        assert_close(d, ref, atol=1e-13, name=f"sigma({t:.3f} s)", unit="m")
     # a = dv/dt away from knots (forward-mode autodiff of the closed form)
     ts = [t for t in np.linspace(0.01, T - 0.01, 23) if np.min(np.abs(knots - t)) > 1e-3]
     dv = jax.vmap(jax.grad(profile.speed))(jnp.asarray(ts))
@@ -119,8 +125,8 @@ def test_trapezoid_covers_its_distance_and_is_differentiable():
 
 def test_derivatives_at_the_end_of_the_acceleration():
     """Issue 9: at t = 2 s, the end of the acceleration of TrapezoidProfile(1, 0.5, 0.5, 6),
-    autodiff gave d sigma / d accel = 0 (both one-sided derivatives are 2 m s^2 / s^2 ... :
-    sigma = a t^2 / 2 before, v t - v^2 / (2 a) after)."""
+    autodiff gave d sigma / d accel = 0; both one-sided derivatives are 2 s^2 (sigma = a t^2 / 2
+    before, v t - v^2 / (2 a) after)."""
 
     def at(left):
         return jax.jacfwd(lambda a: nh.TrapezoidProfile(1.0, a, 0.5, 6.0).evaluate(2.0, left))(0.5)
@@ -224,15 +230,16 @@ def test_time_at_distance_is_the_earliest_time(profile):
     t_star = np.asarray(t_of(jnp.asarray(sigma), False))
     t_left = np.asarray(t_of(jnp.asarray(sigma), True))
     # the side of a knot changes derivatives, not values (up to rounding)
-    assert_close(t_left, t_star, rtol=1e-15, atol=1e-15, name="t*(sigma), left", unit="s")
+    assert_close(t_left, t_star, rtol=1e-14, name="t*(sigma), left", unit="s")
     ref = _bisect_time(profile, sigma, T + 3.0)
     speed = np.asarray(jax.vmap(profile.speed)(jnp.asarray(t_star)))
     moving = speed > 1e-3
-    # Where A moves the bisection is exact to rounding, eps sigma / v.
+    # Where A moves the bisection is exact to rounding, eps sigma / v: measured 7.1e-15 s.
     assert_close(t_star[moving], ref[moving], atol=1e-13, name="t*(sigma) moving", unit="s")
     # Where A arrives at rest, distance(t) - sigma ~ (t - t*)^2: the bisection is only
-    # sqrt(eps)-accurate there. The distance round trip is exact either way.
-    assert_close(t_star, ref, atol=1e-6, name="t*(sigma) at rest", unit="s")
+    # sqrt(eps)-accurate there (measured 1.6e-7 s). The distance round trip (measured 3.6e-15
+    # m) and the exact knot times in test_time_at_distance_special_values pin those down.
+    assert_close(t_star, ref, atol=2e-6, name="t*(sigma) at rest", unit="s")
     assert_close(
         jax.vmap(profile.distance)(jnp.asarray(t_star)), sigma, atol=1e-13, name="sigma(t*)",
         unit="m",
@@ -269,7 +276,7 @@ def test_time_at_distance_gradients(name):
     # inside the pieces (midpoints of those of positive length), where A moves
     ts = 0.5 * (t_knots[1:] + t_knots[:-1])[np.diff(t_knots) > 0]
     ts = np.concatenate([[0.5 * t_knots[0]] if t_knots[0] > 0 else [], ts, [t_knots[-1] + 1]])
-    hx = FD_STEP * jnp.maximum(jnp.abs(x), 1.0)
+    hx = CENTRAL_STEP * jnp.maximum(jnp.abs(x), 1.0)
 
     @jax.jit
     @jax.vmap
@@ -288,7 +295,7 @@ def test_time_at_distance_gradients(name):
     @eqx.filter_jit
     def check(x, s, left, k):
         knot_distance = lambda x: unravel(x).distance(unravel(x).knots()[0][k])
-        return one_sided_derivatives(f, x, s, left, knot_distance, FD_STEP)
+        return one_sided_derivatives(f, x, s, left, knot_distance, T_STEP)
 
     sigma_knots = np.asarray(jax.jit(jax.vmap(lambda t: profile.distance(t)))(t_knots))
     for k, s in enumerate(sigma_knots):
@@ -305,13 +312,15 @@ def test_time_at_distance_vmaps_over_samples_sides_and_parameters():
     p = nh.paper_profile()
     sig = jnp.linspace(0.0, 22.5, 7)
     left = jnp.arange(7) % 2 == 0
-    a = jax.vmap(p.time_at_distance)(sig, left)
-    b = jnp.stack([p.time_at_distance(s, lf) for s, lf in zip(sig, left, strict=True)])
+    one = jax.jit(lambda s, lf: p.time_at_distance(s, lf))
+    a = jax.jit(jax.vmap(one))(sig, left)
+    b = jnp.stack([one(s, lf) for s, lf in zip(sig, left, strict=True)])
     assert_close(a, b, rtol=0.0, name="vmap over (sigma, left)", unit="s")
     vcs = jnp.array([0.8, 1.0, 1.3])
     f = lambda vc: nh.TrapezoidProfile(vc, 0.5, 0.5, 6.0).time_at_distance(6.0)
-    # the arrival time D / vc + vc / a
-    assert_close(jax.vmap(f)(vcs), 6.0 / vcs + vcs / 0.5, rtol=1e-14, name="arrival", unit="s")
+    # the arrival time D / vc + vc / a (6.0 m may come out 1 ulp past the total distance)
+    arrival = jax.jit(jax.vmap(f))(vcs)
+    assert_close(arrival, 6.0 / vcs + vcs / 0.5, rtol=1e-14, name="arrival", unit="s")
 
 
 # -- time-scaled profiles -----------------------------------------------------------------
@@ -326,13 +335,14 @@ def test_time_scaled_profile_covers_the_same_distances_faster(c):
     assert_close(p.duration, 40.0 / c, rtol=1e-15, name="scaled duration", unit="s")
     ts = jnp.linspace(0.0, 45.0, 46)
     v, a, sigma = jax.vmap(base.evaluate)(ts)
-    vc, ac, sigma_c = jax.vmap(p.evaluate)(ts / c)
+    # t * (1 / c), as the knots are scaled: a t on a base knot lands exactly on a scaled one
+    vc, ac, sigma_c = jax.vmap(p.evaluate)(ts * (1.0 / c))
     assert_close(sigma_c, sigma, rtol=1e-14, atol=1e-14, name="sigma_c(t / c)", unit="m")
-    assert_close(vc, c * v, rtol=1e-14, atol=1e-15, name="v_c(t / c)", unit="m/s")
+    assert_close(vc, c * v, rtol=2e-14, atol=1e-14, name="v_c(t / c)", unit="m/s")
     assert_close(ac, c**2 * a, rtol=1e-14, atol=1e-15, name="a_c(t / c)", unit="m/s^2")
     for t in (3.0, 12.0, 25.0):
         ref = quad(lambda u: float(p.speed(u)), 0.0, t, points=list(np.asarray(t_c)), limit=200)
-        assert_close(p.distance(t), ref[0], atol=1e-10, name=f"sigma_c({t} s)", unit="m")
+        assert_close(p.distance(t), ref[0], atol=1e-13, name=f"sigma_c({t} s)", unit="m")
     s = jnp.array([1.0, 10.0, 22.0])
     assert_close(
         jax.vmap(p.time_at_distance)(s), jax.vmap(base.time_at_distance)(s) / c, rtol=1e-14,

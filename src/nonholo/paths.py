@@ -4,7 +4,26 @@ A path is parametrised by its arc length $s$ (m). Each segment contributes a hea
 and a curvature $\kappa(s) = d\theta_p/ds$ (1/m, positive for a left turn). Segments are
 joined with continuous heading; the path starts at ``(x0, y0)`` with heading ``heading0``.
 Beyond either end the path continues as a straight line (so that the point A, which trails
-E, has a well-defined reference before the first segment).
+E, has a well-defined reference before the first segment): heading constant, curvature 0.
+
+With joins $b_0 = 0 < b_1 < \dots < b_n = L$ (segment $i$ on $[b_i, b_{i+1}]$), a query at
+$s$ uses one of $n + 2$ formulas: the extension before the start ($s < 0$), segment $i$ at
+local arc length $u = s - b_i$, or the extension past the end ($s > L$):
+
+$$\theta(s) = \theta_i + \Delta\theta_i(u), \qquad
+p(s) = p_i + \int_0^u e(\theta(b_i + w))\,dw, \qquad e(\theta) = (\cos\theta, \sin\theta).$$
+
+**Which side of a join.** An arc length exactly on a join belongs to the segment that *starts*
+there (right-continuous, the default; the same choice as the geometry solve's
+``piece = sum(s >= joins)``); with ``left=True`` it belongs to the segment that *ends* there
+(at $s = 0$ that is the straight extension before the start, at $s = L$ the last segment).
+The formula is chosen by comparisons of $s$ with the joins alone (no ``clip`` or ``where``
+on $s$), so the value and every derivative, with respect to $s$ and to every parameter
+(lengths, radii, angles, curvatures, start pose), are those of the chosen side: one-sided
+derivatives. Heading and position are continuous across a join; the curvature jumps (except
+where a clothoid meets its neighbour at equal curvature), and so does the derivative of the
+heading with respect to parameters that move the join. ``left`` may be a traced boolean, so
+it can be chosen per sample under ``jax.vmap``. Queries take one sample (a scalar ``s``).
 
 Every number is an array leaf: a path can be swept with ``jax.vmap`` and differentiated with
 ``jax.grad``. Only the sequence of segment kinds and an arc's turn direction are structure.
@@ -20,11 +39,23 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import as_float, check_positive, check_value, concrete
-from ._types import Array, Scalar, ScalarLike, Vector2
+from ._types import Array, Bool, Scalar, ScalarLike, Vector2
+
+BoolLike = bool | Bool[Array, ""]
 
 # Gauss-Legendre rule on [0, 1], composite over panels, for the clothoid position integral.
 _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(12)
 _GL_PANELS = 8
+
+
+def _scalar(where: str, s) -> Array:
+    s = as_float(s)
+    if s.ndim != 0:
+        raise ValueError(
+            f"{where}: s must be a scalar arc length (one sample; batch with jax.vmap), got "
+            f"shape {s.shape}"
+        )
+    return s
 
 
 def _e(theta):
@@ -165,7 +196,8 @@ class Path(eqx.Module):
     - `segments`: a non-empty sequence of `Line`, `Arc` and `Clothoid`.
     - `x0`, `y0`: start point (m); `heading0`: start heading (rad).
 
-    Queries take the arc length ``s`` (m) of the path: `heading`, `curvature`, `position`.
+    Queries take one arc length ``s`` (m) of the path and an optional ``left`` (which side of
+    a join, module docstring): `heading`, `curvature`, `position`, `piece_index`, `locate`.
     """
 
     segments: tuple[AbstractSegment, ...]
@@ -200,16 +232,23 @@ class Path(eqx.Module):
         starts = jnp.concatenate([jnp.zeros(1), jnp.cumsum(lengths)[:-1]])
         return starts, lengths
 
-    def _start_poses(self):
+    def _start_headings(self):
+        """Headings at the start of each segment and at the end of the path (rad)."""
         theta = self.heading0
-        p = jnp.stack([self.x0, self.y0])
-        thetas, points = [], []
+        thetas = []
         for seg in self.segments:
             thetas.append(theta)
-            points.append(p)
-            p = p + seg.displacement(theta, seg.length)
             theta = theta + seg.heading_change(seg.length)
-        return jnp.stack(thetas), jnp.stack(points), theta, p
+        return jnp.stack(thetas), theta
+
+    def _start_poses(self):
+        thetas, theta_end = self._start_headings()
+        p = jnp.stack([self.x0, self.y0])
+        points = []
+        for i, seg in enumerate(self.segments):
+            points.append(p)
+            p = p + seg.displacement(thetas[i], seg.length)
+        return thetas, jnp.stack(points), theta_end, p
 
     @property
     def length(self) -> Scalar:
@@ -222,22 +261,44 @@ class Path(eqx.Module):
         starts, lengths = self._starts()
         return jnp.concatenate([starts, (starts[-1] + lengths[-1])[None]])
 
-    def _locate(self, s):
-        starts, lengths = self._starts()
-        n = len(self.segments)
-        idx = jnp.clip(jnp.sum(s >= starts[1:]), 0, n - 1) if n > 1 else jnp.asarray(0)
-        u = jnp.clip(s - starts[idx], 0.0, lengths[idx])
-        return idx, u
+    def _region(self, s, left):
+        """Which formula applies at ``s``: 0 the extension before the start, ``i + 1`` segment
+        ``i``, ``n + 1`` the extension past the end (``n`` segments)."""
+        left = jnp.asarray(left, dtype=bool)
+        b = self.boundaries
+        return jnp.sum(jnp.where(left, s > b, s >= b))
 
-    def _select(self, idx, values):
-        return jnp.stack(values)[idx]
+    def piece_index(self, s: ScalarLike, left: BoolLike = False) -> Array:
+        """Index of the smooth piece at arc length ``s``, in ``0..len(segments)``: segment
+        ``i``, or ``len(segments)`` for the straight extension past the end (the extension
+        before the start belongs to piece 0). Exactly on a join: the segment that starts
+        there, or with ``left=True`` the one that ends there. The numbering of
+        `piece_heading` and of `nonholo.geometry`."""
+        s = _scalar("Path.piece_index", s)
+        left = jnp.asarray(left, dtype=bool)
+        joins = self.boundaries[1:]
+        return jnp.sum(jnp.where(left, s > joins, s >= joins))
 
-    def heading(self, s) -> Scalar:
+    def locate(self, s: ScalarLike, left: BoolLike = False) -> tuple[Array, Scalar]:
+        """``(idx, u)``: the piece index ``idx = piece_index(s, left)`` and the arc length
+        ``u = s - b_idx`` from the start of that piece (m), not clipped: ``u < 0`` only before
+        the start (piece 0), ``u = 0`` on a join by default and ``u`` = the segment's length
+        there with ``left=True``; for ``idx = len(segments)``, ``u = s - length``."""
+        s = _scalar("Path.locate", s)
+        idx = self.piece_index(s, left)
+        return idx, s - self.boundaries[idx]
+
+    def heading(self, s: ScalarLike, left: BoolLike = False) -> Scalar:
         """Heading of the path at arc length ``s`` (rad)."""
-        s = as_float(s)
-        idx, u = self._locate(s)
-        thetas, _, _, _ = self._start_poses()
-        return thetas[idx] + self._select(idx, [seg.heading_change(u) for seg in self.segments])
+        s = _scalar("Path.heading", s)
+        thetas, theta_end = self._start_headings()
+        starts, _ = self._starts()
+        values = (
+            [self.heading0 + jnp.zeros_like(s)]
+            + [thetas[i] + seg.heading_change(s - starts[i]) for i, seg in enumerate(self.segments)]
+            + [theta_end + jnp.zeros_like(s)]
+        )
+        return jnp.stack(values)[self._region(s, left)]
 
     @property
     def num_pieces(self) -> int:
@@ -250,30 +311,40 @@ class Path(eqx.Module):
         straight extension. Within its piece it equals `heading`; it is smooth in ``s``, which
         is what a Runge-Kutta step that overshoots a join needs (`nonholo.geometry`)."""
         s = as_float(s)
-        thetas, _, theta_end, _ = self._start_poses()
+        thetas, theta_end = self._start_headings()
         starts, _ = self._starts()
         values = [
             thetas[j] + seg.heading_change(s - starts[j]) for j, seg in enumerate(self.segments)
         ] + [theta_end + jnp.zeros_like(s)]
         return jnp.stack(values)[i]
 
-    def curvature(self, s) -> Scalar:
+    def curvature(self, s: ScalarLike, left: BoolLike = False) -> Scalar:
         """Curvature at arc length ``s`` (1/m); zero on the straight extensions."""
-        s = as_float(s)
-        idx, u = self._locate(s)
-        kappa = self._select(idx, [seg.curvature(u) for seg in self.segments])
-        inside = (s >= 0.0) & (s <= self.length)
-        return jnp.where(inside, kappa, 0.0)
+        s = _scalar("Path.curvature", s)
+        starts, _ = self._starts()
+        zero = jnp.zeros_like(s)
+        values = (
+            [zero]
+            + [seg.curvature(s - starts[i]) + zero for i, seg in enumerate(self.segments)]
+            + [zero]
+        )
+        return jnp.stack(values)[self._region(s, left)]
 
-    def position(self, s) -> Vector2:
+    def position(self, s: ScalarLike, left: BoolLike = False) -> Vector2:
         """Position ``(x, y)`` of the path point at arc length ``s`` (m)."""
-        s = as_float(s)
-        idx, u = self._locate(s)
-        thetas, points, _, _ = self._start_poses()
-        disp = self._select(idx, [seg.displacement(thetas[idx], u) for seg in self.segments])
-        heading = thetas[idx] + self._select(idx, [seg.heading_change(u) for seg in self.segments])
-        overshoot = s - jnp.clip(s, 0.0, self.length)
-        return points[idx] + disp + overshoot * _e(heading)
+        s = _scalar("Path.position", s)
+        thetas, points, theta_end, p_end = self._start_poses()
+        starts, _ = self._starts()
+        p0 = jnp.stack([self.x0, self.y0])
+        values = (
+            [p0 + s * _e(self.heading0)]
+            + [
+                points[i] + seg.displacement(thetas[i], s - starts[i])
+                for i, seg in enumerate(self.segments)
+            ]
+            + [p_end + (s - self.boundaries[-1]) * _e(theta_end)]
+        )
+        return jnp.stack(values)[self._region(s, left)]
 
 
 def paper_path(
