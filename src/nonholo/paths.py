@@ -14,8 +14,8 @@ $$\theta(s) = \theta_i + \Delta\theta_i(u), \qquad
 p(s) = p_i + \int_0^u e(\theta(b_i + w))\,dw, \qquad e(\theta) = (\cos\theta, \sin\theta).$$
 
 **Which side of a join.** An arc length exactly on a join belongs to the segment that *starts*
-there (right-continuous, the default; the same choice as the geometry solve's
-``piece = sum(s >= joins)``); with ``left=True`` it belongs to the segment that *ends* there
+there (right-continuous, the default; the geometry solve picks its pieces the same way,
+``piece = sum(sigma >= joins)``); with ``left=True`` it belongs to the segment that *ends* there
 (at $s = 0$ that is the straight extension before the start, at $s = L$ the last segment).
 The formula is chosen by comparisons of $s$ with the joins alone (no ``clip`` or ``where``
 on $s$), so the value and every derivative, with respect to $s$ and to every parameter

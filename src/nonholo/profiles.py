@@ -98,9 +98,9 @@ def _root(delta, v, slope):
 
     $$\tau = \frac{2 \Delta}{v + \sqrt{v^2 + 2 S \Delta}},$$
 
-    the form without cancellation for every sign of $S$ (it is $\Delta / v$ for $S = 0$ and
-    $\sqrt{2 \Delta / S}$ for $v = 0$). Where the denominator vanishes ($v = 0$ and
-    $S \Delta = 0$: A at rest) it returns $\tau = 0$, with derivative 0.
+    which, unlike $(-v + \sqrt{\cdot}) / S$, has no $0/0$ at $S = 0$ (it is $\Delta / v$
+    there, and $\sqrt{2 \Delta / S}$ for $v = 0$). Where the denominator vanishes ($v = 0$
+    and $S \Delta = 0$: A at rest) it returns $\tau = 0$, with derivative 0.
     """
     q = v**2 + 2.0 * slope * delta
     q_pos = q > 0
@@ -140,20 +140,23 @@ class AbstractProfile(eqx.Module):
 
     def time_at_distance(self, sigma: ScalarLike, left: BoolLike = False) -> Scalar:
         r"""The earliest time $t^* \ge 0$ at which $\sigma(t^*) = $ ``sigma`` (s); ``+inf``
-        if A stops before it gets there (a ``sigma`` within 8 ulps above the distance where
-        it stops counts as reached), NaN for ``sigma < 0``.
+        if A stops before it gets there (a ``sigma`` less than $8\epsilon$ relative above the
+        distance where it stops counts as reached), NaN for ``sigma < 0``.
 
         $\sigma(t)$ is non-decreasing, so $t^*$ lies in piece $j$ and
         $t^* = T_j + \tau$ with $\tau$ the root of $V_j \tau + \tfrac12 S_j \tau^2 = \sigma -
         C_j$ in the piece, taken in the form $\tau = 2 \Delta / (V_j + \sqrt{V_j^2 + 2 S_j
-        \Delta})$, stable for every sign of $S_j$ including 0; on a decelerating piece
+        \Delta})$, stable for every sign of $S_j$ including 0 (on a decelerating piece
         ($S_j < 0$) the same form is solved back from the piece's end, so that $\sqrt{\cdot}
-        = v(t^*)$ is computed without cancellation when A comes to rest. When $t^*$ is a knot,
-        ``left`` picks the piece as `evaluate` does: by default the one that starts at
-        $t^*$, with ``left=True`` the one that ends there (same value; derivatives with
-        respect to the parameters are those of that side's formula). Differentiable in
-        ``sigma`` ($dt^*/d\sigma = 1 / v(t^*)$) and in the parameters; where A is at rest at
-        $t^*$ that derivative is infinite and the value returned for it is not meaningful.
+        = v(t^*)$ is computed without cancellation when A comes to rest). When $t^*$ is a
+        knot, ``left`` picks the piece as `evaluate` does: by default the one that starts at
+        $t^*$, with ``left=True`` the one that ends there (same value to rounding;
+        derivatives with respect to the parameters are those of that side's formula).
+
+        Differentiable in ``sigma`` ($dt^*/d\sigma = 1 / v(t^*)$) and in the parameters, and
+        vmappable (``left`` too). Where A is at rest at $t^*$ (a start from rest, an arrival)
+        the one-sided derivative in ``sigma`` is infinite: the derivatives returned there are
+        not meaningful.
         """
         sigma = _scalar(type(self).__name__, "sigma", sigma)
         left = jnp.asarray(left, dtype=bool)
@@ -161,7 +164,7 @@ class AbstractProfile(eqx.Module):
         T, V, S, C = _pieces(t_knots, v_knots)
         reach = jnp.where(v_knots[-1] > 0, jnp.inf, C[-1])
         # The total distance is a sum of rounded products (a move's nominal distance D may
-        # come out 1 ulp short): a sigma within 8 ulps above it counts as reached, at rest.
+        # come out 1 ulp short): a sigma less than 8 eps above it counts as reached, at rest.
         eps = jnp.finfo(C.dtype).eps
         sigma = jnp.where((sigma > reach) & (sigma <= reach * (1 + 8 * eps)), reach, sigma)
         # Piece j >= 1 starts at T_j. t* > T_j iff sigma > C_j. t* >= T_j iff also, when
