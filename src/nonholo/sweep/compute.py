@@ -16,8 +16,9 @@ runs share one geometry if no geometry axis is swept, else each run solves its o
 One function is compiled per sweep (fixed chunk shapes; the last chunk is padded with
 copies of its last run and the padding dropped), so no value retraces it. Each run is
 sampled on ``n`` instants from 0 to its own duration (the profile's, or the config's), with
-``n`` fixed by the longest run and the config's ``dt``, plus the events
-(`nonholo.sampling`); its summary equals a solo `nonholo.evaluate.run` on the same instants.
+``n`` fixed by the base run's duration and the config's ``dt`` (a run scaled in time by a
+speed scale c is sampled at dt / c), plus the events (`nonholo.sampling`); its summary equals
+a solo `nonholo.evaluate.run` on the same instants.
 """
 
 from __future__ import annotations
@@ -209,30 +210,13 @@ class Evaluator:
 
     # -- sampling ------------------------------------------------------------------------------
     def _num_samples(self) -> int:
-        """Instants per run: the longest run's duration over the config's dt, plus one."""
+        """Instants per run: the base run's duration over the config's dt, plus one. Every
+        run is sampled on that many instants over its own duration, so a run whose profile
+        is scaled in time (speed scale c) is sampled at dt / c: the samples follow the run.
+        (Peaks and integrals do not depend on the grid's step, `nonholo.sampling`.)"""
         plan = self.plan
-        if plan.duration is not None:
-            longest = plan.duration
-        else:
-            profile_axes = [a for a in self._var_axes if a.kind == "profile"]
-            if not profile_axes:
-                longest = float(_duration(plan, plan.robot, plan.scenario))
-            else:
-                vals = self._all_profile_values(profile_axes)
-
-                def dur(v):
-                    _, sc = apply(plan.robot, plan.scenario, dict(zip(
-                        [a.param for a in profile_axes], v, strict=True)))  # fmt: skip
-                    return sc.profile.duration
-
-                longest = float(jnp.max(jax.jit(jax.vmap(dur))(jnp.asarray(vals))))
-        return max(2, int(math.ceil(longest / plan.dt - 1e-9)) + 1)
-
-    def _all_profile_values(self, profile_axes) -> np.ndarray:
-        if self.plan.mode != "grid":
-            return np.stack([self._runs[a.param] for a in profile_axes], -1)
-        mesh = np.meshgrid(*[a.values for a in profile_axes], indexing="ij")
-        return np.stack([m.reshape(-1) for m in mesh], -1)
+        base = plan.duration if plan.duration is not None else float(plan.scenario.profile.duration)
+        return max(2, int(round(base / plan.dt)) + 1)
 
     # -- the compiled chunk function -----------------------------------------------------------
     def _build(self):
