@@ -37,6 +37,10 @@ from ..geometry import solve_path_geometry
 from .params import apply
 
 KINDS = ("geometry", "profile", "dynamics", "limit")
+#: At most this many (geometry, variant) evaluations per compiled chunk. Larger vmapped
+#: chunks (200 evaluations of the paper run) were seen to hang inside XLA:CPU on this
+#: project's 2-core machine (every thread idle on a futex, also single-threaded); 100 ran.
+MAX_EVALUATIONS = 128
 
 
 class VariableInfo(NamedTuple):
@@ -150,7 +154,7 @@ class Evaluator:
             self._mu_axes = []
             self._runs = {a.param: np.asarray(values[a.param], float) for a in self._axes}
             self.G, self.E, self.K = (R, 1, 1) if self._geo_axes else (1, R, 1)
-        per_chunk = max(1, plan.chunk // self.K)
+        per_chunk = max(1, min(plan.chunk // self.K, MAX_EVALUATIONS))
         if self.E <= per_chunk:
             self.g_c, self.e_c = min(self.G, max(1, per_chunk // self.E)), self.E
         else:
