@@ -242,3 +242,24 @@ def test_locate_and_piece_index():
 def test_bad_path_input_raises(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+def test_bloss_transition_has_continuous_curvature_rate():
+    """Bloss: kappa = kappa0 + (kappa1 - kappa0)(3x^2 - 2x^3); its rate is zero at both ends,
+    and it turns through (kappa0 + kappa1) L / 2 like a clothoid."""
+    seg = nh.Bloss(2.0, 0.1, 0.6)
+    assert_close(seg.heading_change(2.0), 0.5 * (0.1 + 0.6) * 2.0, rtol=1e-15,
+                 name="Bloss heading change", unit="rad")  # fmt: skip
+    rate = jax.vmap(jax.grad(seg.curvature))(jnp.array([0.0, 2.0]))
+    assert_close(rate, 0.0, atol=1e-15, name="Bloss d kappa / ds at its ends", unit="1/m^2")
+    path = nh.paper_path(transition=0.5, transition_kind="bloss")
+    joins = jnp.asarray(path.boundaries)[1:-1]
+    for left in (False, True):
+        r = jax.vmap(jax.grad(lambda s, left=left: path.curvature(s, left=left)))(joins)
+        assert_close(r, 0.0, atol=1e-14, name=f"d kappa / ds at the joins (left={left})",
+                     unit="1/m^2")  # fmt: skip
+    assert_close(path.heading(path.length), 0.0, atol=1e-13, name="final heading", unit="rad")
+    s = jnp.linspace(0.01, float(path.length) - 0.01, 29)
+    ref = [_numeric_position(path, float(x))[0] for x in s]
+    assert_close(jax.vmap(path.position)(s)[:, 0], ref, atol=1e-10, name="Bloss path position",
+                 unit="m")  # fmt: skip

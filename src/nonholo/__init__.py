@@ -21,6 +21,7 @@ from .motion import Motion as Motion  # noqa: E402
 from .motion import simulate as simulate  # noqa: E402
 from .paths import AbstractSegment as AbstractSegment  # noqa: E402
 from .paths import Arc as Arc  # noqa: E402
+from .paths import Bloss as Bloss  # noqa: E402
 from .paths import Clothoid as Clothoid  # noqa: E402
 from .paths import Line as Line  # noqa: E402
 from .paths import Path as Path  # noqa: E402

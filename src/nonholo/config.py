@@ -11,6 +11,7 @@ anything is compiled. Errors name the offending key and the accepted range.
       { kind = "line", length = 1.75 },
       { kind = "arc", radius = 2.0, angle_deg = 90.0, turn = "left" },
       { kind = "clothoid", length = 1.0, kappa0 = 0.0, kappa1 = 0.5 },
+      { kind = "bloss", length = 1.0, kappa0 = 0.5, kappa1 = 0.0 },  # curvature rate continuous
     ]
 
     [profile]           # either piecewise-linear knots of the speed of A ...
@@ -36,7 +37,7 @@ import numpy as np
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from .paths import Arc, Clothoid, Line, Path
+from .paths import Arc, Bloss, Clothoid, Line, Path
 from .profiles import KnotProfile, TrapezoidProfile
 from .scenario import Scenario, paper_scenario
 
@@ -71,7 +72,14 @@ class ClothoidSpec(_Model):
     kappa1: float
 
 
-SegmentSpec = Annotated[LineSpec | ArcSpec | ClothoidSpec, Field(discriminator="kind")]
+class BlossSpec(_Model):
+    kind: Literal["bloss"]
+    length: Positive
+    kappa0: float
+    kappa1: float
+
+
+SegmentSpec = Annotated[LineSpec | ArcSpec | ClothoidSpec | BlossSpec, Field(discriminator="kind")]
 
 
 class PathSpec(_Model):
@@ -87,6 +95,8 @@ class PathSpec(_Model):
                 segs.append(Line(s.length))
             elif isinstance(s, ArcSpec):
                 segs.append(Arc(s.radius, math.radians(s.angle_deg), s.turn))
+            elif isinstance(s, BlossSpec):
+                segs.append(Bloss(s.length, s.kappa0, s.kappa1))
             else:
                 segs.append(Clothoid(s.length, s.kappa0, s.kappa1))
         return Path(segs, self.x0, self.y0, math.radians(self.heading0_deg))

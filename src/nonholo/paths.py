@@ -179,13 +179,54 @@ class Clothoid(AbstractSegment):
         return self.kappa0 * u + 0.5 * (self.kappa1 - self.kappa0) * u**2 / self.length
 
     def displacement(self, theta0, u):
-        # Composite Gauss-Legendre quadrature of e(theta(w)) over [0, u].
-        edges = jnp.linspace(0.0, 1.0, _GL_PANELS + 1)
-        lo, hi = edges[:-1, None], edges[1:, None]
-        tau = lo + (hi - lo) * (0.5 * (jnp.asarray(_GL_NODES) + 1.0))  # (panels, nodes)
-        w = (hi - lo) * 0.5 * jnp.asarray(_GL_WEIGHTS)
-        theta = theta0 + self.heading_change(u * tau)
-        return u * jnp.sum(w[..., None] * _e(theta), axis=(0, 1))
+        return _quadrature_displacement(self, theta0, u)
+
+
+class Bloss(AbstractSegment):
+    r"""A Bloss transition: curvature from ``kappa0`` to ``kappa1`` along the cubic
+    $\kappa(u) = \kappa_0 + (\kappa_1 - \kappa_0)(3x^2 - 2x^3)$, $x = u / L$, whose rate
+    $d\kappa/ds = 6 (\kappa_1 - \kappa_0) x (1 - x) / L$ vanishes at both ends.
+
+    A clothoid makes the curvature continuous, but its rate jumps at each end, and so does
+    whatever contains $d\kappa/ds$ (the two-wheeled robot's swivel moment). Between lines and
+    arcs (both of constant curvature) a Bloss transition keeps the curvature rate continuous
+    too. It turns through $(\kappa_0 + \kappa_1) L / 2$, as a clothoid of the same length does.
+    """
+
+    length: Array
+    kappa0: Array
+    kappa1: Array
+
+    def __init__(self, length: ScalarLike, kappa0: ScalarLike, kappa1: ScalarLike):
+        self.length = as_float(length)
+        self.kappa0 = as_float(kappa0)
+        self.kappa1 = as_float(kappa1)
+
+    def __check_init__(self):
+        check_positive("Bloss", "length", self.length)
+        check_value("Bloss", "kappa0", self.kappa0)
+        check_value("Bloss", "kappa1", self.kappa1)
+
+    def curvature(self, u):
+        x = u / self.length
+        return self.kappa0 + (self.kappa1 - self.kappa0) * x**2 * (3.0 - 2.0 * x)
+
+    def heading_change(self, u):
+        x = u / self.length
+        return self.kappa0 * u + (self.kappa1 - self.kappa0) * self.length * x**3 * (1.0 - 0.5 * x)
+
+    def displacement(self, theta0, u):
+        return _quadrature_displacement(self, theta0, u)
+
+
+def _quadrature_displacement(seg: AbstractSegment, theta0, u):
+    """Composite Gauss-Legendre quadrature of e(theta(w)) over [0, u] (m)."""
+    edges = jnp.linspace(0.0, 1.0, _GL_PANELS + 1)
+    lo, hi = edges[:-1, None], edges[1:, None]
+    tau = lo + (hi - lo) * (0.5 * (jnp.asarray(_GL_NODES) + 1.0))  # (panels, nodes)
+    w = (hi - lo) * 0.5 * jnp.asarray(_GL_WEIGHTS)
+    theta = theta0 + seg.heading_change(u * tau)
+    return u * jnp.sum(w[..., None] * _e(theta), axis=(0, 1))
 
 
 class Path(eqx.Module):
@@ -214,7 +255,8 @@ class Path(eqx.Module):
         for i, seg in enumerate(segments):
             if not isinstance(seg, AbstractSegment):
                 raise ValueError(
-                    f"Path.segments[{i}] must be a Line, Arc or Clothoid, got {type(seg).__name__}"
+                    f"Path.segments[{i}] must be a path segment (Line, Arc, Clothoid, Bloss), got "
+                    f"{type(seg).__name__}"
                 )
         self.segments = segments
         self.x0 = as_float(x0)
@@ -354,6 +396,7 @@ def paper_path(
     S2: ScalarLike = 6.439,
     S3: ScalarLike = 8.0,
     transition: ScalarLike | None = None,
+    transition_kind: Literal["clothoid", "bloss"] = "clothoid",
 ) -> Path:
     """The paper's guide path (docs/models.md): line S1, left arc A1 of radius R1 through
     90 deg, line S2, right arc A2 of radius R2 through 90 deg, line S3. Lengths in m.
@@ -364,8 +407,14 @@ def paper_path(
     ``transition`` (m), if given, puts a clothoid of that length on each side of both arcs,
     curvature ramping from 0 to 1/R and back; each arc is shortened so that it still turns
     through 90 deg in total (not in the paper: it makes the curvature, and so the robot's
-    accelerations and torques, continuous at the joins).
+    accelerations and torques, continuous at the joins). ``transition_kind = "bloss"`` uses
+    `Bloss` transitions instead, whose curvature rate is continuous as well.
     """
+    if transition_kind not in ("clothoid", "bloss"):
+        raise ValueError(
+            f"paper_path.transition_kind must be 'clothoid' or 'bloss', got {transition_kind!r}"
+        )
+    ramp = Clothoid if transition_kind == "clothoid" else Bloss
     quarter = np.pi / 2
     if transition is None:
         return Path(
@@ -381,6 +430,6 @@ def paper_path(
                 f"paper_path.transition must be shorter than R pi / 2 = {float(R) * quarter:.4g}"
                 f" m for the arc of radius {float(R):g} m, got {float(transition):g}"
             )
-        segs += [Clothoid(transition, 0.0, kappa), Arc(R, angle, turn),
-                 Clothoid(transition, kappa, 0.0), Line(after)]  # fmt: skip
+        segs += [ramp(transition, 0.0, kappa), Arc(R, angle, turn),
+                 ramp(transition, kappa, 0.0), Line(after)]  # fmt: skip
     return Path(segs)

@@ -42,7 +42,8 @@ def _f():
 
 
 class ThreeWheelRobot(AbstractRobot):
-    """Parameters of the three-wheeled robot (SI units; docs/models.md, Table 1 for ``robocar_c80``).
+    """Parameters of the three-wheeled robot (SI units; Table 1, docs/models.md, for
+    ``robocar_c80``).
 
     - `l`: rear axle A -> steering axis / centre of wheel 4 (m)
     - `h`: A -> centre of gravity of the frame (m) (the paper's l1 in eq. 6)

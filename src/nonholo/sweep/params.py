@@ -5,7 +5,7 @@ A name addresses one array leaf (or one element of a vector leaf):
 
 - ``robot.<field>``: any numeric field of the robot (``robot.mu``, ``robot.l``, ``robot.m1``);
 - ``path.segments.<i>.<field>``: a field of segment ``i`` (0-based): `Line` ``length``;
-  `Arc` ``radius``, ``angle`` (rad); `Clothoid` ``length``, ``kappa0``, ``kappa1``;
+  `Arc` ``radius``, ``angle`` (rad); `Clothoid` and `Bloss` ``length``, ``kappa0``, ``kappa1``;
 - ``path.x0``, ``path.y0``, ``path.heading0``: the start of the path (m, m, rad);
 - ``profile.<field>``: `TrapezoidProfile` ``cruise_speed``, ``accel``, ``decel``,
   ``distance``, ``t_start``, ``dwell``;
