@@ -1,0 +1,144 @@
+"""The factored evaluation of sweeps: each run equals the same run computed alone, the
+friction axis is a broadcast, results do not change when the sampling step halves, and an
+infeasible member of a chunk is flagged without disturbing its chunk-mates."""
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import assert_close
+from nonholo.evaluate import INFEASIBLE, OK, run
+from nonholo.sweep.compute import Evaluator
+from nonholo.sweep.config import sweep_from_dict
+from nonholo.sweep.params import apply
+
+run_jit = eqx.filter_jit(run)
+
+
+def _grid(dt):
+    return {
+        "robot": {"kind": "three_wheel", "preset": "robocar_c80"},
+        "scenario": {"preset": "paper"},
+        "sampling": {"dt": dt},
+        "solver": {"rtol": 1e-9, "atol": 1e-9},
+        "sweep": {"mode": "grid", "chunk": 12},
+        "axes": [
+            {"param": "path.segments.1.radius", "label": "R1", "values": [1.8, 3.5]},
+            {"param": "profile.speed_scale", "label": "c", "values": [0.8, 1.7]},
+            {"param": "robot.m1", "label": "m1", "values": [700.0, 1200.0]},
+            {"param": "robot.mu", "label": "mu", "values": [0.15, 0.3, 0.6]},
+        ],
+    }
+
+
+def _all(ev):
+    out = {}
+    for i in range(ev.num_chunks):
+        idx = ev.chunk_runs(i)
+        for k, v in ev.evaluate(i).items():
+            out.setdefault(k, np.zeros((ev.plan.num_runs,) + v.shape[1:], v.dtype))[idx] = v
+    return out
+
+
+@pytest.fixture(scope="module")
+def grid_results():
+    ev = Evaluator(sweep_from_dict(_grid(0.2)))
+    assert ev.num_geometries == 2 and ev.num_chunks >= 2  # two radii; chunks of 4 x 3 runs
+    return ev, _all(ev)
+
+
+SUMMARY = {  # result variable -> (Summary field, index or None)
+    "peak_slip_ratio_2z": ("peak_slip_ratio", 0),
+    "peak_slip_ratio_4": ("peak_slip_ratio", 1),
+    "peak_drive_torque": ("peak_drive_torque", None),
+    "peak_steer_torque": ("peak_torque", 1),
+    "rms_drive_motor_torque": ("rms_drive_motor_torque", None),
+    "energy": ("energy", None),
+    "peak_power": ("peak_power", None),
+    "travel_time": ("travel_time", None),
+}
+
+
+def test_every_run_equals_its_solo_run(grid_results):
+    """Random runs of the sweep against `run` of the same robot and scenario on the same
+    instants (solo: the friction coefficient applied to the robot, not broadcast)."""
+    ev, res = grid_results
+    plan = ev.plan
+    values = plan.run_values()
+    for r in np.random.default_rng(1).choice(plan.num_runs, 5, replace=False):
+        robot, sc = apply(plan.robot, plan.scenario,
+                          {p: jnp.asarray(v[r]) for p, v in values.items()})  # fmt: skip
+        t = jnp.linspace(0.0, sc.profile.duration, ev.num_samples)
+        s = run_jit(robot, sc, t, plan.settings).summary
+        assert int(res["status"][r]) == OK == int(s.status)
+        for name, (field, i) in SUMMARY.items():
+            solo = np.asarray(getattr(s, field))
+            solo = solo[i] if i is not None else solo
+            assert_close(res[name][r], solo, rtol=1e-6, name=f"run {r}: {name}", unit="SI")
+        binding = int(np.argmax(np.asarray(s.peak_slip_ratio)))
+        assert int(res["binding_wheel"][r]) == binding
+        assert bool(res["slips"][r]) == bool(np.max(np.asarray(s.peak_slip_ratio)) >= 1)
+
+
+def test_friction_axis_is_a_broadcast(grid_results):
+    """Loads do not depend on mu: slip ratios scale as 1 / mu, everything else is equal."""
+    ev, res = grid_results
+    ratio = res["peak_slip_ratio"].reshape(ev.plan.shape)
+    mu = np.array([0.15, 0.3, 0.6])
+    assert_close(ratio * mu, (ratio * mu)[..., :1], rtol=1e-12, name="slip ratio x mu",
+                 unit="1")  # fmt: skip
+    energy = res["energy"].reshape(ev.plan.shape)
+    assert_close(energy, energy[..., :1], rtol=0.0, name="energy over mu", unit="J")
+
+
+def test_results_do_not_change_when_dt_halves(grid_results):
+    ev, res = grid_results
+    fine = _all(Evaluator(sweep_from_dict(_grid(0.1))))
+    for name in ("peak_slip_ratio", "peak_drive_torque", "peak_steer_torque", "energy",
+                 "peak_power", "binding_time"):  # fmt: skip
+        assert_close(res[name], fine[name], rtol=1e-6, name=f"{name}, dt 0.2 vs 0.1 s",
+                     unit="SI")  # fmt: skip
+
+
+def test_an_infeasible_member_is_flagged_and_its_chunk_mates_are_unharmed():
+    """zip mode over the radius of a half circle: R = 0.25 m is too tight for the C80 (its
+    steady steering would need sin(phi) > 1) and stops early as infeasible; the other runs of
+    the same chunk equal their solo runs, and the infeasible run takes at most twice the ODE
+    steps of a feasible one (so it cannot stall its chunk, whose members step in lockstep;
+    the landed core ran such a run into max_steps, 16,384)."""
+    cfg = {
+        "robot": {"kind": "three_wheel", "preset": "robocar_c80"},
+        "scenario": {
+            "path": {
+                "segments": [
+                    {"kind": "line", "length": 2.0},
+                    {"kind": "arc", "radius": 2.0, "angle_deg": 180.0, "turn": "left"},
+                    {"kind": "line", "length": 5.0},
+                ]
+            },
+            "profile": {"kind": "knots", "t": [0.0, 2.0, 20.0], "v": [0.0, 0.5, 0.5]},
+        },  # fmt: skip
+        "sampling": {"dt": 0.2},
+        "solver": {"rtol": 1e-8, "atol": 1e-8},
+        "sweep": {"mode": "zip", "chunk": 4},
+        "axes": [{"param": "path.segments.1.radius", "label": "R", "values": [2.0, 0.25, 3.0]}],
+    }
+    plan = sweep_from_dict(cfg)
+    ev = Evaluator(plan)
+    assert ev.num_chunks == 1
+    res = _all(ev)
+    assert list(res["status"]) == [OK, INFEASIBLE, OK]
+    assert np.isnan(res["peak_slip_ratio"][1]) and np.isnan(res["energy"][1])
+    # measured: 79 steps against 55 and 42 (the stop is located by a root find)
+    assert res["num_steps"][1] <= 2 * max(res["num_steps"][0], res["num_steps"][2]), res[
+        "num_steps"
+    ]
+    for r in (0, 2):
+        robot, sc = apply(plan.robot, plan.scenario, {"path.segments.1.radius": jnp.asarray(
+            plan.run_values()["path.segments.1.radius"][r])})  # fmt: skip
+        t = jnp.linspace(0.0, sc.profile.duration, ev.num_samples)
+        s = run_jit(robot, sc, t, plan.settings).summary
+        assert_close(res["energy"][r], s.energy, rtol=1e-6, name=f"run {r}: energy", unit="J")
+        assert_close(res["peak_slip_ratio"][r], jnp.max(s.peak_slip_ratio), rtol=1e-6,
+                     name=f"run {r}: peak slip ratio", unit="1")  # fmt: skip
