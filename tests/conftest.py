@@ -2,8 +2,19 @@
 tolerance helper whose failure messages name the physical quantity and its unit."""
 
 import os
+import tempfile
 
 os.environ.setdefault("JAX_ENABLE_X64", "1")
+# One persistent compilation cache for the whole test session, shared with the subprocesses
+# the CLI tests start: the same program compiled from different jit wrappers, test modules
+# or processes is compiled once. Equinox's runtime checks are host callbacks, which the cache
+# refuses; with EQX_ON_ERROR=nan they are compiled out (the package never relies on them to
+# raise: solver failures are data).
+os.environ.setdefault("EQX_ON_ERROR", "nan")
+os.environ.setdefault(
+    "JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="nonholo-test-jax-cache-")
+)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 
 import equinox as eqx  # noqa: E402
 import jax  # noqa: E402
