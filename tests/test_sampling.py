@@ -30,7 +30,9 @@ def two_wheel_case():
 CASES = {
     "three_wheel-paper": (nh.robocar_c80, nh.paper_scenario, 40.0),
     "two_wheel-arcs": (nh.pioneer_2dx, two_wheel_case, 11.375),  # the trapezoid's duration
+    "two_wheel-paper": (nh.pioneer_2dx, nh.paper_scenario, 40.0),
 }
+SLOW_CASES = ("two_wheel-paper",)
 
 run_jit = eqx.filter_jit(run)
 
@@ -50,7 +52,10 @@ def _figures(s):
     }
 
 
-@pytest.fixture(scope="module", params=list(CASES))
+@pytest.fixture(
+    scope="module",
+    params=[pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES else c for c in CASES],
+)
 def reference(request):
     return request.param, _summary(request.param, 0.0025)
 
