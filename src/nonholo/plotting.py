@@ -121,3 +121,260 @@ def loads_figure(ds, robot):
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(f"{robot.kind} loads (paper Fig. 8)")
     return fig
+
+
+# -- sweeps ----------------------------------------------------------------------------------
+# Figures of a sweep's results (`nonholo.sweep.store.open_results`): one dimension per axis
+# in grid mode, or a ``run`` dimension with the parameters as coordinates.
+
+
+def _sweep_params(ds) -> list[str]:
+    """The swept parameters: the dimensions (grid) or the coordinates on ``run``."""
+    if "run" in ds.dims:
+        return [str(c) for c in ds.coords if ds[c].dims == ("run",) and c != "run"]
+    return [str(d) for d in ds.dims]
+
+
+def _choose(ds, x, y, *, need: int) -> tuple[str, str | None]:
+    params = _sweep_params(ds)
+    for name, value in (("--x", x), ("--y", y)):
+        if value is not None and value not in params:
+            raise ValueError(f"{name}: {value!r} is not a sweep axis; axes: {', '.join(params)}")
+    if x is not None and x == y:
+        raise ValueError(f"--x and --y name the same axis {x!r}")
+    rest = [p for p in params if p not in (x, y)]
+    x = x if x is not None else rest.pop(0)
+    if y is None and need > 1 and rest:
+        y = rest.pop(0)
+    return x, y
+
+
+def _axis_label(ds, name) -> str:
+    attrs = ds[name].attrs
+    param = attrs.get("param", name)
+    text = name if param == name else f"{name} ({param})"
+    units = attrs.get("units", "")
+    return f"{text} [{units}]" if units else text
+
+
+def _is_geometric(values) -> bool:
+    v = np.asarray(values, dtype=float)
+    if v.size < 3 or np.any(v <= 0):
+        return False
+    steps = np.diff(np.log(v))
+    return bool(np.allclose(steps, steps[0], rtol=1e-6)) and not bool(
+        np.allclose(np.diff(v), v[1] - v[0], rtol=1e-6)
+    )
+
+
+def _edges(values) -> np.ndarray:
+    """Cell edges around sorted centres (midpoints; in log space for geometric spacing)."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5]) if v[0] == 0 else v[0] * np.array([0.9, 1.1])
+    w = np.log(v) if _is_geometric(v) else v
+    mid = 0.5 * (w[1:] + w[:-1])
+    e = np.concatenate([[w[0] - (mid[0] - w[0])], mid, [w[-1] + (w[-1] - mid[-1])]])
+    return np.exp(e) if _is_geometric(v) else e
+
+
+def _middle(da, keep) -> tuple[object, list[str]]:
+    """``da`` at the middle value of every dimension not in ``keep``, and words saying so."""
+    notes = []
+    for dim in da.dims:
+        if dim in keep:
+            continue
+        n = da.sizes[dim]
+        i = n // 2
+        value = da[dim].values[i]
+        units = da[dim].attrs.get("units", "")
+        notes.append(f"{dim} = {value:.4g}{' ' + units if units not in ('', '1') else ''}")
+        da = da.isel({dim: i})
+    return da, notes
+
+
+def _slip_norm(values):
+    from matplotlib.colors import TwoSlopeNorm
+
+    finite = np.asarray(values, dtype=float)
+    finite = finite[np.isfinite(finite)]
+    top = float(np.max(finite)) if finite.size else 2.0
+    return TwoSlopeNorm(vmin=0.0, vcenter=1.0, vmax=min(max(top, 1.1), 3.0))
+
+
+def _failed_note(ds, sel) -> str:
+    if "status" not in ds:
+        return ""
+    status = np.asarray(sel(ds["status"]).values)
+    failed = int(np.count_nonzero((status != "ok") & (status != 0)))
+    return f"{failed} failed run{'s' if failed != 1 else ''} (grey, NaN)" if failed else ""
+
+
+def slip_figure(ds, x: str | None = None, y: str | None = None):
+    """Peak slip ratio (largest |friction| / (mu N) over the wheels and the run) over two
+    sweep axes (the first two by default; the others at their middle value, named in the
+    title), with the slip boundary (ratio = 1) drawn as a black contour. One axis: a line."""
+    import matplotlib.lines as mlines
+
+    ratio = ds["peak_slip_ratio"]
+    x, y = _choose(ds, x, y, need=2)
+    cmap = plt.get_cmap("RdBu_r").copy()
+    cmap.set_bad("0.6")
+    fig, ax = plt.subplots(figsize=(7.5, 5.5), layout="constrained")
+    subtitle = []
+    if "run" in ratio.dims and (y is None or ds.attrs.get("mode") == "zip"):
+        order = np.argsort(ds[x].values)
+        xs, rs = ds[x].values[order], ratio.values[order]
+        ax.plot(xs, rs, "o-", color="C0", ms=3, label="peak slip ratio")
+        ax.axhline(1.0, color="k", lw=1.5, label="slip boundary (ratio = 1)")
+        ax.set_xlabel(_axis_label(ds, x))
+        ax.set_ylabel("peak slip ratio [1]")
+        ax.legend(loc="best")
+        subtitle += [f"{ratio.sizes['run']} runs", _failed_note(ds, lambda v: v)]
+    elif "run" in ratio.dims:
+        norm = _slip_norm(ratio.values)
+        xs, ys, rs = ds[x].values, ds[y].values, np.ma.masked_invalid(ratio.values)
+        sc = ax.scatter(xs, ys, c=rs, cmap=cmap, norm=norm, s=18, edgecolors="none")
+        ok = np.isfinite(ratio.values)
+        if ok.sum() >= 6 and np.nanmin(rs) < 1.0 < np.nanmax(rs):
+            ax.tricontour(xs[ok], ys[ok], ratio.values[ok], levels=[1.0], colors="k")
+        fig.colorbar(sc, ax=ax, label="peak slip ratio [1] (slips above 1)", extend="max")
+        ax.set_xlabel(_axis_label(ds, x))
+        ax.set_ylabel(_axis_label(ds, y))
+        subtitle += [f"{ratio.sizes['run']} runs, other parameters vary"]
+        subtitle += [_failed_note(ds, lambda v: v)]
+    elif y is None:
+        sel, notes = _middle(ratio, {x})
+        ax.plot(sel[x].values, sel.values, "o-", color="C0", ms=3, label="peak slip ratio")
+        ax.axhline(1.0, color="k", lw=1.5, label="slip boundary (ratio = 1)")
+        if _is_geometric(sel[x].values):
+            ax.set_xscale("log")
+        ax.set_xlabel(_axis_label(ds, x))
+        ax.set_ylabel("peak slip ratio [1]")
+        ax.legend(loc="best")
+        if notes:
+            subtitle.append("at the middle value of " + ", ".join(notes))
+        subtitle.append(_failed_note(ds, lambda v: _middle(v, {x})[0]))
+    else:
+        sel, notes = _middle(ratio, {x, y})
+        sel = sel.transpose(y, x)
+        z = np.ma.masked_invalid(np.asarray(sel.values, dtype=float))
+        xv, yv = sel[x].values, sel[y].values
+        mesh = ax.pcolormesh(
+            _edges(xv), _edges(yv), z, cmap=cmap, norm=_slip_norm(z.compressed()), shading="flat"
+        )
+        fig.colorbar(mesh, ax=ax, label="peak slip ratio [1] (slips above 1)", extend="max")
+        handles = []
+        if z.count() and z.min() < 1.0 < z.max() and min(z.shape) >= 2:
+            ax.contour(xv, yv, z, levels=[1.0], colors="k", linewidths=2.0)
+            handles.append(mlines.Line2D([], [], color="k", lw=2.0, label="slip boundary (= 1)"))
+        elif z.count():
+            where = "everywhere" if z.min() >= 1.0 else "nowhere"
+            subtitle.append(f"slips {where} in this plane")
+        if "status" in ds and _failed_note(ds, lambda v: _middle(v, {x, y})[0]):
+            import matplotlib.patches as mpatches
+
+            handles.append(mpatches.Patch(color="0.6", label="failed run (NaN)"))
+        if handles:
+            ax.legend(handles=handles, loc="upper right", framealpha=0.9)
+        for axis, values in (("x", xv), ("y", yv)):
+            if _is_geometric(values):
+                getattr(ax, f"set_{axis}scale")("log")
+        ax.set_xlabel(_axis_label(ds, x))
+        ax.set_ylabel(_axis_label(ds, y))
+        if notes:
+            subtitle.append("at the middle value of " + ", ".join(notes))
+        subtitle.append(_failed_note(ds, lambda v: _middle(v, {x, y})[0]))
+    title = "Peak slip ratio" + (f" over {x} and {y}" if y else f" against {x}")
+    kind = ds.attrs.get("robot_kind")
+    if kind:
+        title = f"{kind}: {title}"
+    subtitle = [s for s in subtitle if s]
+    ax.set_title(title + ("\n" + "; ".join(subtitle) if subtitle else ""), fontsize="medium")
+    return fig
+
+
+def torque_figure(ds, x: str | None = None, by: str | None = None, *, lines: int = 6):
+    """Peak drive motor torque against one sweep axis (``x``, the first by default) for up to
+    ``lines`` values of another (``by``, the second), the other axes at their middle value;
+    slipping runs (``slips``) ringed in red."""
+    torque = ds["peak_drive_motor_torque"]
+    units = torque.attrs.get("units", "N m")
+    x, by = _choose(ds, x, by, need=2)
+    slips = ds["slips"] if "slips" in ds else None
+    fig, ax = plt.subplots(figsize=(7.5, 5.0), layout="constrained")
+    notes = []
+    if "run" in torque.dims:
+        xs = ds[x].values
+        if by is not None and ds.attrs.get("mode") != "zip":
+            sc = ax.scatter(xs, torque.values, c=ds[by].values, cmap="viridis", s=14)
+            fig.colorbar(sc, ax=ax, label=_axis_label(ds, by))
+        else:
+            order = np.argsort(xs)
+            ax.plot(xs[order], torque.values[order], "o-", ms=3)
+        if slips is not None and np.any(slips.values):
+            s = np.asarray(slips.values, dtype=bool)
+            ax.scatter(
+                xs[s], torque.values[s], s=40, facecolors="none", edgecolors="C3", label="slips"
+            )
+            ax.legend(loc="best")
+        notes.append(f"{torque.sizes['run']} runs")
+    else:
+        keep = {x} | ({by} if by else set())
+        sel, notes = _middle(torque, keep)
+        slip_sel = _middle(slips, keep)[0] if slips is not None else None
+        if by is None:
+            picks = [None]
+        else:
+            n = sel.sizes[by]
+            picks = sorted(set(np.linspace(0, n - 1, min(lines, n)).round().astype(int).tolist()))
+        cmap = plt.get_cmap("viridis")
+        handles, rings = [], None
+        for k, j in enumerate(picks):
+            line = sel if j is None else sel.isel({by: j})
+            color = cmap(k / max(len(picks) - 1, 1)) if j is not None else "C0"
+            label = None if j is None else f"{sel[by].values[j]:.3g}"
+            handles += ax.plot(line[x].values, line.values, "o-", ms=3, color=color, label=label)
+            if slip_sel is not None:
+                s = np.asarray((slip_sel if j is None else slip_sel.isel({by: j})).values, bool)
+                if s.any():
+                    rings = ax.scatter(
+                        line[x].values[s], line.values[s], s=50, lw=1.2, facecolors="none",
+                        edgecolors="C3", label="slips",
+                    )  # fmt: skip
+        if by is None:
+            handles = []
+        if rings is not None:
+            handles.append(rings)
+        if handles:
+            title = _axis_label(ds, by) if by else None
+            ax.legend(handles=handles, title=title, loc="best", fontsize="small")
+        if _is_geometric(sel[x].values):
+            ax.set_xscale("log")
+    ax.set_xlabel(_axis_label(ds, x))
+    ax.set_ylabel(f"peak drive motor torque [{units}]")
+    ax.grid(alpha=0.3)
+    title = f"Peak drive motor torque against {x}" + (f", by {by}" if by else "")
+    kind = ds.attrs.get("robot_kind")
+    if kind:
+        title = f"{kind}: {title}"
+    if notes and "run" not in torque.dims:
+        notes = ["at the middle value of " + ", ".join(notes)]
+    ax.set_title(title + ("\n" + "; ".join(notes) if notes else ""), fontsize="medium")
+    return fig
+
+
+def sweep_figures(ds, out_dir, x: str | None = None, y: str | None = None) -> list:
+    """Write a sweep's figures into ``out_dir``: ``slip_ratio.png`` (`slip_figure`) and
+    ``torque.png`` (`torque_figure`), each where its variable is in ``ds``. Returns the paths."""
+    from pathlib import Path as FsPath
+
+    out_dir = FsPath(out_dir)
+    written = []
+    if "peak_slip_ratio" in ds:
+        written.append(out_dir / "slip_ratio.png")
+        save(slip_figure(ds, x, y), written[-1])
+    if "peak_drive_motor_torque" in ds:
+        written.append(out_dir / "torque.png")
+        save(torque_figure(ds, x, y), written[-1])
+    return written
