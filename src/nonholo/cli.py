@@ -99,6 +99,168 @@ def simulate(
         raise typer.Exit(code=1)
 
 
+def _rows_table(rows, title=None):
+    from rich.table import Table
+
+    table = Table(title=title, show_header=False, box=None, pad_edge=False)
+    table.add_column(style="bold")
+    table.add_column()
+    for name, value in rows:
+        table.add_row(name, value)
+    return table
+
+
+@app.command()
+def sweep(
+    config: Annotated[FsPath, typer.Argument(help="sweep config (TOML), e.g. sweeps/paper.toml")],
+    out_dir: Annotated[
+        FsPath, typer.Option("--out", help="output folder: results.zarr and the figures")
+    ],
+    dry_run: Annotated[
+        bool, typer.Option(help="validate; print runs, geometries, chunks, memory; exit")
+    ] = False,
+    fresh: Annotated[
+        bool, typer.Option(help="delete OUT/results.zarr and start over (else: resume)")
+    ] = False,
+    executor: Annotated[str, typer.Option(help="where chunks run: local | dask")] = "local",
+    workers: Annotated[int, typer.Option(help="dask LocalCluster worker processes")] = 2,
+    scheduler: Annotated[
+        str | None, typer.Option(help="address of a running dask scheduler (tcp://host:port)")
+    ] = None,
+    cache_dir: Annotated[
+        FsPath | None,
+        typer.Option(
+            help="JAX compilation cache [default: $NONHOLO_CACHE_DIR or ~/.cache/nonholo/jax]"
+        ),
+    ] = None,
+    cache: Annotated[bool, typer.Option(help="use JAX's persistent compilation cache")] = True,
+    figures: Annotated[bool, typer.Option(help="write the PNG figures")] = True,
+    progress: Annotated[bool, typer.Option(help="show the progress bar")] = True,
+) -> None:
+    """Run every combination of a sweep config's axes, chunk by chunk, into OUT/results.zarr
+    (resumes an unfinished OUT), then draw OUT/slip_ratio.png and OUT/torque.png."""
+    if not config.is_file():
+        _fail(f"CONFIG: no such file: {config}")
+    if out_dir.exists() and not out_dir.is_dir():
+        _fail(f"--out {out_dir} is an existing file, not a folder")
+    if executor not in ("local", "dask"):
+        _fail(f"--executor: unknown executor {executor!r}; accepted: local, dask")
+    if workers < 1:
+        _fail(f"--workers must be >= 1, got {workers}")
+    if scheduler is not None and executor != "dask":
+        _fail("--scheduler needs --executor dask")
+
+    with err.status("importing JAX ..."):
+        from nonholo.config import ConfigError
+        from nonholo.sweep import executors, runner
+        from nonholo.sweep.store import StoreError, prepare_store
+
+        if executor == "dask" and not executors.DaskExecutor.available():
+            _fail("--executor dask needs dask.distributed: pip install 'nonholo[dask]'")
+        cache_path = runner.cache_dir(cache_dir, enabled=cache)
+        runner.configure_jax(cache_path)
+    backend = executors.BACKEND
+    try:
+        plan = backend.load(config)
+        evaluator = backend.evaluator(plan)
+    except ConfigError as e:
+        _fail(str(e))
+
+    if dry_run:
+        rows = runner.describe(plan, evaluator)
+        try:
+            rows.append(("store", runner.store_status(out_dir, plan, evaluator, fresh=fresh)))
+        except StoreError as e:
+            _fail(str(e))
+        rows.append(("executor", executor if executor == "local" else f"dask ({workers} workers)"))
+        rows.append(("cache", str(cache_path) if cache_path else "off"))
+        out.print(_rows_table(rows, title="dry run: nothing computed"))
+        return
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        with runner.out_lock(out_dir):
+            store, resumed = prepare_store(out_dir, plan, evaluator, fresh=fresh)
+            if resumed:
+                err.print(f"resuming: {resumed} of {store.num_chunks} chunks already on disk")
+            job = executors.SweepJob(
+                config=config.resolve(),
+                config_sha256=plan.config_sha256,
+                store=store.path.resolve(),
+                backend=backend,
+                cache_dir=cache_path,
+            )
+            chosen = (
+                executors.LocalExecutor()
+                if executor == "local"
+                else executors.DaskExecutor(workers=workers, scheduler=scheduler)
+            )
+            report = runner.run_sweep(job, store, evaluator, chosen, console=err, progress=progress)
+    except StoreError as e:
+        _fail(str(e))
+    err.print(_rows_table(report.rows()))
+    if report.interrupted:
+        err.print(
+            f"[bold yellow]interrupted:[/] {report.chunks_resumed + report.chunks_computed} of "
+            f"{report.chunks} chunks are on disk in {store.path}; run the same command to resume"
+        )
+        raise typer.Exit(code=130)
+    out.print(str(store.path))
+    if figures:
+        _draw(out_dir)
+
+
+def _draw(out_dir: FsPath, x: str | None = None, y: str | None = None) -> None:
+    from nonholo import plotting
+    from nonholo.sweep.store import open_results
+
+    with err.status("drawing figures ..."):
+        ds = open_results(out_dir)
+        try:
+            written = plotting.sweep_figures(ds, out_dir, x=x, y=y)
+        except ValueError as e:
+            _fail(str(e))
+    for p in written:
+        out.print(str(p))
+
+
+@app.command()
+def export(
+    out_dir: Annotated[
+        FsPath, typer.Argument(help="a sweep's output folder (or its results.zarr)")
+    ],
+    to: Annotated[FsPath, typer.Option("--to", help="netCDF file to write, e.g. results.nc")],
+    allow_partial: Annotated[
+        bool, typer.Option(help="export an unfinished sweep (runs not computed are NaN)")
+    ] = False,
+) -> None:
+    """Write a sweep's results as one netCDF file (flags as CF flag_values/flag_meanings)."""
+    from nonholo.sweep.store import StoreError, export_netcdf
+
+    try:
+        path = export_netcdf(out_dir, to, allow_partial=allow_partial)
+    except StoreError as e:
+        _fail(str(e))
+    out.print(str(path))
+
+
+@app.command()
+def plot(
+    out_dir: Annotated[FsPath, typer.Argument(help="a sweep's output folder")],
+    x: Annotated[str | None, typer.Option(help="axis across (default: the first)")] = None,
+    y: Annotated[
+        str | None, typer.Option(help="axis up the heatmap; the torque figure's lines (second)")
+    ] = None,
+) -> None:
+    """Redraw a sweep's figures (OUT/slip_ratio.png, OUT/torque.png) from OUT/results.zarr."""
+    from nonholo.sweep.store import StoreError
+
+    try:
+        _draw(out_dir, x, y)
+    except StoreError as e:
+        _fail(str(e))
+
+
 def main() -> None:
     try:
         app()
