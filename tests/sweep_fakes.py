@@ -13,10 +13,10 @@ Config files are a small TOML (unknown keys refused with `ConfigError`, like the
     units = "m"
     kind = "geometry"
     values = [1.5, 2.0]  # or start / stop / num
-    [fake]
-    sleep = 0.0          # seconds per evaluated chunk
 
-Each `compile` and `evaluate` appends a line to the file named by ``$FAKE_SWEEP_LOG``.
+Each `evaluate` sleeps ``$FAKE_SWEEP_SLEEP`` seconds (default 0; outside the config, so that
+a slow and a fast run of one config have the same sha256), and each `compile` and `evaluate`
+appends a line to the file named by ``$FAKE_SWEEP_LOG``.
 Run as a script it is the ``nonholo`` command with this backend:
 ``python tests/sweep_fakes.py sweep cfg.toml --out OUT``.
 """
@@ -63,7 +63,6 @@ class FakePlan:
     mode: str
     axes: tuple
     chunk: int
-    sleep: float = 0.0
     robot: object = None
     robot_kind: str = "fake_robot"
     scenario: object = None
@@ -107,7 +106,7 @@ def load_plan(path) -> FakePlan:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    for key in set(data) - {"sweep", "axes", "fake"}:
+    for key in set(data) - {"sweep", "axes"}:
         raise ConfigError(f"{key}: unknown key")
     sweep = data.get("sweep", {})
     for key in set(sweep) - _SWEEP_KEYS:
@@ -143,7 +142,6 @@ def load_plan(path) -> FakePlan:
         mode=mode,
         axes=tuple(axes),
         chunk=chunk,
-        sleep=float(data.get("fake", {}).get("sleep", 0.0)),
     )
 
 
@@ -193,7 +191,7 @@ class FakeEvaluator:
         return 0.01
 
     def evaluate(self, i: int, sharding=None) -> dict[str, np.ndarray]:
-        time.sleep(self.plan.sleep)
+        time.sleep(float(os.environ.get("FAKE_SWEEP_SLEEP", "0")))
         runs = self.chunk_runs(i)
         values = {k: v[runs] for k, v in self.plan.run_values().items()}
         if sharding is not None:
@@ -233,7 +231,31 @@ def fake_results(values: dict, n: int) -> dict[str, np.ndarray]:
     }
 
 
-def _backend():
+AXES = {
+    "R1": ("path.segments.1.radius", "m", "geometry", [1.5, 2.0, 3.0, 4.0, 5.0]),
+    "speed_scale": ("profile.speed_scale", "1", "profile", [0.5, 1.0, 1.5, 2.0]),
+    "mu": ("robot.mu", "1", "limit", [0.3, 0.5, 0.7]),
+}
+
+
+def write_config(path, *, chunk: int = 4, mode: str = "grid", axes=None, extra: str = ""):
+    """A fake sweep config (default: R1 x speed_scale x mu, 5 x 4 x 3 = 60 runs)."""
+    axes = AXES if axes is None else axes
+    lines = ["[sweep]", f'mode = "{mode}"', f"chunk = {chunk}"]
+    for label, (param, units, kind, values) in axes.items():
+        lines += ["[[axes]]", f'param = "{param}"', f'label = "{label}"', f'units = "{units}"']
+        lines += [f'kind = "{kind}"', f"values = {list(map(float, values))}"]
+    Path(path).write_text("\n".join(lines) + "\n" + extra)
+    return Path(path)
+
+
+def expected(plan) -> dict[str, np.ndarray]:
+    """Every run's results at once, in the plan's shape (the in-memory reference)."""
+    out = fake_results(plan.run_values(), plan.num_runs)
+    return {k: v.reshape(plan.shape) for k, v in out.items()}
+
+
+def backend():
     from nonholo.sweep.executors import Backend
 
     return Backend(load=load_plan, evaluator=FakeEvaluator)
@@ -241,9 +263,8 @@ def _backend():
 
 if __name__ == "__main__":
     import sweep_fakes  # this file under its module name, so that dask can ship its functions
-
     from nonholo import cli
     from nonholo.sweep import executors
 
-    executors.BACKEND = sweep_fakes._backend()
+    executors.BACKEND = sweep_fakes.backend()
     cli.main()

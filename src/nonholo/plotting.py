@@ -218,8 +218,7 @@ def slip_figure(ds, x: str | None = None, y: str | None = None):
 
     ratio = ds["peak_slip_ratio"]
     x, y = _choose(ds, x, y, need=2)
-    cmap = plt.get_cmap("RdBu_r").copy()
-    cmap.set_bad("0.6")
+    cmap = plt.get_cmap("RdBu_r").with_extremes(bad="0.6")
     fig, ax = plt.subplots(figsize=(7.5, 5.5), layout="constrained")
     subtitle = []
     if "run" in ratio.dims and (y is None or ds.attrs.get("mode") == "zip"):

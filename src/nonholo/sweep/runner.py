@@ -25,7 +25,7 @@ from pathlib import Path as FsPath
 import numpy as np
 
 from .executors import BACKEND, Backend, ChunkDone, SweepJob, configure_jax
-from .store import StoreError, SweepStore, prepare_store, store_path  # noqa: F401
+from .store import StoreError, SweepStore, inspect_store, prepare_store
 
 __all__ = [
     "BACKEND",
@@ -36,7 +36,9 @@ __all__ = [
     "describe",
     "human_bytes",
     "out_lock",
+    "prepare_store",
     "run_sweep",
+    "store_status",
 ]
 
 
@@ -236,24 +238,4 @@ def run_sweep(
 def store_status(out_dir: FsPath, plan, evaluator, *, fresh: bool) -> str:
     """What ``nonholo sweep`` would do with ``out_dir`` (for ``--dry-run``); raises
     `StoreError` where it would refuse."""
-    from .store import FORMAT, chunk_layout
-
-    out_dir = FsPath(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise StoreError(f"--out {out_dir} is an existing file, not a folder")
-    path = store_path(out_dir)
-    if not path.exists():
-        return f"{path}: new"
-    if fresh:
-        return f"{path}: exists, would be replaced (--fresh)"
-    try:
-        store = SweepStore.open(path, mode="r")
-    except StoreError:
-        return f"{path}: unfinished creation, would be made again"
-    if store.attrs.get("format") != FORMAT:
-        raise StoreError(f"{path} exists and is not a nonholo sweep store; move it away")
-    problem = store.resume_problem(plan, chunk_layout(evaluator, int(plan.num_runs)))
-    if problem is not None:
-        raise StoreError(f"{problem}; rerun with --fresh to start over")
-    done = store.done()
-    return f"{path}: resumes, {int(done.sum()):,} of {done.size:,} chunks on disk"
+    return inspect_store(out_dir, plan, evaluator, fresh=fresh).describe()

@@ -37,6 +37,7 @@ import shutil
 import threading
 import warnings
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path as FsPath
 
 import numpy as np
@@ -205,6 +206,11 @@ def _root_attrs(plan, num_chunks: int) -> dict:
     return _jsonable(attrs)
 
 
+def _attrs(attrs: Mapping) -> dict:
+    """JSON attributes without the unset ones (netCDF has no null)."""
+    return {k: v for k, v in _jsonable(attrs).items() if v is not None}
+
+
 class SweepStore:
     """The results store of one sweep, for writing. `create` makes it in full (coordinates
     written, variables at their fill values, an empty manifest); `open` reopens it (a dask
@@ -260,7 +266,10 @@ class SweepStore:
         per_chunk = len(evaluator.chunk_runs(0)) if evaluator.num_chunks else 1
         target = max(per_chunk, BLOCK_RUNS)
         group = zarr.open_group(
-            path, mode="w-", zarr_format=3, attributes=_root_attrs(plan, evaluator.num_chunks)
+            path,
+            mode="w-",
+            zarr_format=3,
+            attributes=_attrs(_root_attrs(plan, evaluator.num_chunks)),
         )
 
         def coord(name, dim, values, attrs):
@@ -274,7 +283,7 @@ class SweepStore:
                 dtype=values.dtype,
                 fill_value=fill_value(values.dtype),
                 dimension_names=[dim],
-                attributes=_jsonable(attrs),
+                attributes=_attrs(attrs),
             )
             arr[...] = values
 
@@ -313,7 +322,7 @@ class SweepStore:
                 dtype=dtype,
                 fill_value=fill_value(dtype),
                 dimension_names=list(dims),
-                attributes=_jsonable(attrs),
+                attributes=_attrs(attrs),
             )
         manifest = zarr.open_group(
             path / MANIFEST,
@@ -453,40 +462,69 @@ class ChunkWriter:
             self._on_written(i, len(r))
 
 
-def prepare_store(out_dir: str | FsPath, plan, evaluator, *, fresh: bool = False):
-    """The store under ``out_dir`` for this sweep: created, or reopened to resume.
+@dataclass(frozen=True)
+class StorePlan:
+    """What a sweep will do with its OUT folder: ``action`` is ``"new"``, ``"resume"``
+    (``done`` of ``total`` chunks on disk), ``"replace"`` (``--fresh``) or ``"remake"`` (a
+    store interrupted while being created: nothing was computed)."""
 
-    Returns ``(store, resumed)`` with ``resumed`` the number of chunks already finished.
-    Raises `StoreError` when ``out_dir`` is a file, or when an existing store holds another
-    config (or versions, or chunking) and ``fresh`` is false; ``fresh`` deletes it first."""
+    path: FsPath
+    action: str
+    layout_sha256: str
+    done: int = 0
+    total: int = 0
+
+    def describe(self) -> str:
+        return {
+            "new": f"{self.path}: new",
+            "resume": f"{self.path}: resumes, {self.done:,} of {self.total:,} chunks on disk",
+            "replace": f"{self.path}: exists, replaced (--fresh)",
+            "remake": f"{self.path}: unfinished creation, made again",
+        }[self.action]
+
+
+def inspect_store(out_dir: str | FsPath, plan, evaluator, *, fresh: bool = False) -> StorePlan:
+    """Decide, without changing anything, what `prepare_store` will do. Raises `StoreError`
+    when ``out_dir`` is a file, holds something else than a sweep store, or a store of
+    another config (or versions, or chunking) and ``fresh`` is false."""
     out_dir = FsPath(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise StoreError(f"--out {out_dir} is an existing file, not a folder")
     path = store_path(out_dir)
     layout = chunk_layout(evaluator, int(plan.num_runs))
-    if path.exists() and not path.is_dir():
+    if not path.exists():
+        return StorePlan(path, "new", layout)
+    if not path.is_dir():
         raise StoreError(f"{path} is a file, not a results store; move it away")
-    if path.exists():
-        root = path / "zarr.json"
-        attrs = json.loads(root.read_text()).get("attributes", {}) if root.is_file() else {}
-        if attrs.get("format") != FORMAT:
-            raise StoreError(f"{path} exists and is not a nonholo sweep store; move it away")
-        if fresh:
-            shutil.rmtree(path)
-        elif not (path / MANIFEST / "zarr.json").is_file():
-            if attrs.get("config_sha256") != plan.config_sha256:
-                raise StoreError(
-                    f"{path} holds an unfinished store of another config; rerun with --fresh"
-                )
-            shutil.rmtree(path)  # interrupted while being created: nothing computed yet
-        else:
-            store = SweepStore.open(path)
-            problem = store.resume_problem(plan, layout)
-            if problem is not None:
-                raise StoreError(f"{problem}; rerun with --fresh to start over")
-            return store, int(store.done().sum())
-    out_dir.mkdir(parents=True, exist_ok=True)
-    return SweepStore.create(path, plan, evaluator, layout_sha256=layout), 0
+    root = path / "zarr.json"
+    attrs = json.loads(root.read_text()).get("attributes", {}) if root.is_file() else {}
+    if attrs.get("format") != FORMAT:
+        raise StoreError(f"{path} exists and is not a nonholo sweep store; move it away")
+    if fresh:
+        return StorePlan(path, "replace", layout)
+    if not (path / MANIFEST / "zarr.json").is_file():
+        if attrs.get("config_sha256") != plan.config_sha256:
+            raise StoreError(f"{path} holds an unfinished store of another config; use --fresh")
+        return StorePlan(path, "remake", layout)
+    store = SweepStore.open(path, mode="r")
+    problem = store.resume_problem(plan, layout)
+    if problem is not None:
+        raise StoreError(f"{problem}; rerun with --fresh to start over")
+    return StorePlan(path, "resume", layout, int(store.done().sum()), store.num_chunks)
+
+
+def prepare_store(out_dir: str | FsPath, plan, evaluator, *, fresh: bool = False):
+    """The store under ``out_dir`` for this sweep: created, or reopened to resume
+    (`inspect_store` decides; its refusals are raised here). Returns ``(store, resumed)``
+    with ``resumed`` the number of chunks already finished."""
+    decision = inspect_store(out_dir, plan, evaluator, fresh=fresh)
+    if decision.action == "resume":
+        return SweepStore.open(decision.path), decision.done
+    if decision.action in ("replace", "remake"):
+        shutil.rmtree(decision.path)
+    FsPath(out_dir).mkdir(parents=True, exist_ok=True)
+    store = SweepStore.create(decision.path, plan, evaluator, layout_sha256=decision.layout_sha256)
+    return store, 0
 
 
 def decode_flags(da):

@@ -1,0 +1,258 @@
+"""`nonholo sweep`, `export` and `plot` with a fake plan and evaluator (`sweep_fakes`):
+exit codes and messages, kill and resume (subprocess), Ctrl-C, 2 forced host devices, and
+dask (a LocalCluster of 2 workers) against the local run."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+import zarr
+from typer.testing import CliRunner
+
+import sweep_fakes as fakes
+from nonholo import cli
+from nonholo.sweep import executors, runner
+from nonholo.sweep.runner import run_sweep
+from nonholo.sweep.store import SweepStore, open_results, prepare_store, store_path
+
+TESTS = Path(__file__).resolve().parent
+SRC = TESTS.parent / "src"
+FAKES = TESTS / "sweep_fakes.py"
+CHUNKS = 15  # the default fake config: 60 runs in chunks of 4
+
+
+def _env(tmp_path, log, **extra):
+    env = dict(os.environ)
+    env.pop("EQX_ON_ERROR", None)
+    env.update(
+        PYTHONPATH=os.pathsep.join([str(SRC), env.get("PYTHONPATH", "")]),
+        FAKE_SWEEP_LOG=str(log),
+        NONHOLO_CACHE_DIR=str(tmp_path / "cache"),
+        **extra,
+    )
+    return env
+
+
+def _command(cfg, out, *args):
+    return [sys.executable, str(FAKES), "sweep", str(cfg), "--out", str(out), *args]
+
+
+def _evaluated(log: Path) -> list[int]:
+    lines = log.read_text().splitlines() if log.exists() else []
+    return [int(line.split()[1]) for line in lines if line.startswith("evaluate ")]
+
+
+def _done(out) -> np.ndarray:
+    try:
+        return np.asarray(zarr.open_array(store_path(out) / "_manifest" / "done", mode="r")[:]) == 1
+    except Exception:  # not created yet
+        return np.zeros(0, bool)
+
+
+def _wait_for_done(proc, out, at_least, timeout=120.0):
+    deadline = time.monotonic() + timeout
+    while _done(out).sum() < at_least:
+        assert proc.poll() is None, f"the sweep ended early: {proc.communicate()}"
+        assert time.monotonic() < deadline, "no chunk finished in time"
+        time.sleep(0.05)
+
+
+def _reference(tmp_path, cfg):
+    """The uninterrupted run of ``cfg``, in this process, with the local executor."""
+    plan = fakes.load_plan(cfg)
+    evaluator = fakes.FakeEvaluator(plan)
+    store, _ = prepare_store(tmp_path / "reference", plan, evaluator)
+    job = executors.SweepJob(plan.source, plan.config_sha256, store.path, fakes.backend())
+    run_sweep(job, store, evaluator, executors.LocalExecutor(), progress=False)
+    return _load(tmp_path / "reference")
+
+
+def _load(out):
+    ds = open_results(out, decode=False).load()
+    del ds.attrs["created"]  # the one attribute two runs of a config differ in
+    return ds
+
+
+@pytest.fixture
+def invoke(monkeypatch):
+    """`nonholo ...` in this process with the fake backend (and no process-wide JAX setup)."""
+    monkeypatch.setattr(executors, "BACKEND", fakes.backend())
+    monkeypatch.setattr(runner, "configure_jax", lambda cache_dir: None)
+
+    def run(*args):
+        result = CliRunner().invoke(cli.app, [str(a) for a in args])
+        assert "Traceback" not in result.output, result.output
+        return result
+
+    return run
+
+
+def test_sigkill_then_the_same_command_resumes(tmp_path, invoke):
+    cfg = fakes.write_config(tmp_path / "sweep.toml")
+    out = tmp_path / "out"
+    log1, log2 = tmp_path / "first.log", tmp_path / "second.log"
+    proc = subprocess.Popen(
+        _command(cfg, out, "--no-figures", "--no-progress"),
+        env=_env(tmp_path, log1, FAKE_SWEEP_SLEEP="0.3"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        _wait_for_done(proc, out, at_least=2)
+    finally:
+        proc.kill()
+        proc.communicate()
+    assert proc.returncode == -signal.SIGKILL
+    finished = set(np.flatnonzero(_done(out)).tolist())
+    assert 2 <= len(finished) < CHUNKS, finished
+
+    second = subprocess.run(
+        _command(cfg, out, "--no-progress"),
+        env=_env(tmp_path, log2),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert second.returncode == 0, second.stderr
+    assert f"resuming: {len(finished)} of {CHUNKS} chunks" in second.stderr
+    again = _evaluated(log2)
+    assert finished.isdisjoint(again), f"finished chunks computed again: {finished & set(again)}"
+    assert sorted(finished | set(again)) == list(range(CHUNKS))
+    assert len(again) == len(set(again))
+    xr.testing.assert_identical(_load(out), _reference(tmp_path, cfg))
+    assert (out / "slip_ratio.png").is_file() and (out / "torque.png").is_file()
+    # sweep mode: equinox's checks as NaN (so the compilation cache takes the programs)
+    assert "eqx=nan env=nan" in log2.read_text()
+    assert (tmp_path / "cache").is_dir()
+
+    fakes.write_config(cfg, extra="# changed\n")
+    refused = invoke("sweep", cfg, "--out", out, "--no-progress")
+    assert refused.exit_code == 2
+    assert "another config" in refused.output and "--fresh" in refused.output
+    fresh = invoke("sweep", cfg, "--out", out, "--no-progress", "--no-figures", "--fresh")
+    assert fresh.exit_code == 0, fresh.output
+    assert SweepStore.open(store_path(out)).done().all()
+
+
+def test_ctrl_c_leaves_the_finished_chunks(tmp_path):
+    cfg = fakes.write_config(tmp_path / "sweep.toml")
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        _command(cfg, out, "--no-progress"),
+        env=_env(tmp_path, tmp_path / "log", FAKE_SWEEP_SLEEP="0.3"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        _wait_for_done(proc, out, at_least=1)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "interrupted" in stderr and "run the same command to resume" in stderr
+    assert "Traceback" not in stderr
+    done = _done(out)
+    assert 1 <= done.sum() < CHUNKS
+    plan = fakes.load_plan(cfg)
+    evaluator = fakes.FakeEvaluator(plan)
+    with pytest.warns(UserWarning, match="chunks computed"):
+        ds = open_results(out, decode=False)
+    want = fakes.expected(plan)["num_steps"].reshape(-1)
+    got = ds.num_steps.values.reshape(-1)
+    for i in np.flatnonzero(done):
+        runs = evaluator.chunk_runs(i)
+        np.testing.assert_array_equal(got[runs], want[runs], err_msg=f"chunk {i}")
+    assert not (out / "slip_ratio.png").exists()
+
+
+def test_two_forced_host_devices_shard_each_chunk_and_equal_the_local_run(tmp_path):
+    cfg = fakes.write_config(tmp_path / "sweep.toml")
+    out, log = tmp_path / "out", tmp_path / "log"
+    flags = "--xla_force_host_platform_device_count=2"
+    proc = subprocess.run(
+        _command(cfg, out, "--no-progress", "--no-figures", "--no-cache"),
+        env=_env(tmp_path, log, XLA_FLAGS=flags),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    sharded = [ln for ln in log.read_text().splitlines() if ln.startswith("sharded")]
+    assert len(sharded) == CHUNKS and all(ln.endswith("devices=2") for ln in sharded)
+    xr.testing.assert_identical(_load(out), _reference(tmp_path, cfg))
+
+
+def test_dask_local_cluster_equals_the_local_run(tmp_path, monkeypatch):
+    pytest.importorskip("distributed")
+    log = tmp_path / "log"
+    monkeypatch.setenv("FAKE_SWEEP_LOG", str(log))
+    monkeypatch.setenv("FAKE_SWEEP_SLEEP", "0.05")
+    cfg = fakes.write_config(tmp_path / "sweep.toml")
+    plan = fakes.load_plan(cfg)
+    evaluator = fakes.FakeEvaluator(plan)
+    store, _ = prepare_store(tmp_path / "out", plan, evaluator)
+    job = executors.SweepJob(cfg.resolve(), plan.config_sha256, store.path, fakes.backend())
+    report = run_sweep(job, store, evaluator, executors.DaskExecutor(workers=2), progress=False)
+    assert report.complete and report.chunks_computed == CHUNKS
+    assert report.failed == 3 and report.slipping == int(fakes.expected(plan)["slips"].sum())
+    compiled = {ln.split()[1] for ln in log.read_text().splitlines() if ln.startswith("compile")}
+    assert compiled and f"pid={os.getpid()}" not in compiled  # computed in the workers
+    assert all("eqx=nan" in ln for ln in log.read_text().splitlines() if ln.startswith("compile"))
+    assert sorted(_evaluated(log)) == list(range(CHUNKS))
+    xr.testing.assert_identical(_load(tmp_path / "out"), _reference(tmp_path, cfg))
+
+
+def test_out_naming_an_existing_file_exits_2(tmp_path, invoke):
+    cfg = fakes.write_config(tmp_path / "sweep.toml")
+    (tmp_path / "taken").write_text("not a folder")
+    result = invoke("sweep", cfg, "--out", tmp_path / "taken")
+    assert result.exit_code == 2
+    assert "--out" in result.output and "existing file" in result.output
+
+
+def test_bad_config_exits_2_naming_the_key(tmp_path, invoke):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('[sweep]\nmode = "grid"\nchunks = 4\n')
+    result = invoke("sweep", cfg, "--out", tmp_path / "out")
+    assert result.exit_code == 2
+    assert "sweep.chunks" in result.output
+    assert not (tmp_path / "out").exists()
+    missing = invoke("sweep", tmp_path / "nope.toml", "--out", tmp_path / "out")
+    assert missing.exit_code == 2 and "no such file" in missing.output
+
+
+def test_dry_run_prints_the_plan_and_computes_nothing(tmp_path, invoke, monkeypatch):
+    monkeypatch.setenv("FAKE_SWEEP_LOG", str(tmp_path / "log"))
+    cfg = fakes.write_config(tmp_path / "sweep.toml")
+    result = invoke("sweep", cfg, "--out", tmp_path / "out", "--dry-run")
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.output.split())
+    for words in ("runs 60", "geometries 5 distinct", "chunks 15 of 4 runs", "per chunk", "new"):
+        assert words in text, words
+    assert not (tmp_path / "out").exists() and not (tmp_path / "log").exists()
+
+
+def test_export_and_plot_from_the_store(tmp_path, invoke):
+    cfg = fakes.write_config(tmp_path / "sweep.toml")
+    out = tmp_path / "out"
+    assert invoke("sweep", cfg, "--out", out, "--no-progress", "--no-figures").exit_code == 0
+    exported = invoke("export", out, "--to", tmp_path / "r.nc")
+    assert exported.exit_code == 0, exported.output
+    with xr.open_dataset(tmp_path / "r.nc", engine="h5netcdf") as nc:
+        assert nc.sizes == {"R1": 5, "speed_scale": 4, "mu": 3}
+    plotted = invoke("plot", out, "--x", "mu", "--y", "R1")
+    assert plotted.exit_code == 0, plotted.output
+    assert (out / "slip_ratio.png").stat().st_size > 10_000
+    assert (out / "torque.png").stat().st_size > 10_000
+    unknown = invoke("plot", out, "--x", "nope")
+    assert unknown.exit_code == 2 and "not a sweep axis" in unknown.output
+    nothing = invoke("export", tmp_path / "empty", "--to", tmp_path / "e.nc")
+    assert nothing.exit_code == 2 and "no results store" in nothing.output
