@@ -264,6 +264,8 @@ def slip_figure(ds, x: str | None = None, y: str | None = None):
         )
         fig.colorbar(mesh, ax=ax, label="peak slip ratio [1] (slips above 1)", extend="max")
         handles = []
+        if notes:
+            subtitle.append("at the middle value of " + ", ".join(notes))
         if z.count() and z.min() < 1.0 < z.max() and min(z.shape) >= 2:
             ax.contour(xv, yv, z, levels=[1.0], colors="k", linewidths=2.0)
             handles.append(mlines.Line2D([], [], color="k", lw=2.0, label="slip boundary (= 1)"))
@@ -281,8 +283,6 @@ def slip_figure(ds, x: str | None = None, y: str | None = None):
                 getattr(ax, f"set_{axis}scale")("log")
         ax.set_xlabel(_axis_label(ds, x))
         ax.set_ylabel(_axis_label(ds, y))
-        if notes:
-            subtitle.append("at the middle value of " + ", ".join(notes))
         subtitle.append(_failed_note(ds, lambda v: _middle(v, {x, y})[0]))
     title = "Peak slip ratio" + (f" over {x} and {y}" if y else f" against {x}")
     kind = ds.attrs.get("robot_kind")
@@ -301,7 +301,7 @@ def torque_figure(ds, x: str | None = None, by: str | None = None, *, lines: int
     units = torque.attrs.get("units", "N m")
     x, by = _choose(ds, x, by, need=2)
     slips = ds["slips"] if "slips" in ds else None
-    fig, ax = plt.subplots(figsize=(7.5, 5.0), layout="constrained")
+    fig, ax = plt.subplots(figsize=(8.5, 5.0), layout="constrained")
     notes = []
     if "run" in torque.dims:
         xs = ds[x].values
@@ -346,8 +346,9 @@ def torque_figure(ds, x: str | None = None, by: str | None = None, *, lines: int
         if rings is not None:
             handles.append(rings)
         if handles:
-            title = _axis_label(ds, by) if by else None
-            ax.legend(handles=handles, title=title, loc="best", fontsize="small")
+            title = _axis_label(ds, by).replace(" (", "\n(") if by else None
+            ax.legend(handles=handles, title=title, fontsize="small", title_fontsize="small",
+                      loc="upper left", bbox_to_anchor=(1.01, 1.0))  # fmt: skip
         if _is_geometric(sel[x].values):
             ax.set_xscale("log")
     ax.set_xlabel(_axis_label(ds, x))
@@ -365,11 +366,14 @@ def torque_figure(ds, x: str | None = None, by: str | None = None, *, lines: int
 
 def sweep_figures(ds, out_dir, x: str | None = None, y: str | None = None) -> list:
     """Write a sweep's figures into ``out_dir``: ``slip_ratio.png`` (`slip_figure`) and
-    ``torque.png`` (`torque_figure`), each where its variable is in ``ds``. Returns the paths."""
+    ``torque.png`` (`torque_figure`), each where its variable is in ``ds``; nothing for a
+    sweep without axes (one run). Returns the paths."""
     from pathlib import Path as FsPath
 
     out_dir = FsPath(out_dir)
     written = []
+    if not _sweep_params(ds):
+        return written
     if "peak_slip_ratio" in ds:
         written.append(out_dir / "slip_ratio.png")
         save(slip_figure(ds, x, y), written[-1])

@@ -257,7 +257,7 @@ class SweepStore:
         path = FsPath(path)
         variables = dict(evaluator.variables)
         labels = [ax.label for ax in plan.axes]
-        grid = plan.mode == "grid"
+        grid = plan.mode == "grid" and bool(plan.axes)
         dims = tuple(plan.dims)
         shape = tuple(int(n) for n in plan.shape) if grid else (int(plan.num_runs),)
         clash = (set(labels) | {"run"}) & set(variables)
@@ -308,7 +308,7 @@ class SweepStore:
                 if values.shape != (n,):
                     raise StoreError(f"axis {ax.label!r}: {values.shape} values for {n} runs")
                 coord(ax.label, "run", values, axis_attrs(ax))
-            var_extra = {"coordinates": " ".join(labels)}
+            var_extra = {"coordinates": " ".join(labels)} if labels else {}
         chunks = zarr_chunks(shape, target)
         for name, info in variables.items():
             dtype = np.dtype(info.dtype)
@@ -570,7 +570,8 @@ def open_results(out: str | FsPath, *, decode: bool = True):
         decode_times=False,
         decode_timedelta=False,
     )
-    done_total = SweepStore.open(path, mode="r").done()
+    store = SweepStore.open(path, mode="r")
+    done_total = store.done()
     ds.attrs["chunks_done"] = int(done_total.sum())
     ds.attrs["chunks_total"] = int(done_total.size)
     if done_total.sum() < done_total.size:
@@ -579,6 +580,8 @@ def open_results(out: str | FsPath, *, decode: bool = True):
             "rerun the sweep to finish it",
             stacklevel=2,
         )
+    order = [v for v in store.variables if v in ds.data_vars]
+    ds = ds[order]  # the evaluator's order (zarr lists arrays in no particular order)
     if decode:
         for name in list(ds.data_vars):
             if "flag_values" in ds[name].attrs:

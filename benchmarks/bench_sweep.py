@@ -1,0 +1,132 @@
+#!/usr/bin/env python
+"""Timing benchmark of a sweep config: the compiled chunk function over every chunk (after
+compile), the whole runner with its store writes, peak RSS, and side by side a Python loop
+of scipy.integrate.solve_ivp over a few of the config's runs.
+
+- compute: `Evaluator(plan).compile()` (timed apart), then `evaluate(i)` for every chunk
+  (each returns numpy arrays, so the device work is finished); median of ``--repeats``.
+- runner (``--store``): `nonholo.sweep.runner.run_sweep` with the local executor into a
+  fresh temporary store, the writes included, its compile time kept apart.
+- peak RSS: ``ru_maxrss`` of this process (imports, compile and compute included; run one
+  config per process to compare configs).
+- scipy: ``bench_kinematics.scipy_run`` (DOP853 at the config's rtol/atol, the kinematics of
+  the three-wheeled robot on the paper path, no loads) for the first ``--scipy-runs`` runs,
+  with R1 / R2 from ``path.segments.1.radius`` / ``path.segments.3.radius`` where swept.
+  TODO(kernel owner): loads in the scipy loop, and a reference for two_wheel configs.
+
+Run: ``python benchmarks/bench_sweep.py sweeps/radius_speed_friction.toml [--store]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def _peak_rss_gib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # Linux: KiB
+
+
+def _scipy_loop(plan, n: int) -> tuple[float, int] | None:
+    """Seconds per run of the scipy reference over the plan's first ``n`` runs (None where
+    the reference does not apply)."""
+    if plan.robot_kind != "three_wheel" or plan.scenario_name != "paper":
+        return None
+    from bench_kinematics import scipy_run
+
+    values = plan.run_values()
+    R1 = values.get("path.segments.1.radius", np.full(plan.num_runs, 2.0))
+    R2 = values.get("path.segments.3.radius", np.full(plan.num_runs, 3.0))
+    robot_p = {k: float(np.asarray(getattr(plan.robot, k))) for k in ("l", "k", "r", "l2")}
+    rtol, atol = float(plan.settings.rtol), float(plan.settings.atol)
+    n = min(n, plan.num_runs)
+    start = time.perf_counter()
+    for j in range(n):
+        scipy_run(robot_p, float(R1[j]), float(R2[j]), 1.0, rtol, atol)
+    return (time.perf_counter() - start) / n, n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("config", type=Path, help="a sweep config, e.g. sweeps/million.toml")
+    ap.add_argument("--repeats", type=int, default=1, help="timed passes over all chunks")
+    ap.add_argument("--store", action="store_true", help="also time the runner with writes")
+    ap.add_argument("--scipy-runs", type=int, default=5, help="runs of the scipy loop (5)")
+    args = ap.parse_args()
+
+    os.environ.setdefault("EQX_ON_ERROR", "nan")  # as `nonholo sweep` (before equinox)
+    import jax
+
+    from nonholo.sweep import executors
+    from nonholo.sweep.config import load_sweep
+    from nonholo.sweep.runner import run_sweep
+    from nonholo.sweep.store import prepare_store
+
+    plan = load_sweep(args.config)
+    evaluator = executors.BACKEND.evaluator(plan)
+    cpu = next(
+        (
+            ln.split(":", 1)[1].strip()
+            for ln in open("/proc/cpuinfo")
+            if ln.startswith("model name")
+        ),
+        platform.processor(),
+    )
+    print(f"== bench_sweep: {args.config}")
+    print(
+        f"machine : {cpu}, {len(os.sched_getaffinity(0))} cores, {jax.device_count()} "
+        f"device(s) {jax.default_backend()} ({jax.devices()[0].device_kind}); jax {jax.__version__}"
+    )
+    print(
+        f"workload: {plan.num_runs:,} runs ({plan.mode} {plan.shape}), "
+        f"{evaluator.num_geometries:,} geometries, {evaluator.num_chunks} chunks of "
+        f"{len(evaluator.chunk_runs(0)):,}, {getattr(evaluator, 'num_samples', '?')} samples"
+    )
+    compile_s = evaluator.compile()
+    print(f"compile : {compile_s:.2f} s")
+    times = []
+    for _ in range(max(args.repeats, 1)):
+        start = time.perf_counter()
+        for i in range(evaluator.num_chunks):
+            evaluator.evaluate(i)
+        times.append(time.perf_counter() - start)
+    run = statistics.median(times)
+    print(
+        f"compute : {run:.3f} s ({plan.num_runs / run:,.0f} runs/s; "
+        f"{' '.join(f'{t:.3f}' for t in times)})"
+    )
+    if args.store:
+        with tempfile.TemporaryDirectory() as tmp:
+            store, _ = prepare_store(Path(tmp) / "out", plan, evaluator)
+            job = executors.SweepJob(args.config, plan.config_sha256, store.path)
+            # compile() runs chunk 0 once more (warm); the report keeps it apart.
+            report = run_sweep(job, store, evaluator, executors.LocalExecutor(), progress=False)
+            print(
+                f"runner  : {report.compute_s:.3f} s after compile, store writes included "
+                f"({plan.num_runs / max(report.compute_s, 1e-9):,.0f} runs/s)"
+            )
+    print(f"peak RSS: {_peak_rss_gib():.2f} GiB")
+    scipy = _scipy_loop(plan, args.scipy_runs)
+    if scipy is None:
+        print("scipy   : no reference for this robot / scenario (TODO)")
+    else:
+        per_run, n = scipy
+        print(
+            f"scipy   : {per_run * 1e3:.1f} ms per run ({1 / per_run:,.1f} runs/s, {n} runs, "
+            f"kinematics only): {plan.num_runs * per_run:,.0f} s extrapolated to the sweep"
+        )
+
+
+if __name__ == "__main__":
+    main()
