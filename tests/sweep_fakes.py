@@ -5,7 +5,7 @@ runner, the executors and the CLI are tested on their own.
 Config files are a small TOML (unknown keys refused with `ConfigError`, like the real one):
 
     [sweep]
-    mode = "grid"        # grid | zip
+    mode = "grid"        # grid | zip | lhs (as zip: one value per run)
     chunk = 8
     [[axes]]
     param = "path.segments.1.radius"
@@ -112,8 +112,8 @@ def load_plan(path) -> FakePlan:
     for key in set(sweep) - _SWEEP_KEYS:
         raise ConfigError(f"sweep.{key}: unknown key")
     mode = sweep.get("mode", "grid")
-    if mode not in ("grid", "zip"):
-        raise ConfigError(f"sweep.mode: {mode!r}; accepted: grid, zip")
+    if mode not in ("grid", "zip", "lhs"):  # lhs: values given per run, as zip
+        raise ConfigError(f"sweep.mode: {mode!r}; accepted: grid, zip, lhs")
     chunk = sweep.get("chunk", 8)
     if not (isinstance(chunk, int) and chunk > 0):
         raise ConfigError(f"sweep.chunk must be a positive integer, got {chunk!r}")
@@ -133,7 +133,7 @@ def load_plan(path) -> FakePlan:
         )
     if not axes:
         raise ConfigError("axes: at least one axis")
-    if mode == "zip" and len({len(a.values) for a in axes}) > 1:
+    if mode != "grid" and len({len(a.values) for a in axes}) > 1:
         raise ConfigError("axes: zip axes must have equal lengths")
     return FakePlan(
         config_text=text,

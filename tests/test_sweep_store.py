@@ -239,3 +239,28 @@ def test_export_netcdf_round_trip(tmp_path):
         assert got.binding_wheel.attrs["flag_meanings"] == "2z 4"
         assert got.attrs["config_sha256"] == plan.config_sha256
         assert got.R1.attrs["units"] == "m"
+
+
+@pytest.mark.parametrize(
+    "mode, labels",
+    [("grid", ("R1", "speed_scale", "mu")), ("grid", ("R1",)), ("zip", ("R1", "mu")),
+     ("lhs", ("R1", "speed_scale", "mu"))],
+)  # fmt: skip
+def test_figures_draw_for_every_layout(tmp_path, mode, labels):
+    from nonholo import plotting
+
+    rng = np.random.default_rng(0)
+    axes = {k: fakes.AXES[k] for k in labels}
+    if mode != "grid":
+        axes = {
+            k: (p, u, kind, np.sort(rng.uniform(min(v), max(v), 12)).tolist())
+            for k, (p, u, kind, v) in axes.items()
+        }
+    plan, out = _sweep(tmp_path, mode=mode, axes=axes)
+    ds = open_results(out)
+    written = plotting.sweep_figures(ds, out)
+    assert [p.name for p in written] == ["slip_ratio.png", "torque.png"]
+    assert all(p.stat().st_size > 10_000 for p in written)
+    title = plotting.slip_figure(ds).axes[0].get_title()
+    if len(labels) == 3 and mode == "grid":
+        assert "over R1 and speed_scale" in title and "middle value of mu = 0.5" in title

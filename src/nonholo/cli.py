@@ -233,10 +233,11 @@ def _draw(out_dir: FsPath, x: str | None = None, y: str | None = None) -> None:
     from nonholo import plotting
     from nonholo.sweep.store import open_results
 
+    fig_dir = out_dir.parent if out_dir.suffix == ".zarr" else out_dir  # OUT/results.zarr
     with err.status("drawing figures ..."):
         ds = open_results(out_dir)
         try:
-            written = plotting.sweep_figures(ds, out_dir, x=x, y=y)
+            written = plotting.sweep_figures(ds, fig_dir, x=x, y=y)
         except ValueError as e:
             _fail(str(e))
     for p in written:

@@ -128,7 +128,7 @@ class SweepReport:
         def count(n):
             return "-" if n is None else f"{n:,}"
 
-        rate = self.runs_computed / self.compute_s if self.compute_s > 0 else float("nan")
+        rate = f" ({self.runs_computed / self.compute_s:,.0f} runs/s)" if self.compute_s else ""
         compile_ = f"{self.compile_s:.2f} s"
         if len(self.workers) > 1:
             compile_ += f" (slowest of {len(self.workers)} workers)"
@@ -143,7 +143,7 @@ class SweepReport:
             ("slipping", count(self.slipping)),
             *([("not computed", count(self.not_computed))] if self.not_computed else []),
             ("compile time", compile_),
-            ("compute time", f"{self.compute_s:.2f} s ({rate:,.0f} runs/s)"),
+            ("compute time", f"{self.compute_s:.2f} s{rate}"),
             ("wall time", f"{self.wall_s:.2f} s"),
         ]
 

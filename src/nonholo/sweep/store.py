@@ -490,7 +490,9 @@ def inspect_store(out_dir: str | FsPath, plan, evaluator, *, fresh: bool = False
     out_dir = FsPath(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise StoreError(f"--out {out_dir} is an existing file, not a folder")
-    path = store_path(out_dir)
+    if out_dir.suffix == ".zarr":
+        raise StoreError(f"--out {out_dir}: name the output folder; results.zarr goes inside it")
+    path = out_dir / STORE_NAME
     layout = chunk_layout(evaluator, int(plan.num_runs))
     if not path.exists():
         return StorePlan(path, "new", layout)
