@@ -184,10 +184,14 @@ class FakeEvaluator:
     def chunk_runs(self, i: int) -> np.ndarray:
         return self._order[i * self._chunk : (i + 1) * self._chunk]
 
-    def compile(self) -> float:
+    def compile(self, sharding=None) -> float:
         errors = sys.modules.get("equinox._errors")
         mode = getattr(errors, "EQX_ON_ERROR", None)
-        _log(f"compile pid={os.getpid()} eqx={mode} env={os.environ.get('EQX_ON_ERROR')}")
+        devices = 1 if sharding is None else len(sharding.device_set)
+        _log(
+            f"compile pid={os.getpid()} eqx={mode} env={os.environ.get('EQX_ON_ERROR')} "
+            f"devices={devices}"
+        )
         return 0.01
 
     def evaluate(self, i: int, sharding=None) -> dict[str, np.ndarray]:

@@ -187,6 +187,9 @@ def test_two_forced_host_devices_shard_each_chunk_and_equal_the_local_run(tmp_pa
     assert proc.returncode == 0, proc.stderr
     sharded = [ln for ln in log.read_text().splitlines() if ln.startswith("sharded")]
     assert len(sharded) == CHUNKS and all(ln.endswith("devices=2") for ln in sharded)
+    assert "devices=2" in next(
+        ln for ln in log.read_text().splitlines() if ln.startswith("compile")
+    )
     xr.testing.assert_identical(_load(out), _reference(tmp_path, cfg))
 
 
@@ -256,3 +259,65 @@ def test_export_and_plot_from_the_store(tmp_path, invoke):
     assert unknown.exit_code == 2 and "not a sweep axis" in unknown.output
     nothing = invoke("export", tmp_path / "empty", "--to", tmp_path / "e.nc")
     assert nothing.exit_code == 2 and "no results store" in nothing.output
+
+
+REAL_CONFIG = """
+[robot]
+kind = "three_wheel"
+preset = "robocar_c80"
+[scenario]
+preset = "paper"
+[sampling]
+dt = 0.2
+[solver]
+rtol = 1e-6
+atol = 1e-6
+[sweep]
+mode = "grid"
+chunk = 8
+[[axes]]
+param = "path.segments.1.radius"
+label = "R1"
+values = [1.5, 3.0, 5.0]
+[[axes]]
+param = "profile.speed_scale"
+label = "speed_scale"
+values = [0.8, 1.6]
+[[axes]]
+param = "robot.mu"
+label = "mu"
+values = [0.2, 0.5]
+"""
+
+
+def _real_sweep(tmp_path, name, *args, **env):
+    cfg = tmp_path / "real.toml"
+    cfg.write_text(REAL_CONFIG)
+    out = tmp_path / name
+    proc = subprocess.run(
+        [sys.executable, "-m", "nonholo.cli", "sweep", str(cfg), "--out", str(out), *args],
+        env=_env(tmp_path, tmp_path / "unused.log", **env),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return _load(out)
+
+
+@pytest.mark.slow
+def test_real_kernel_dask_equals_local(tmp_path):
+    pytest.importorskip("distributed")
+    local = _real_sweep(tmp_path, "local", "--no-progress")
+    assert (local.status.values == 0).all()
+    dask = _real_sweep(tmp_path, "dask", "--no-progress", "--executor", "dask")
+    xr.testing.assert_identical(dask, local)
+
+
+@pytest.mark.slow
+def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
+    local = _real_sweep(tmp_path, "local", "--no-progress", "--no-figures", "--no-cache")
+    flags = "--xla_force_host_platform_device_count=2"
+    two = _real_sweep(tmp_path, "two", "--no-progress", "--no-figures", "--no-cache",
+                      XLA_FLAGS=flags)  # fmt: skip
+    xr.testing.assert_identical(two, local)

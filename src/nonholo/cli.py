@@ -153,6 +153,9 @@ def sweep(
         ),
     ] = None,
     cache: Annotated[bool, typer.Option(help="use JAX's persistent compilation cache")] = True,
+    shard: Annotated[
+        bool, typer.Option(help="shard each chunk over the local JAX devices (if several)")
+    ] = True,
     figures: Annotated[bool, typer.Option(help="write the PNG figures")] = True,
     progress: Annotated[bool, typer.Option(help="show the progress bar")] = True,
 ) -> None:
@@ -208,6 +211,7 @@ def sweep(
                 store=store.path.resolve(),
                 backend=backend,
                 cache_dir=cache_path,
+                shard=shard,
             )
             chosen = (
                 executors.LocalExecutor()

@@ -12,11 +12,13 @@ share zarr chunks). Repeating a task writes the same values again.
 Several local JAX devices (GPUs, or ``--xla_force_host_platform_device_count``): each chunk
 is sharded over them along its run axis (`chunk_sharding`, a mesh with `AxisType.Auto`:
 `jax.make_mesh` defaults to Explicit axes, which break diffrax's while loops), passed to the
-evaluator as ``evaluate(i, sharding=...)``; on one device nothing is passed.
+evaluator as ``evaluate(i, sharding=...)`` (and to ``compile(sharding=...)`` where it takes
+one); on one device, or with ``--no-shard``, nothing is passed.
 """
 
 from __future__ import annotations
 
+import inspect
 import os
 import sys
 import time
@@ -76,8 +78,11 @@ def configure_jax(cache_dir: FsPath | None) -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 
-def chunk_sharding():
-    """A sharding of a chunk's leading (run) axis over all local devices; None on one."""
+def chunk_sharding(enabled: bool = True):
+    """A sharding of a chunk's leading (run) axis over all local devices; None on one (or
+    when not ``enabled``: ``--no-shard``)."""
+    if not enabled:
+        return None
     import jax
 
     devices = jax.local_devices()
@@ -98,6 +103,7 @@ class SweepJob:
     store: FsPath
     backend: Backend = BACKEND
     cache_dir: FsPath | None = None
+    shard: bool = True
 
 
 @dataclass(frozen=True)
@@ -110,6 +116,14 @@ class ChunkDone:
     seconds: float
     compile_s: float = 0.0
     worker: str = "local"
+
+
+def compile_evaluator(evaluator, sharding=None) -> float:
+    """``evaluator.compile()``, for ``sharding`` where its compile takes one (else the first
+    sharded `evaluate` compiles again, outside the reported compile time)."""
+    if sharding is not None and "sharding" in inspect.signature(evaluator.compile).parameters:
+        return float(evaluator.compile(sharding=sharding))
+    return float(evaluator.compile())
 
 
 def compute_chunk(evaluator, store: SweepStore, i: int, *, sharding=None, lock=None) -> int:
@@ -147,8 +161,8 @@ class LocalExecutor:
         if not pending:
             return
         store = SweepStore.open(job.store)
-        sharding = chunk_sharding()
-        on_compiled("local", float(evaluator.compile()))
+        sharding = chunk_sharding(job.shard)
+        on_compiled("local", compile_evaluator(evaluator, sharding))
         seconds: dict[int, float] = {}
         writer = ChunkWriter(
             store,
@@ -184,7 +198,7 @@ def _worker_state(job: SweepJob):
     if plan.config_sha256 != job.config_sha256:
         raise StoreError(f"{job.config} changed while the sweep was running")
     evaluator = job.backend.evaluator(plan)
-    compile_s = float(evaluator.compile())
+    compile_s = compile_evaluator(evaluator, chunk_sharding(job.shard))
     _WORKER[key] = (evaluator, SweepStore.open(job.store))
     return (*_WORKER[key], compile_s)
 
@@ -200,7 +214,7 @@ def dask_task(job: SweepJob, i: int, lock_name: str | None) -> ChunkDone:
         lock = Lock(lock_name)
         worker = str(get_worker().address)
     start = time.perf_counter()
-    n = compute_chunk(evaluator, store, i, sharding=chunk_sharding(), lock=lock)
+    n = compute_chunk(evaluator, store, i, sharding=chunk_sharding(job.shard), lock=lock)
     return ChunkDone(i, n, time.perf_counter() - start, compile_s, worker)
 
 
