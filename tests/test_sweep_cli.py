@@ -321,3 +321,65 @@ def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
     two = _real_sweep(tmp_path, "two", "--no-progress", "--no-figures", "--no-cache",
                       XLA_FLAGS=flags)  # fmt: skip
     xr.testing.assert_identical(two, local)
+
+
+SMALL_CONFIG = """[robot]
+kind = "three_wheel"
+preset = "robocar_c80"
+[scenario]
+preset = "paper"
+[sampling]
+dt = 0.1
+[solver]
+rtol = 1e-8
+atol = 1e-8
+[sweep]
+mode = "grid"
+[[axes]]
+param = "path.segments.1.radius"
+start = 1.5
+stop = 5.0
+num = 6
+[[axes]]
+param = "robot.mu"
+values = [0.2, 0.5]
+"""
+
+
+@pytest.mark.parametrize(
+    "mistake, old, new, key",
+    [
+        ("unknown key", "[sweep]", "[sweep]\nchunks = 5", "sweep.chunks"),
+        ("wrong type", "num = 6", 'num = "six"', "axes.0.num"),
+        ("nan", "start = 1.5", "start = nan", "axes.0.start"),
+        ("inf", "stop = 5.0", "stop = inf", "axes.0.stop"),
+        ("empty axis", "values = [0.2, 0.5]", "values = []", "axes.1.values"),
+        ("negative radius", "start = 1.5", "start = -1.5", "path.segments.1.radius"),
+        ("unknown parameter", "robot.mu", "robot.muu", "axes.1.param"),
+        ("zip lengths", 'mode = "grid"', 'mode = "zip"', "zip axes need equal lengths"),
+        ("dt", "dt = 0.1", "dt = 0.0", "sampling.dt"),
+    ],
+)
+def test_bad_real_config_exits_2_naming_the_key(tmp_path, monkeypatch, mistake, old, new, key):
+    monkeypatch.setattr(runner, "configure_jax", lambda cache_dir: None)
+    assert old in SMALL_CONFIG
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(SMALL_CONFIG.replace(old, new, 1))
+    result = CliRunner().invoke(cli.app, ["sweep", str(cfg), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2, (mistake, result.output)
+    assert key in " ".join(result.output.split()), (mistake, result.output)
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_real_config_dry_run(tmp_path, monkeypatch):
+    monkeypatch.setattr(runner, "configure_jax", lambda cache_dir: None)
+    cfg = tmp_path / "ok.toml"
+    cfg.write_text(SMALL_CONFIG)
+    result = CliRunner().invoke(
+        cli.app, ["sweep", str(cfg), "--out", str(tmp_path / "o"), "--dry-run"]
+    )
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.output.split())
+    assert "runs 12" in text and "geometries 6 distinct" in text, text
+    assert not (tmp_path / "o").exists()
