@@ -264,3 +264,20 @@ def test_figures_draw_for_every_layout(tmp_path, mode, labels):
     title = plotting.slip_figure(ds).axes[0].get_title()
     if len(labels) == 3 and mode == "grid":
         assert "over R1 and speed_scale" in title and "middle value of mu = 0.5" in title
+
+
+def test_cache_dir_precedence(monkeypatch, tmp_path):
+    from nonholo.sweep.runner import cache_dir
+
+    for var in ("NONHOLO_CACHE_DIR", "JAX_COMPILATION_CACHE_DIR", "XDG_CACHE_HOME"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert cache_dir() == tmp_path / ".cache" / "nonholo" / "jax"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir() == tmp_path / "xdg" / "nonholo" / "jax"
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "jax"))
+    assert cache_dir() == tmp_path / "jax"
+    monkeypatch.setenv("NONHOLO_CACHE_DIR", str(tmp_path / "nh"))
+    assert cache_dir() == tmp_path / "nh"
+    assert cache_dir(tmp_path / "opt") == tmp_path / "opt"
+    assert cache_dir(tmp_path / "opt", enabled=False) is None

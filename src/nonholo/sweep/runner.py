@@ -11,7 +11,8 @@ One process writes a store at a time: the runner holds an exclusive lock on the 
 (`out_lock`); the dask workers it drives serialise their writes with a `distributed.Lock`.
 
 JAX's persistent compilation cache is on by default, in ``$NONHOLO_CACHE_DIR``, else
-``$XDG_CACHE_HOME/nonholo/jax``, else ``~/.cache/nonholo/jax`` (`cache_dir`).
+``$JAX_COMPILATION_CACHE_DIR``, else ``$XDG_CACHE_HOME/nonholo/jax``, else
+``~/.cache/nonholo/jax`` (`cache_dir`).
 """
 
 from __future__ import annotations
@@ -44,13 +45,15 @@ __all__ = [
 
 def cache_dir(option: FsPath | None = None, *, enabled: bool = True) -> FsPath | None:
     """The compilation cache folder: ``option`` (``--cache-dir``), else ``NONHOLO_CACHE_DIR``,
-    else the user's cache folder; None when ``enabled`` is false (``--no-cache``)."""
+    else JAX's own ``JAX_COMPILATION_CACHE_DIR``, else the user's cache folder; None when
+    ``enabled`` is false (``--no-cache``)."""
     if not enabled:
         return None
     if option is not None:
         return FsPath(option).expanduser()
-    if os.environ.get("NONHOLO_CACHE_DIR"):
-        return FsPath(os.environ["NONHOLO_CACHE_DIR"]).expanduser()
+    for var in ("NONHOLO_CACHE_DIR", "JAX_COMPILATION_CACHE_DIR"):
+        if os.environ.get(var):
+            return FsPath(os.environ[var]).expanduser()
     base = os.environ.get("XDG_CACHE_HOME") or FsPath.home() / ".cache"
     return FsPath(base) / "nonholo" / "jax"
 
