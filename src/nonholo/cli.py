@@ -149,7 +149,8 @@ def sweep(
     cache_dir: Annotated[
         FsPath | None,
         typer.Option(
-            help="JAX compilation cache [default: $NONHOLO_CACHE_DIR or ~/.cache/nonholo/jax]"
+            help="JAX compilation cache folder (default: $NONHOLO_CACHE_DIR, else "
+            "~/.cache/nonholo/jax)"
         ),
     ] = None,
     cache: Annotated[bool, typer.Option(help="use JAX's persistent compilation cache")] = True,
