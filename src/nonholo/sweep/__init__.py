@@ -1,5 +1,7 @@
-"""Parameter sweeps from config files (issue 6): the config schema and plan, and the
-dotted parameter names with what they change. See sweeps/README.md for the file format."""
+"""Parameter sweeps from config files (issue 6): the config schema and plan (`config`), the
+dotted parameter names with what they change (`params`), the factored kernel (`compute`),
+results on disk (`store`), the chunk loop (`runner`) and where chunks run (`executors`).
+See sweeps/README.md for the file format."""
 
 from .config import Axis as Axis
 from .config import SweepPlan as SweepPlan
