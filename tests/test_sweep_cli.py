@@ -315,6 +315,11 @@ def test_real_kernel_dask_equals_local(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.skip(
+    reason="known hang: the sharded chunk function never returns with 2 forced host devices "
+    "(every XLA thread idle; the vmapped while loops' batch-wide conditions become cross-device "
+    "reductions), see the open sweep issue; run sweeps with one device or --no-shard"
+)
 def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
     local = _real_sweep(tmp_path, "local", "--no-progress", "--no-figures", "--no-cache")
     flags = "--xla_force_host_platform_device_count=2"

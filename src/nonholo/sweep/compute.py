@@ -40,7 +40,8 @@ KINDS = ("geometry", "profile", "dynamics", "limit")
 #: At most this many (geometry, variant) evaluations per compiled chunk. Larger vmapped
 #: chunks (200 evaluations of the paper run) were seen to hang inside XLA:CPU on this
 #: project's 2-core machine (every thread idle on a futex, also single-threaded); 100 ran.
-MAX_EVALUATIONS = 128
+#: The cause is not found yet; 64 keeps a margin.
+MAX_EVALUATIONS = 64
 
 
 class VariableInfo(NamedTuple):
