@@ -188,6 +188,13 @@ def sweep(
         evaluator = backend.evaluator(plan)
     except ConfigError as e:
         _fail(str(e))
+    if getattr(plan, "series", None):
+        err.print(
+            "[bold yellow]warning:[/] [outputs] series: sweeps store per-run summaries only in "
+            "this version; the time series are not written (use `nonholo simulate` for one "
+            "run's series)",
+            highlight=False,
+        )
 
     if dry_run:
         rows = runner.describe(plan, evaluator)
