@@ -204,7 +204,11 @@ def test_steering_moment_depends_on_sign_width_only_where_phi_rate_is_small(
 # Central differences with step 1e-4 x0 against autodiff, measured relative differences:
 # m1 3.1e-13 (peak M_n is linear in m1), h 8.2e-8 (roundoff: dM_n/dh is only 3.2e-3 N m/m),
 # r 5.6e-9, l 5.6e-8 (truncation, ~ step^2). Tolerances ~30-60x those.
-@pytest.mark.parametrize("field, rtol", [("m1", 1e-11), ("h", 5e-6), ("r", 2e-7), ("l", 2e-6)])
+@pytest.mark.parametrize(
+    "field, rtol",
+    [("m1", 1e-11), pytest.param("h", 5e-6, marks=pytest.mark.slow),
+     pytest.param("r", 2e-7, marks=pytest.mark.slow), ("l", 2e-6)],
+)  # fmt: skip
 def test_gradient_of_peak_drive_torque(field, rtol):
     ts = jnp.linspace(0.0, 18.5, 371)
 

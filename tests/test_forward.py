@@ -78,35 +78,46 @@ def test_two_wheel_forward_dynamics_with_pd_over_the_first_clothoids():
                  unit="m/s")  # fmt: skip
 
 
+def _transition_rates(paths, sizes=(4001, 8001)):
+    """Sampled peak rates of the differential torque (tau_3 - tau_2) / 2 and of the swivel
+    moment tau_beta of the two-wheeled robot on the paper's run, per path and sample count."""
+    robot = nh.pioneer_2dx()
+    f = eqx.filter_jit(lambda sc, ts: loads(robot, nh.simulate(robot, sc, ts, nh.PRECISE)))
+    rates, swivel = {}, {}
+    for name, path in paths.items():
+        sc = nh.Scenario(path, nh.paper_profile())
+        for n in sizes:
+            ts = jnp.linspace(0.0, 40.0, n)
+            L = f(sc, ts)
+            rates[name, n] = float(peak_rate(0.5 * (L.u[:, 1] - L.u[:, 0]), ts))
+            swivel[name, n] = float(peak_rate(L.u[:, 2], ts))
+    return rates, swivel
+
+
 def test_clothoid_transitions_make_torques_continuous():
     """Differential torque (tau_3 - tau_2) / 2, which turns the two-wheeled robot: a jump at
     each line-arc join (its sampled peak rate doubles when the sampling is halved); with
     0.5 m clothoids its peak rate converges. The swivel moment tau_beta contains
     d kappa / ds, which still jumps at each clothoid end: its peak rate doubles with
-    clothoids (measured 0.0133, 0.0266 N m/s at 4001, 8001 samples) and converges with Bloss
-    transitions, whose curvature rate is continuous (0.00148, 0.00154)."""
-    robot = nh.pioneer_2dx()
-    f = eqx.filter_jit(lambda sc, ts: loads(robot, nh.simulate(robot, sc, ts, nh.PRECISE)))
-    rates, swivel = {}, {}
-    paths = {
-        "joins": nh.paper_path(),
-        "clothoids": nh.paper_path(transition=0.5),
-        "bloss": nh.paper_path(transition=0.5, transition_kind="bloss"),
-    }
-    for name, path in paths.items():
-        sc = nh.Scenario(path, nh.paper_profile())
-        for n in (4001, 8001):
-            ts = jnp.linspace(0.0, 40.0, n)
-            L = f(sc, ts)
-            rates[name, n] = float(peak_rate(0.5 * (L.u[:, 1] - L.u[:, 0]), ts))
-            swivel[name, n] = float(peak_rate(L.u[:, 2], ts))
+    clothoids too (measured 0.0133, 0.0266 N m/s at 4001, 8001 samples)."""
+    rates, swivel = _transition_rates(
+        {"joins": nh.paper_path(), "clothoids": nh.paper_path(transition=0.5)}
+    )
     assert rates["joins", 8001] / rates["joins", 4001] > 1.9, rates
     assert_close(rates["clothoids", 8001], rates["clothoids", 4001], rtol=0.05,
                  name="peak differential torque rate with clothoids", unit="N m/s")  # fmt: skip
     assert rates["clothoids", 4001] < 0.05 * rates["joins", 4001], rates
     assert swivel["clothoids", 8001] / swivel["clothoids", 4001] > 1.9, swivel
+
+
+@pytest.mark.slow
+def test_bloss_transitions_make_the_swivel_moment_continuous():
+    """With Bloss transitions (curvature rate continuous) the swivel moment's sampled peak
+    rate converges (measured 0.00148, 0.00154 N m/s at 4001, 8001 samples)."""
+    _, swivel = _transition_rates({"bloss": nh.paper_path(transition=0.5, transition_kind="bloss")})
     assert_close(swivel["bloss", 8001], swivel["bloss", 4001], rtol=0.1,
                  name="peak swivel moment rate with Bloss transitions", unit="N m/s")  # fmt: skip
+    assert swivel["bloss", 4001] < 0.2 * 0.0133, swivel
 
 
 def test_paper_path_transition_keeps_the_turns():

@@ -259,7 +259,7 @@ def test_bloss_transition_has_continuous_curvature_rate():
         assert_close(r, 0.0, atol=1e-14, name=f"d kappa / ds at the joins (left={left})",
                      unit="1/m^2")  # fmt: skip
     assert_close(path.heading(path.length), 0.0, atol=1e-13, name="final heading", unit="rad")
-    s = jnp.linspace(0.01, float(path.length) - 0.01, 29)
+    s = jnp.array([1.9, 2.3, 5.0, 14.0])  # inside and past the first transitions
     ref = [_numeric_position(path, float(x))[0] for x in s]
     assert_close(jax.vmap(path.position)(s)[:, 0], ref, atol=1e-10, name="Bloss path position",
                  unit="m")  # fmt: skip

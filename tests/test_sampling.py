@@ -104,15 +104,19 @@ def _two_wheel_summary(R, vc, dt=0.1):
                     nh.Arc(2.5, np.radians(60.0), "right"), nh.Line(6.0)])  # fmt: skip
     sc = nh.Scenario(path, nh.TrapezoidProfile(vc, 0.4, 0.5, 12.0))
     t = jnp.linspace(0.0, 11.5, int(round(11.5 / dt)) + 1)
-    return run(nh.pioneer_2dx(), sc, t, SETTINGS).summary
+    return run(nh.pioneer_2dx(), sc, t, nh.SolverSettings(rtol=1e-12, atol=1e-12)).summary
 
 
+@pytest.mark.slow
 def test_gradients_of_peaks_and_energy_match_finite_differences():
     """d/d(arc radius) and d/d(cruise speed) of the peak slip ratio of wheel 2 (it sits on
     the event where E enters the arc), the peak swivel moment, the peak drive moment and
-    the energy, against central differences (relative step 1e-4; the solves' own error,
-    1e-10, then contributes 1e-6), to 1e-5 relative.
-    (The grid is fixed at 0 .. 11.5 s, past the end of the runs at vc = 1.5 +- 1e-4.)"""
+    the energy, against finite differences, to 1e-5 relative (grid 0 .. 11.5 s, past the
+    end of every run here). The energy depends on the radius only weakly (dE/dR = -0.0168
+    J/m of 17.2 J), so a central difference drowns in the solves' error (1e-12 relative);
+    that one gets a 5-point stencil with a larger step (measured: 2e-6 from the gradient);
+    everything else central differences, relative step 1e-4 (larger steps cross the points
+    where an event passes a grid instant, where the quadrature's error has a kink)."""
 
     def figures(p):
         s = _two_wheel_summary(p[0], p[1])
@@ -123,8 +127,12 @@ def test_gradients_of_peaks_and_energy_match_finite_differences():
     f = jax.jit(figures)
     names = ["peak slip ratio of wheel 2", "peak swivel moment", "peak drive moment", "energy"]
     for j, what in enumerate(["arc radius", "cruise speed"]):
+        e = jnp.zeros(2).at[j].set(1.0)
         h = 1e-4 * p0[j]
-        e = jnp.zeros(2).at[j].set(h)
-        fd = (f(p0 + e) - f(p0 - e)) / (2 * h)
+        central = (f(p0 + h * e) - f(p0 - h * e)) / (2 * h)
+        H = 5e-3 * p0[j]
+        five = (-f(p0 + 2 * H * e) + 8 * f(p0 + H * e) - 8 * f(p0 - H * e)
+                + f(p0 - 2 * H * e)) / (12 * H)  # fmt: skip
         for i, name in enumerate(names):
-            assert_close(jac[i, j], fd[i], rtol=1e-5, name=f"d {name} / d {what}", unit="per unit")
+            fd = five[i] if (name, what) == ("energy", "arc radius") else central[i]
+            assert_close(jac[i, j], fd, rtol=1e-5, name=f"d {name} / d {what}", unit="per unit")

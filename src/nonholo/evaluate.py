@@ -25,7 +25,7 @@ import lineax as lx
 
 from ._types import Array, Bool, Float, Int
 from .geometry import Geometry, SolverSettings, solve_path_geometry
-from .loads import REGULARISED_WIDTHS, Loads, loads, loads_at
+from .loads import REGULARISED_WIDTHS, Loads, loads, loads_at, safe_norm
 from .motion import Motion, check_times, kinematics_at, motion_at
 from .sampling import (
     QUAD_NODES,
@@ -140,7 +140,7 @@ def _point(robot, scenario, geometry: Geometry, tt):
     z, zd, zdd = kinematics_at(robot, scenario, y, v, a, i)
     q, qd, qdd = z[1:], zd[1:], zdd[1:]
     u, _, friction, _ = loads_at(robot, q, qd, qdd)
-    ratio = jnp.linalg.norm(friction, axis=-1) / (robot.mu * robot.normal_loads())
+    ratio = safe_norm(friction) / (robot.mu * robot.normal_loads())
     power = jnp.sum(u * (robot.actuation().T @ qd))
     drive = robot.drive_torque(u)
     g = jnp.concatenate([ratio, jnp.abs(u), jnp.abs(drive)[None], jnp.abs(power)[None]])

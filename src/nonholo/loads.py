@@ -27,6 +27,14 @@ from .motion import Motion
 REGULARISED_WIDTHS = 3.0
 
 
+def safe_norm(x: Array) -> Array:
+    """Euclidean norm over the last axis whose derivative is 0, not NaN, at x = 0 (a wheel
+    with no friction at rest), so that one such sample cannot poison a gradient."""
+    sq = jnp.sum(x**2, axis=-1)
+    positive = sq > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
+
+
 class Loads(eqx.Module):
     """Loads of one run sampled at the motion's times (leading axis ``n``; SI units).
 
@@ -103,7 +111,7 @@ class Loads(eqx.Module):
 
     @property
     def friction_resultant(self) -> Array:
-        return jnp.linalg.norm(self.friction, axis=-1)
+        return safe_norm(self.friction)
 
     @property
     def slip_ratio(self) -> Array:

@@ -80,8 +80,11 @@ def event_samples(scenario: Scenario, geometry: Geometry, t_grid: Float[Array, "
     n = t_grid.shape[0]
     t_knots = profile.knots()[0]
     joins = geometry.joins
-    t_joins = jax.vmap(profile.time_at_distance)(joins)
     reached = joins <= jnp.minimum(geometry.sigma_end, geometry.sigma_stop)
+    # A join the run never reaches has no time (inf); keep it out of the derivative (the
+    # gradient of an unselected inf is NaN, which a where cannot mask afterwards).
+    t_joins = jax.vmap(profile.time_at_distance)(jnp.where(reached, joins, 0.0))
+    t_joins = jnp.where(reached, t_joins, jnp.inf)
     nk, nj = t_knots.shape[0], joins.shape[0]
 
     def inside(t):
