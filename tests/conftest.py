@@ -45,6 +45,32 @@ def assert_close(actual, expected, *, rtol=0.0, atol=0.0, name="value", unit="")
         )
 
 
+def one_sided_derivatives(f, x, s, left, boundary, step):
+    r"""Autodiff and one-sided finite differences of ``f(x, s, left)`` (a vector) with respect
+    to the parameter vector ``x`` and the sample ``s``, where ``s`` lies exactly on the moving
+    boundary ``boundary(x)`` (a knot time, a knot distance, a join).
+
+    The finite differences stay on the side ``left`` selects: in ``s`` forward for the right
+    side and backward for the left; in each parameter ``x_i`` in the direction that keeps the
+    sample inside the chosen piece (the boundary moving away from it, forward when it does
+    not move). Stencil $f'(x) \approx (-3 f(x) + 4 f(x + \delta) - f(x + 2\delta)) /
+    (2\delta)$, $\delta$ signed, error $O(\delta^2)$. The boundary's derivative (autodiff of
+    the code under test) only picks the direction: a wrong direction makes the check fail.
+    Returns the Jacobians ``(m, p + 1)`` (last column: ``s``) and the boundary's value."""
+    jx, js = jax.jacfwd(f, argnums=(0, 1))(x, s, left)
+    b, db = jax.value_and_grad(boundary)(x)
+    away = jnp.where(left, jnp.sign(db), -jnp.sign(db))
+    steps = jnp.where(db == 0, 1.0, away) * step * jnp.maximum(jnp.abs(x), 1.0)
+    k = jnp.arange(3.0)
+    X = x + k[:, None, None] * jnp.diag(steps)[None]
+    F = jax.vmap(jax.vmap(lambda xx: f(xx, s, left)))(X)
+    fd_x = ((-3.0 * F[0] + 4.0 * F[1] - F[2]) / (2.0 * steps[:, None])).T
+    ds = jnp.where(left, -step, step)
+    Fs = jax.vmap(lambda kk: f(x, s + kk * ds, left))(k)
+    fd_s = (-3.0 * Fs[0] + 4.0 * Fs[1] - Fs[2]) / (2.0 * ds)
+    return jnp.concatenate([jx, js[:, None]], 1), jnp.concatenate([fd_x, fd_s[:, None]], 1), b
+
+
 TS = np.linspace(0.0, 40.0, 4001)  # the paper's 40 s run, dt = 10 ms
 
 

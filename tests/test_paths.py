@@ -7,7 +7,7 @@ from jax.flatten_util import ravel_pytree
 from scipy.integrate import quad
 
 import nonholo as nh
-from conftest import assert_close
+from conftest import assert_close, one_sided_derivatives
 
 # One-sided finite differences: relative step (of each parameter's magnitude, at least 1).
 # Measured (x86-64 CPU, jax 0.10.2), the second-order stencil's error is truncation-limited:
@@ -22,30 +22,6 @@ CLOTHOID_PATH = nh.Path(
      nh.Arc(2.0, 2.0, "right"), nh.Line(3.0)],
     x0=0.3, y0=-0.2, heading0=0.4,
 )  # fmt: skip
-
-
-def one_sided_derivatives(f, x, s, left, boundary, step):
-    r"""Autodiff and one-sided finite differences of ``f(x, s, left)`` (a vector) with respect
-    to the parameter vector ``x`` and the arc length ``s``, where ``s`` lies exactly on the
-    moving join ``boundary(x)``: in ``s`` forward for the right side and backward for the
-    left; in each parameter in the direction that keeps the sample inside the chosen segment
-    (the join moving away from it; forward when it does not move). Stencil
-    $(-3 f(x) + 4 f(x + \delta) - f(x + 2\delta)) / (2\delta)$, $\delta$ signed. The join's
-    derivative (autodiff of the code under test) only picks the direction: a wrong direction
-    makes the check fail. The same helper as in test_profiles.py. Returns the Jacobians
-    ``(m, p + 1)`` (last column: ``s``) and the join's value."""
-    jx, js = jax.jacfwd(f, argnums=(0, 1))(x, s, left)
-    b, db = jax.value_and_grad(boundary)(x)
-    away = jnp.where(left, jnp.sign(db), -jnp.sign(db))
-    steps = jnp.where(db == 0, 1.0, away) * step * jnp.maximum(jnp.abs(x), 1.0)
-    k = jnp.arange(3.0)
-    X = x + k[:, None, None] * jnp.diag(steps)[None]
-    F = jax.vmap(jax.vmap(lambda xx: f(xx, s, left)))(X)
-    fd_x = ((-3.0 * F[0] + 4.0 * F[1] - F[2]) / (2.0 * steps[:, None])).T
-    ds = jnp.where(left, -step, step)
-    Fs = jax.vmap(lambda kk: f(x, s + kk * ds, left))(k)
-    fd_s = (-3.0 * Fs[0] + 4.0 * Fs[1] - Fs[2]) / (2.0 * ds)
-    return jnp.concatenate([jx, js[:, None]], 1), jnp.concatenate([fd_x, fd_s[:, None]], 1), b
 
 
 def _numeric_position(path, s):

@@ -151,12 +151,10 @@ class Arc(AbstractSegment):
         return _chord(theta0, self.kappa, u)
 
 
-class Clothoid(AbstractSegment):
-    """A clothoid (Euler spiral): curvature linear in arc length from ``kappa0`` to ``kappa1``.
-
-    Used as a transition between lines and arcs, it makes the curvature, and so the
-    robot's accelerations and torques, continuous (the paper's path has jumps instead).
-    """
+class AbstractTransition(AbstractSegment):
+    """A transition whose curvature runs from ``kappa0`` to ``kappa1`` (1/m) over ``length``
+    (m); a subclass says how (`curvature`, `heading_change`). Its position comes by
+    quadrature of the heading."""
 
     length: Array
     kappa0: Array
@@ -168,9 +166,22 @@ class Clothoid(AbstractSegment):
         self.kappa1 = as_float(kappa1)
 
     def __check_init__(self):
-        check_positive("Clothoid", "length", self.length)
-        check_value("Clothoid", "kappa0", self.kappa0)
-        check_value("Clothoid", "kappa1", self.kappa1)
+        owner = type(self).__name__
+        check_positive(owner, "length", self.length)
+        check_value(owner, "kappa0", self.kappa0)
+        check_value(owner, "kappa1", self.kappa1)
+
+    def displacement(self, theta0, u):
+        return _quadrature_displacement(self, theta0, u)
+
+
+class Clothoid(AbstractTransition):
+    """A clothoid (Euler spiral): curvature linear in arc length from ``kappa0`` to ``kappa1``.
+
+    Used as a transition between lines and arcs, it makes the curvature, and so the
+    robot's accelerations and torques, continuous (the paper's path has jumps instead); its
+    curvature rate still jumps at both ends (see `Bloss`).
+    """
 
     def curvature(self, u):
         return self.kappa0 + (self.kappa1 - self.kappa0) * u / self.length
@@ -178,11 +189,8 @@ class Clothoid(AbstractSegment):
     def heading_change(self, u):
         return self.kappa0 * u + 0.5 * (self.kappa1 - self.kappa0) * u**2 / self.length
 
-    def displacement(self, theta0, u):
-        return _quadrature_displacement(self, theta0, u)
 
-
-class Bloss(AbstractSegment):
+class Bloss(AbstractTransition):
     r"""A Bloss transition: curvature from ``kappa0`` to ``kappa1`` along the cubic
     $\kappa(u) = \kappa_0 + (\kappa_1 - \kappa_0)(3x^2 - 2x^3)$, $x = u / L$, whose rate
     $d\kappa/ds = 6 (\kappa_1 - \kappa_0) x (1 - x) / L$ vanishes at both ends.
@@ -193,20 +201,6 @@ class Bloss(AbstractSegment):
     too. It turns through $(\kappa_0 + \kappa_1) L / 2$, as a clothoid of the same length does.
     """
 
-    length: Array
-    kappa0: Array
-    kappa1: Array
-
-    def __init__(self, length: ScalarLike, kappa0: ScalarLike, kappa1: ScalarLike):
-        self.length = as_float(length)
-        self.kappa0 = as_float(kappa0)
-        self.kappa1 = as_float(kappa1)
-
-    def __check_init__(self):
-        check_positive("Bloss", "length", self.length)
-        check_value("Bloss", "kappa0", self.kappa0)
-        check_value("Bloss", "kappa1", self.kappa1)
-
     def curvature(self, u):
         x = u / self.length
         return self.kappa0 + (self.kappa1 - self.kappa0) * x**2 * (3.0 - 2.0 * x)
@@ -214,9 +208,6 @@ class Bloss(AbstractSegment):
     def heading_change(self, u):
         x = u / self.length
         return self.kappa0 * u + (self.kappa1 - self.kappa0) * self.length * x**3 * (1.0 - 0.5 * x)
-
-    def displacement(self, theta0, u):
-        return _quadrature_displacement(self, theta0, u)
 
 
 def _quadrature_displacement(seg: AbstractSegment, theta0, u):
