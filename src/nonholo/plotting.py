@@ -212,11 +212,19 @@ def _failed_note(ds, sel) -> str:
 
 def slip_figure(ds, x: str | None = None, y: str | None = None):
     """Peak slip ratio (largest |friction| / (mu N) over the wheels and the run) over two
-    sweep axes (the first two by default; the others at their middle value, named in the
-    title), with the slip boundary (ratio = 1) drawn as a black contour. One axis: a line."""
+    sweep axes (by default the first axis against the friction coefficient if it is swept,
+    where the slip boundary lies, else the first two; the others at their middle value, named
+    in the title), with the slip boundary (ratio = 1) drawn as a black contour. One axis: a
+    line."""
     import matplotlib.lines as mlines
 
     ratio = ds["peak_slip_ratio"]
+    if x is None and y is None:
+        params = _sweep_params(ds)
+        limit = [p for p in params if ds[p].attrs.get("kind") == "limit"]
+        if limit and len(params) > 1:
+            y = limit[0]
+            x = next(p for p in params if p != y)
     x, y = _choose(ds, x, y, need=2)
     cmap = plt.get_cmap("RdBu_r").with_extremes(bad="0.6")
     fig, ax = plt.subplots(figsize=(7.5, 5.5), layout="constrained")
