@@ -263,7 +263,8 @@ def test_figures_draw_for_every_layout(tmp_path, mode, labels):
     assert all(p.stat().st_size > 10_000 for p in written)
     title = plotting.slip_figure(ds).axes[0].get_title()
     if len(labels) == 3 and mode == "grid":
-        assert "over R1 and speed_scale" in title and "middle value of mu = 0.5" in title
+        # the friction axis, where the slip boundary lies, goes on the y axis by default
+        assert "over R1 and mu" in title and "middle value of speed_scale" in title
 
 
 def test_cache_dir_precedence(monkeypatch, tmp_path):
