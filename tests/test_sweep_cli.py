@@ -99,7 +99,7 @@ def test_sigkill_then_the_same_command_resumes(tmp_path, invoke):
     log1, log2 = tmp_path / "first.log", tmp_path / "second.log"
     proc = subprocess.Popen(
         _command(cfg, out, "--no-figures", "--no-progress"),
-        env=_env(tmp_path, log1, FAKE_SWEEP_SLEEP="0.3"),
+        env=_env(tmp_path, log1, FAKE_SWEEP_SLEEP="0.6"),  # room under load
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )
@@ -145,7 +145,7 @@ def test_ctrl_c_leaves_the_finished_chunks(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen(
         _command(cfg, out, "--no-progress"),
-        env=_env(tmp_path, tmp_path / "log", FAKE_SWEEP_SLEEP="0.3"),
+        env=_env(tmp_path, tmp_path / "log", FAKE_SWEEP_SLEEP="1.0"),  # room under load
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
