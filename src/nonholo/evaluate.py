@@ -139,8 +139,8 @@ def _point(robot, scenario, geometry: Geometry, tt):
     y = y0 + robot.geometry_rhs(y0, path.piece_heading(i, y0[0])) * (sigma - sig0)
     z, zd, zdd = kinematics_at(robot, scenario, y, v, a, i)
     q, qd, qdd = z[1:], zd[1:], zdd[1:]
-    u, _, friction, _ = loads_at(robot, q, qd, qdd)
-    ratio = safe_norm(friction) / (robot.mu * robot.normal_loads())
+    u, _, friction, normal, _ = loads_at(robot, q, qd, qdd)
+    ratio = safe_norm(friction) / (robot.mu * normal)
     power = jnp.sum(u * (robot.actuation().T @ qd))
     drive = robot.drive_torque(u)
     g = jnp.concatenate([ratio, jnp.abs(u), jnp.abs(drive)[None], jnp.abs(power)[None]])

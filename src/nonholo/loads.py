@@ -42,7 +42,8 @@ class Loads(eqx.Module):
     - `u_motor`: the same at the motors, u / gear ratio (N m)
     - `lam`: Lagrange multipliers (N), shape (n, nc)
     - `friction`: per wheel contact (names in `contacts`), circumferential and transverse
-      friction (N), shape (n, nw, 2); `friction_limit` mu N (N), shape (nw,)
+      friction (N), shape (n, nw, 2); `normal_load` N (N), shape (n, nw), and
+      `friction_limit` mu N (N), shape (n, nw) (`AbstractRobot.wheel_loads`)
     - `drive`: the robot's drive moment (`AbstractRobot.drive_torque`) and `drive_motor` the
       same at the motor side (N m)
     - `power` (W) and `energy` (J) of the actuators
@@ -60,7 +61,8 @@ class Loads(eqx.Module):
     u_motor: Float[Array, "n nu"]
     lam: Float[Array, "n nc"]
     friction: Float[Array, "n nw 2"]
-    friction_limit: Float[Array, " nw"]
+    normal_load: Float[Array, "n nw"]
+    friction_limit: Float[Array, "n nw"]
     drive: Float[Array, " n"]
     drive_motor: Float[Array, " n"]
     power: Float[Array, " n"]
@@ -98,8 +100,9 @@ class Loads(eqx.Module):
                                         f"transverse friction on {what}")  # fmt: skip
             out[f"friction_{w}"] = (self.friction_resultant[:, j], "N",
                                     f"resultant friction on {what}")  # fmt: skip
-            out[f"friction_limit_{w}"] = (jnp.broadcast_to(self.friction_limit[j], self.t.shape),
-                                          "N", f"no-slip limit mu N of {what}")  # fmt: skip
+            out[f"normal_load_{w}"] = (self.normal_load[:, j], "N", f"normal load on {what}")
+            out[f"friction_limit_{w}"] = (self.friction_limit[:, j], "N",
+                                          f"no-slip limit mu N of {what}")  # fmt: skip
             out[f"slip_ratio_{w}"] = (self.slip_ratio[:, j], "1",
                                       f"|friction| / (mu N) of {what}; slips at 1")  # fmt: skip
         out["power"] = (self.power, "W", "mechanical power of the actuators")
@@ -121,20 +124,21 @@ class Loads(eqx.Module):
 
 def loads_at(robot, q, qd, qdd):
     """One sample's inverse dynamics: actuator moments ``u`` (nu,), multipliers ``lam``
-    (nc,), friction per contact (nw, 2) and the linear solver's verdict."""
+    (nc,), friction per contact (nw, 2), normal load per contact (nw,) and the linear
+    solver's verdict."""
     B = robot.actuation()
     u, lam, result = inverse_dynamics(
         robot.kinetic_energy, robot.load_constraints, robot.passive_forces, B, q, qd, qdd
     )
-    forces = robot.contact_forces(q, lam)
-    return u, lam, jnp.stack([forces[w] for w in robot.wheel_contacts]), result
+    friction, normal = robot.wheel_loads(q, qd, qdd, lam)
+    return u, lam, friction, normal, result
 
 
 def loads(robot, motion: Motion) -> Loads:
     """Inverse dynamics of ``robot`` along ``motion`` (pure, jittable, vmappable)."""
     B = robot.actuation()
     one = lambda q, qd, qdd: loads_at(robot, q, qd, qdd)
-    u, lam, friction, results = jax.vmap(one)(motion.q, motion.qd, motion.qdd)
+    u, lam, friction, normal, results = jax.vmap(one)(motion.q, motion.qd, motion.qdd)
     failed = results != lx.RESULTS.successful
     result = jax.tree.map(lambda r: r[jnp.argmax(failed)], results)  # the first failure, if any
     power = jnp.sum(u * (motion.qd @ B), axis=-1)
@@ -147,7 +151,7 @@ def loads(robot, motion: Motion) -> Loads:
     floats = dict(
         u=u, u_motor=u / ratios, drive=robot.drive_torque(u),
         drive_motor=robot.drive_torque(u) / ratios[0], lam=lam, friction=friction,
-        friction_limit=robot.mu * robot.normal_loads(), power=power, energy=energy,
+        normal_load=normal, friction_limit=robot.mu * normal, power=power, energy=energy,
     )  # fmt: skip
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in floats.values()]))
     ok = motion.ok & ~jnp.any(failed) & finite

@@ -179,6 +179,13 @@ class AbstractRobot(eqx.Module):
     def normal_loads(self) -> Array:
         """Static normal load of each wheel contact, in `wheel_contacts` order (N)."""
 
+    def wheel_loads(self, q: Array, qd: Array, qdd: Array, lam: Array) -> tuple[Array, Array]:
+        """Per wheel contact, in `wheel_contacts` order: the ground friction (circumferential,
+        transverse) (nw, 2) and the normal load (nw,) (N) at one sample of the motion. The
+        default: `contact_forces` from the multipliers and the static `normal_loads`."""
+        forces = self.contact_forces(q, lam)
+        return jnp.stack([forces[w] for w in self.wheel_contacts]), self.normal_loads()
+
     @abc.abstractmethod
     def gear_ratios(self) -> Array:
         """Gear ratio of each actuator (motor moment = moment / ratio)."""

@@ -276,6 +276,7 @@ def _series_names(robot: AbstractRobot) -> tuple[str, ...]:
             f"friction_long_{w}",
             f"friction_lat_{w}",
             f"friction_{w}",
+            f"normal_load_{w}",
             f"friction_limit_{w}",
             f"slip_ratio_{w}",
         ]
