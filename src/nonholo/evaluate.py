@@ -25,7 +25,7 @@ import lineax as lx
 
 from ._types import Array, Bool, Float, Int
 from .geometry import Geometry, SolverSettings, solve_path_geometry
-from .loads import REGULARISED_WIDTHS, Loads, loads, loads_at, safe_norm
+from .loads import REGULARISED_WIDTHS, Loads, loads, loads_at, reaction_inverse, safe_norm
 from .motion import Motion, check_times, kinematics_at, motion_at
 from .sampling import (
     QUAD_NODES,
@@ -152,21 +152,91 @@ def _metrics(L: Loads) -> Array:
                             jnp.abs(L.power)[:, None]], axis=1)  # fmt: skip
 
 
-def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]) -> Run:
-    """Evaluate ``robot`` on ``scenario``'s profile over a `Geometry` already solved for its
-    path (and the robot's kinematic parameters), sampled on the grid ``t`` plus events.
-    Pure; vmap it over profiles and dynamic parameters that share a geometry."""
-    profile = scenario.profile
+def _sampled(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]):
+    """The run's samples (grid + events), quadrature nodes and weights, and the motion at
+    samples and nodes together (nodes lie inside pieces: right limits)."""
     samples = event_samples(scenario, geometry, t)
     nodes, weights = quadrature_nodes(samples)
-    ns, nq = samples.t.shape[0], nodes.shape[0]
-    # One evaluation for the samples and the quadrature nodes (inside pieces: right limits).
+    nq = nodes.shape[0]
     motion_all = motion_at(
         robot, scenario, geometry, jnp.concatenate([samples.t, nodes]),
         jnp.concatenate([samples.left, jnp.zeros(nq, bool)]),
         jnp.concatenate([samples.piece, -jnp.ones(nq, int)]),
     )  # fmt: skip
+    return samples, nodes, weights, motion_all
+
+
+def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]) -> Run:
+    """Evaluate ``robot`` on ``scenario``'s profile over a `Geometry` already solved for its
+    path (and the robot's kinematic parameters), sampled on the grid ``t`` plus events.
+    Pure; vmap it over profiles and dynamic parameters that share a geometry."""
+    samples, nodes, weights, motion_all = _sampled(robot, scenario, geometry, t)
     L_all = loads(robot, motion_all)
+    return _summarise(robot, scenario, geometry, t, samples, weights, motion_all, L_all)
+
+
+class SpeedFamily(eqx.Module):
+    r"""What the runs of one geometry and one base profile share along the time-scaled family
+    $v_c(t) = c\,v(ct)$ (``profile.speed_scale`` = c): the samples in distance, the motion
+    at scale 1 and the inverse of every sample's reaction matrix (`nonholo.loads.reaction_inverse`).
+
+    Because the kinematics is driftless, the variant at scale c sits at the same distances at
+    the times $t/c$, with $\dot q_c = c\,\dot q$ and $\ddot q_c = c^2 \ddot q$; the reaction
+    matrix depends on q alone. So a variant costs no geometry lookup and no linear solve:
+    one matrix-vector product per sample (`run_scaled`), for any c and any dynamic parameters
+    (masses, inertias, resistances, gear ratios, friction), with results equal to
+    `run_on_geometry` on the scaled profile (rounding apart)."""
+
+    t: Float[Array, " n"]
+    samples: Samples
+    weights: Float[Array, " m"]
+    motion: Motion
+    inverse: tuple
+
+    def scaled_motion(self, scale) -> Motion:
+        """The motion at samples and nodes of the variant at speed scale ``scale``."""
+        m, inv = self.motion, 1.0 / scale
+        return eqx.tree_at(
+            lambda x: (x.t, x.v_A, x.a_A, x.s_E_d, x.qd, x.qdd, x.omega),
+            m, (m.t * inv, m.v_A * scale, m.a_A * scale**2, m.s_E_d * scale, m.qd * scale,
+                m.qdd * scale**2, m.omega * scale),
+        )  # fmt: skip
+
+
+def speed_family(robot, scenario: Scenario, geometry: Geometry,
+                 t: Float[Array, " n"]) -> SpeedFamily:  # fmt: skip
+    """The `SpeedFamily` of ``scenario``'s profile (scale 1) sampled on the grid ``t`` plus
+    events, on a solved `Geometry`. Only the robot's kinematic parameters matter here."""
+    samples, _, weights, motion_all = _sampled(robot, scenario, geometry, t)
+    return SpeedFamily(t=t, samples=samples, weights=weights, motion=motion_all,
+                       inverse=reaction_inverse(robot, motion_all.q))  # fmt: skip
+
+
+def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamily,
+               scale) -> Run:  # fmt: skip
+    """The run of ``robot`` on ``scenario``'s profile played ``scale`` times as fast
+    (`nonholo.profiles.TimeScaledProfile`), sampled on the family's grid over 1/scale of its
+    time: equal to ``run_on_geometry(robot, scaled scenario, geometry, family.t / scale)``.
+    ``robot`` may differ from the family's robot in its dynamic parameters, not in its
+    kinematic ones. Pure; vmap it over scales and dynamic parameters."""
+    from .profiles import TimeScaledProfile
+
+    scale = jnp.asarray(scale, float)
+    inv = 1.0 / scale
+    sc = eqx.tree_at(lambda x: x.profile, scenario, TimeScaledProfile(scenario.profile, scale))
+    samples = eqx.tree_at(lambda x: x.t, family.samples, family.samples.t * inv)
+    motion_all = family.scaled_motion(scale)
+    L_all = loads(robot, motion_all, family.inverse)
+    return _summarise(robot, sc, geometry, family.t * inv, samples, family.weights * inv,
+                      motion_all, L_all)  # fmt: skip
+
+
+def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Samples, weights,
+               motion_all: Motion, L_all: Loads) -> Run:  # fmt: skip
+    """Integrals, refined peaks and status of a run from its loads at samples and nodes."""
+    profile = scenario.profile
+    ns = samples.t.shape[0]
+    nq = motion_all.t.shape[0] - ns
     split = lambda tree, sl: jax.tree.map(
         lambda x: x[sl] if eqx.is_array(x) and x.ndim >= 1 and x.shape[0] == ns + nq else x, tree
     )
@@ -257,5 +327,5 @@ def run(robot, scenario: Scenario, t: Float[Array, " n"], settings: SolverSettin
     return run_on_geometry(robot, scenario, geometry, t)
 
 
-__all__ = ["COMPONENTS", "REGULARISED_WIDTHS", "STATUS", "Run", "Summary", "run",
-           "run_on_geometry"]  # fmt: skip
+__all__ = ["COMPONENTS", "REGULARISED_WIDTHS", "STATUS", "Run", "SpeedFamily", "Summary", "run",
+           "run_on_geometry", "run_scaled", "speed_family"]  # fmt: skip

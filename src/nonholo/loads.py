@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import lineax as lx
 
 from ._types import Array, Bool, Float
-from .lagrange import inverse_dynamics
+from .lagrange import dynamics_lhs, inverse_dynamics, reaction_matrix
 from .motion import Motion
 
 #: A rate within this many smooth-sign widths of zero makes the resistance it drives (and any
@@ -134,11 +134,41 @@ def loads_at(robot, q, qd, qdd):
     return u, lam, friction, normal, result
 
 
-def loads(robot, motion: Motion) -> Loads:
-    """Inverse dynamics of ``robot`` along ``motion`` (pure, jittable, vmappable)."""
+def reaction_inverse(robot, q: Float[Array, "n nq"]) -> tuple[Array, lx.RESULTS]:
+    """The inverse of each sample's reaction matrix $[B \\;\\; A(q)^T]$
+    (`nonholo.lagrange.reaction_matrix`), shape (n, nq, nq), with each inversion's verdict.
+    It depends on the configuration alone: computed once along a geometry, it turns the
+    inverse dynamics of any speed scale and any masses, inertias, resistances or gear ratios
+    into one matrix-vector product per sample (`loads` with ``inverse``)."""
     B = robot.actuation()
-    one = lambda q, qd, qdd: loads_at(robot, q, qd, qdd)
-    u, lam, friction, normal, results = jax.vmap(one)(motion.q, motion.qd, motion.qdd)
+
+    def one(q):
+        inv = jnp.linalg.inv(reaction_matrix(robot.load_constraints, B, q))
+        ok = jnp.all(jnp.isfinite(inv))
+        return inv, lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.singular)
+
+    return jax.vmap(one)(q)
+
+
+def loads(robot, motion: Motion, inverse: tuple[Array, lx.RESULTS] | None = None) -> Loads:
+    """Inverse dynamics of ``robot`` along ``motion`` (pure, jittable, vmappable).
+
+    ``inverse``: the `reaction_inverse` at the motion's configurations, if already known (the
+    robot's kinematic parameters and the motion's ``q`` must be those it was computed for);
+    then each sample costs one matrix-vector product instead of a linear solve."""
+    B = robot.actuation()
+    if inverse is None:
+        one = lambda q, qd, qdd: loads_at(robot, q, qd, qdd)
+        u, lam, friction, normal, results = jax.vmap(one)(motion.q, motion.qd, motion.qdd)
+    else:
+        inv, results = inverse
+        lhs_at = lambda q, qd, qdd: dynamics_lhs(robot.kinetic_energy, robot.passive_forces,
+                                                 q, qd, qdd)  # fmt: skip
+        lhs = jax.vmap(lhs_at)(motion.q, motion.qd, motion.qdd)
+        x = jnp.einsum("nij,nj->ni", inv, lhs)
+        nu = B.shape[1]
+        u, lam = x[:, :nu], x[:, nu:]
+        friction, normal = jax.vmap(robot.wheel_loads)(motion.q, motion.qd, motion.qdd, lam)
     failed = results != lx.RESULTS.successful
     result = jax.tree.map(lambda r: r[jnp.argmax(failed)], results)  # the first failure, if any
     power = jnp.sum(u * (motion.qd @ B), axis=-1)

@@ -3,7 +3,12 @@ r"""The compute kernel of a sweep: the factored evaluation in fixed-size chunks.
 Every axis is of one kind (`nonholo.sweep.params.classify`):
 
 - geometry (path parameters, the robot's `kinematic_fields`): a new ODE solve;
-- profile and dynamics: a new `run_on_geometry` on the same solved geometry;
+- profile and dynamics: a new evaluation on the same solved geometry. Where the only profile
+  axis is ``profile.speed_scale`` (and no fixed ``duration`` is set), every variant of a
+  geometry sits at the same distances, and all of them share one `SpeedFamily`: the motion
+  at scale 1 and each sample's inverted reaction matrix, so that a variant costs one
+  matrix-vector product per sample (`nonholo.evaluate.run_scaled`); otherwise each variant
+  is a `run_on_geometry`;
 - limit (``robot.mu``): no new computation at all; the loads do not depend on mu, so each
   slip ratio is rescaled, ratio(mu) = ratio(mu_0) mu_0 / mu.
 
@@ -32,9 +37,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..evaluate import STATUS, run_on_geometry
+from ..evaluate import STATUS, run_on_geometry, run_scaled, speed_family
 from ..geometry import solve_path_geometry
-from .params import apply
+from .params import SPEED_SCALE, apply
 
 KINDS = ("geometry", "profile", "dynamics", "limit")
 #: At most this many (geometry, variant) evaluations per compiled chunk. Larger vmapped
@@ -163,6 +168,11 @@ class Evaluator:
         self._e_blocks = math.ceil(self.E / self.e_c)
         self.num_chunks = math.ceil(self.G / self.g_c) * self._e_blocks
         self.num_geometries = self.G
+        # Variants that differ only in speed scale and dynamic parameters sit at the same
+        # distances as the base run (each sampled over its own duration): they share one
+        # `SpeedFamily` per geometry (`nonholo.evaluate.run_scaled`).
+        profile_axes = {a.param for a in self._axes if a.kind == "profile"}
+        self.uses_family = plan.duration is None and profile_axes <= {SPEED_SCALE}
         self.num_samples = self._num_samples()
         self._mu0 = float(np.asarray(robot.mu))
         self._fn = None
@@ -231,6 +241,7 @@ class Evaluator:
         var_names = [a.param for a in self._var_axes]
         n = self.num_samples
         broadcast_mu = plan.mode == "grid"
+        family = self.uses_family
 
         def one_geometry(gv, ev_block, mu):
             robot_g, sc_g = apply(robot0, scenario0, dict(zip(geo_names, gv, strict=True)))
@@ -244,11 +255,20 @@ class Evaluator:
 
             sigma_end = jnp.max(jax.vmap(end_distance)(ev_block))
             geometry = solve_path_geometry(robot_g, sc_g.path, sigma_end, settings)
+            if family:
+                t_base = jnp.linspace(0.0, sc_g.profile.duration, n)
+                fam = speed_family(robot_g, sc_g, geometry, t_base)
 
             def evaluate(ev):
-                robot_e, sc_e = variant(ev)
-                t = jnp.linspace(0.0, _duration(plan, robot_e, sc_e), n)
-                s = run_on_geometry(robot_e, sc_e, geometry, t).summary
+                if family:  # the time-scaled family: no geometry lookup, no linear solve
+                    values = dict(zip(var_names, ev, strict=True))
+                    scale = values.pop(SPEED_SCALE, 1.0)
+                    robot_e, _ = apply(robot_g, sc_g, values)
+                    s = run_scaled(robot_e, sc_g, geometry, fam, scale).summary
+                else:
+                    robot_e, sc_e = variant(ev)
+                    t = jnp.linspace(0.0, _duration(plan, robot_e, sc_e), n)
+                    s = run_on_geometry(robot_e, sc_e, geometry, t).summary
                 if not broadcast_mu:  # zip / lhs: each run's own mu is already applied
                     return jax.vmap(lambda m: _summary_outputs(robot_e, s, 1.0))(mu)
                 return jax.vmap(lambda m: _summary_outputs(robot_e, s, robot_e.mu / m))(mu)
