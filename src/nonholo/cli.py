@@ -7,6 +7,7 @@ import time
 from pathlib import Path as FsPath
 from typing import Annotated
 
+import numpy as np
 import typer
 from rich.console import Console
 
@@ -291,6 +292,61 @@ def plot(
         _draw(out_dir, x, y)
     except StoreError as e:
         _fail(str(e))
+
+
+@app.command()
+def envelope(
+    config: Annotated[FsPath, typer.Argument(help="sweep config with an [envelope] table, "
+                                              "e.g. sweeps/envelope.toml")],  # fmt: skip
+    out_dir: Annotated[
+        FsPath, typer.Option("--out", help="output folder: envelope.zarr and the figures")
+    ],
+    figures: Annotated[bool, typer.Option(help="write the PNG figures")] = True,
+    cache: Annotated[bool, typer.Option(help="use JAX's persistent compilation cache")] = True,
+) -> None:
+    """Largest slip-safe speed scale v* at every point of a config's axes: which wheel and
+    friction component bind, where and when, and d v*/d(parameter) for the parameters the
+    [envelope] table names. Writes OUT/envelope.zarr, OUT/v_star.png, OUT/v_star_map.png."""
+    if not config.is_file():
+        _fail(f"CONFIG: no such file: {config}")
+    if out_dir.exists() and not out_dir.is_dir():
+        _fail(f"--out {out_dir} is an existing file, not a folder")
+    with err.status("importing JAX ..."):
+        from nonholo.config import ConfigError
+        from nonholo.sweep import runner
+        from nonholo.sweep import envelope as envmod
+        from nonholo.sweep.config import load_sweep
+
+        runner.configure_jax(runner.cache_dir(None, enabled=cache))
+    try:
+        plan = load_sweep(config)
+        opts = envmod.envelope_options(plan)
+    except ConfigError as e:
+        _fail(str(e))
+    target = out_dir / "envelope.zarr"
+    err.print(f"{plan.num_runs} envelope(s), {len(opts['derivatives'])} derivative(s) each")
+    from rich.progress import Progress
+
+    with Progress(console=err, transient=True) as bar:
+        task = bar.add_task("envelopes", total=plan.num_runs)
+        results, compile_s, compute_s = envmod.compute_envelopes(
+            plan, opts, progress=lambda k: bar.advance(task, k))
+    ds = envmod.envelope_dataset(plan, opts, results)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ds.to_zarr(target, mode="w", consolidated=False)
+    status = results["status"]
+    rows = [("envelopes", str(plan.num_runs))]
+    from nonholo.envelope import ENVELOPE_STATUS
+
+    for k, name in enumerate(ENVELOPE_STATUS):
+        if np.any(status == k):
+            rows.append((name, str(int(np.sum(status == k)))))
+    rows += [("compile", f"{compile_s:.1f} s"), ("compute", f"{compute_s:.2f} s")]
+    err.print(_rows_table(rows))
+    out.print(str(target))
+    if figures:
+        for p in envmod.envelope_figures(ds, plan.robot, out_dir):
+            err.print(f"figure: {p}")
 
 
 def main() -> None:

@@ -176,7 +176,8 @@ def motion_at(
     path = scenario.path
     v, a, sigma = jax.vmap(scenario.profile.evaluate)(t, left)
     sig0 = jax.lax.stop_gradient(sigma)
-    reached = sig0 <= geometry.sigma_stop
+    # (a sample a few ulps beyond the end, from t / c against c t, counts as reached)
+    reached = sig0 <= geometry.sigma_stop * (1.0 + 1e-12)
     piece = jnp.where(piece >= 0, piece, geometry.piece(sig0, left))
     sig_eval = jnp.clip(sig0, 0.0, jnp.minimum(geometry.sigma_end, geometry.sigma_stop))
     y0 = jax.vmap(geometry.state)(sig_eval)

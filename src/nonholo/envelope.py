@@ -1,0 +1,168 @@
+r"""Slip-safe speed envelopes: the largest speed scale at which no wheel slips.
+
+For a robot, a scenario and a floor, the time-scaled family of the scenario's profile
+$v_c(t) = c\,v(ct)$ (``profile.speed_scale`` = c: the same path, the same speeds' shape,
+1/c of the time) has the slip margin
+
+$$ m(c) = 1 - \max_{\text{samples},\ w} \frac{|F_w|}{\mu N_w}, $$
+
+taken on the sampling policy of every run (`nonholo.sampling`: grid, both sides of every
+event, refined peaks). The envelope speed $c^*$ is the largest $c$ in [lower, upper] with
+$m \ge 0$ on all of [lower, c]. Along the family nothing but the loads changes: the geometry
+is solved once and every evaluation of $m$ is a `nonholo.evaluate.run_scaled` on one
+`SpeedFamily` (a matrix-vector product per sample).
+
+The search (`speed_envelope`, written for one case; vmap it over grids):
+
+1. a scan of $m$ on ``SCAN_POINTS`` speeds spaced geometrically over [lower, upper] finds the
+   first sign change (so a slip window between two safe speeds wider than the scan's
+   spacing is found; a narrower one can be missed);
+2. inside that bracket, Newton steps on $m(c)$ with $m'$ by forward-mode autodiff, each
+   safeguarded by the bracket (a step that leaves it, or a non-decreasing margin, is a
+   bisection), until the bracket is narrower than ``rtol`` c. The maximum over samples and
+   wheels has kinks where the binding sample or wheel changes; there Newton steps may
+   overshoot and the bisection carries the bracket down.
+
+Status (`ENVELOPE_STATUS`): found; no_slip_up_to_upper ($c^*$ = upper, flagged);
+slips_at_lower ($c^*$ NaN: no safe speed in the range); not_converged (the bracket's upper
+end is returned); infeasible (the path is too tight for the robot at any speed).
+
+Derivatives: $c^*$ carries $dc^*/d\theta = -(\partial m/\partial\theta)/(\partial m/\partial c)$
+at the root (implicit differentiation) for any parameter that the robot, scenario or geometry
+depend on, through ordinary `jax.grad` / `jax.jvp`; the search itself is not differentiated.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ._types import Array
+from .evaluate import OK, Run, SpeedFamily, run_scaled, speed_family
+from .geometry import SolverSettings, solve_path_geometry
+from .scenario import Scenario
+
+#: Envelope status codes (CF flag_values 0..4).
+ENVELOPE_STATUS = ("found", "no_slip_up_to_upper", "slips_at_lower", "not_converged",
+                   "infeasible")  # fmt: skip
+FOUND, NO_SLIP, SLIPS_AT_LOWER, NOT_CONVERGED, INFEASIBLE = range(5)
+#: Speeds of the initial scan (geometric spacing over [lower, upper]).
+SCAN_POINTS = 24
+#: Most safeguarded Newton iterations inside the bracket.
+MAX_ITERATIONS = 60
+
+
+class Envelope(eqx.Module):
+    """The envelope of one case (scalars; SI units).
+
+    - `v_star`: the envelope speed scale $c^*$ (1); `status` (index into `ENVELOPE_STATUS`);
+      `iterations`: Newton/bisection steps after the scan
+    - `margin`: $m(c^*)$ (0 at a found root, to the bracket's width)
+    - `run`: the run at $c^*$ (its summary names the binding wheel, the friction component,
+      where and when: `Summary.peak_slip_*`); at the bracket's safe end for a found root
+    """
+
+    v_star: Array
+    status: Array
+    iterations: Array
+    margin: Array
+    run: Run
+
+
+def slip_margin(run: Run) -> Array:
+    """1 - the largest peak slip ratio over the contacts of ``run`` (slips below 0)."""
+    return 1.0 - jnp.max(run.summary.peak_slip_ratio)
+
+
+def _search(margin, lower, upper, rtol):
+    """Scan + safeguarded Newton on ``margin(c)`` (gradients stopped: values only)."""
+    cs = jnp.geomspace(lower, upper, SCAN_POINTS)
+    ms = jax.vmap(margin)(cs)
+    bad = ~(ms >= 0)  # NaN counts as unsafe
+    first = jnp.argmax(bad)
+    any_bad = jnp.any(bad)
+    lo = cs[jnp.maximum(first - 1, 0)]
+    hi = cs[first]
+    m_lo = ms[jnp.maximum(first - 1, 0)]
+    m_hi = ms[first]
+
+    def value_and_slope(c):
+        return jax.jvp(margin, (c,), (jnp.ones_like(c),))
+
+    def cond(carry):
+        lo, hi, x, m_x, it = carry
+        return (hi - lo > rtol * hi) & (it < MAX_ITERATIONS) & (m_x != 0)
+
+    def body(carry):
+        lo, hi, x, m_x, it = carry
+        m_x, slope = value_and_slope(x)
+        safe = m_x >= 0
+        lo2 = jnp.where(safe, x, lo)
+        hi2 = jnp.where(safe, hi, x)
+        newton = x - m_x / slope
+        ok = jnp.isfinite(newton) & (newton > lo2) & (newton < hi2) & (slope < 0)
+        # keep Newton from creeping: within a hair of the bracket's ends, step across it
+        width = hi2 - lo2
+        newton = jnp.clip(newton, lo2 + 1e-3 * width, hi2 - 1e-3 * width)
+        x2 = jnp.where(ok, newton, 0.5 * (lo2 + hi2))
+        return lo2, hi2, x2, jnp.where(jnp.isfinite(m_x), m_x, -1.0), it + 1
+
+    # start at the secant point of the bracket
+    x0 = jnp.where(m_lo > m_hi, lo + m_lo * (hi - lo) / (m_lo - m_hi), 0.5 * (lo + hi))
+    x0 = jnp.clip(jnp.nan_to_num(x0, nan=0.5 * (lo + hi)), lo, hi)
+    lo, hi, x, m_x, it = jax.lax.while_loop(cond, body, (lo, hi, x0, jnp.ones_like(lo), 0))
+    converged = (hi - lo <= rtol * hi) | (m_x == 0)
+    status = jnp.where(
+        ~any_bad, NO_SLIP,
+        jnp.where(first == 0, SLIPS_AT_LOWER, jnp.where(converged, FOUND, NOT_CONVERGED)),
+    )  # fmt: skip
+    c_star = jnp.where(status == NO_SLIP, upper, jnp.where(m_x == 0, x, lo))
+    return c_star, status, it
+
+
+def speed_envelope(robot, scenario: Scenario, settings: SolverSettings, t,
+                   lower=0.05, upper=5.0, rtol=1e-8, *, margin_of=slip_margin) -> Envelope:  # fmt: skip
+    """The envelope speed scale of ``robot`` on ``scenario`` (its profile at scale 1 sampled
+    on the grid ``t`` over its duration; the variant at scale c on ``t / c``). Solves the
+    geometry once. Pure, jittable, vmappable, differentiable in any parameter of ``robot``
+    and ``scenario`` (implicit differentiation at the root).
+
+    ``margin_of(run)``: the margin whose first zero is sought (default: the slip margin)."""
+    sigma_end = scenario.profile.distance(scenario.profile.duration) * (1.0 + 1e-12)
+    geometry = solve_path_geometry(robot, scenario.path, sigma_end, settings)
+    family = speed_family(robot, scenario, geometry, t)
+    return envelope_on_family(robot, scenario, geometry, family, lower, upper, rtol,
+                              margin_of=margin_of)  # fmt: skip
+
+
+def envelope_on_family(robot, scenario, geometry, family: SpeedFamily, lower, upper, rtol,
+                       *, margin_of=slip_margin) -> Envelope:  # fmt: skip
+    """`speed_envelope` on an already solved geometry and its `SpeedFamily`; ``robot`` may
+    differ from the family's in dynamic parameters and friction."""
+    lower = jnp.asarray(lower, float)
+    upper = jnp.asarray(upper, float)
+    frozen = jax.lax.stop_gradient((robot, scenario, geometry, family))
+
+    def margin_frozen(c):
+        r, sc, g, f = frozen
+        return margin_of(run_scaled(r, sc, g, f, c))
+
+    c_star, status, iterations = _search(margin_frozen, lower, upper, rtol)
+    c_star = jax.lax.stop_gradient(c_star)
+    run = run_scaled(robot, scenario, geometry, family, c_star)
+    m = margin_of(run)
+    # implicit differentiation: zero in value, -dm/dtheta / (dm/dc) in derivative
+    slope = jax.jvp(margin_frozen, (c_star,), (jnp.ones_like(c_star),))[1]
+    slope = jax.lax.stop_gradient(jnp.where(slope < 0, slope, -jnp.inf))
+    root = status == FOUND
+    v = c_star - jnp.where(root, (m - jax.lax.stop_gradient(m)) / slope, 0.0)
+    infeasible = run.summary.status != OK
+    infeasible = infeasible & (run.summary.status == 1)
+    status = jnp.where(infeasible, INFEASIBLE, status)
+    v = jnp.where((status == SLIPS_AT_LOWER) | (status == INFEASIBLE), jnp.nan, v)
+    return Envelope(v_star=v, status=status, iterations=iterations, margin=m, run=run)
+
+
+__all__ = ["ENVELOPE_STATUS", "Envelope", "envelope_on_family", "slip_margin",
+           "speed_envelope"]  # fmt: skip

@@ -1,0 +1,272 @@
+r"""Envelopes over a sweep config's grid: ``nonholo envelope CONFIG --out DIR``.
+
+The config is a sweep config (robot, scenario, sampling, solver, axes) plus an
+``[envelope]`` table (sweeps/README.md):
+
+    [envelope]
+    speed = "profile.speed_scale"     # the speed parameter (the time-scaled family)
+    lower = 0.05                      # search range of the speed scale
+    upper = 5.0
+    rtol = 1e-8                       # relative width of the final bracket
+    derivatives = ["robot.mu", "path.segments.1.radius"]   # d v_star / d(parameter)
+
+Every grid point (run) gets its envelope (`nonholo.envelope.speed_envelope`: one geometry
+solve, a scan and a safeguarded Newton search), in fixed-size vmapped chunks; the
+derivatives by reverse-mode autodiff through the root (implicit differentiation). Output:
+``DIR/envelope.zarr``, an xarray Dataset with one dimension per axis (grid mode) or a
+``run`` dimension (zip, lhs).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..config import ConfigError
+from ..envelope import ENVELOPE_STATUS, speed_envelope
+from ..evaluate import COMPONENTS
+from .params import SPEED_SCALE, apply, units, validate_names
+
+ENVELOPE_DEFAULTS = {"speed": SPEED_SCALE, "lower": 0.05, "upper": 5.0, "rtol": 1e-8,
+                     "derivatives": [], "fastest": False}  # fmt: skip
+#: Grid points per compiled chunk.
+CHUNK = 16
+
+
+def envelope_options(plan) -> dict:
+    """The ``[envelope]`` table with defaults, validated (`ConfigError` naming the key)."""
+    src = f"config {plan.source}"
+    if plan.envelope is None:
+        raise ConfigError(f"invalid sweep {src}:\n  envelope: the table [envelope] is missing "
+                          "(nonholo envelope needs it; see sweeps/README.md)")  # fmt: skip
+    opts = {**ENVELOPE_DEFAULTS, **plan.envelope}
+
+    def bad(key, msg):
+        return ConfigError(f"invalid sweep {src}:\n  envelope.{key}: {msg}")
+
+    if opts["speed"] != SPEED_SCALE:
+        raise bad("speed", f"only {SPEED_SCALE!r} (the time-scaled family) is supported, got "
+                  f"{opts['speed']!r}")  # fmt: skip
+    for key in ("lower", "upper", "rtol"):
+        v = opts[key]
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise bad(key, f"must be a number, got {v!r}")
+    if not 0 < opts["lower"] < opts["upper"] <= 1e3:
+        raise bad("lower", f"need 0 < lower < upper <= 1000, got lower = {opts['lower']}, "
+                  f"upper = {opts['upper']}")  # fmt: skip
+    if not 1e-14 <= opts["rtol"] <= 1e-2:
+        raise bad("rtol", f"must lie in [1e-14, 1e-2], got {opts['rtol']}")
+    ders = opts["derivatives"]
+    if not isinstance(ders, list) or not all(isinstance(d, str) for d in ders):
+        raise bad("derivatives", f"must be a list of parameter names, got {ders!r}")
+    try:
+        validate_names(ders, plan.robot, plan.scenario)
+    except ConfigError as e:
+        raise bad("derivatives", str(e).split("\n")[-1].strip()) from None
+    if SPEED_SCALE in ders:
+        raise bad("derivatives", f"{SPEED_SCALE} is the searched speed itself")
+    if any(a.param == SPEED_SCALE for a in plan.axes):
+        raise bad("speed", f"{SPEED_SCALE} is searched: it cannot also be an axis")
+    if not isinstance(opts["fastest"], bool):
+        raise bad("fastest", f"must be true or false, got {opts['fastest']!r}")
+    if opts["fastest"]:
+        raise bad("fastest", "the fastest slip-safe profile is not implemented in this version")
+    return opts
+
+
+def _label(name: str) -> str:
+    return name.replace(".", "_")
+
+
+def compute_envelopes(plan, opts, *, progress=None):
+    """Envelopes of every run of ``plan``: a dict of numpy arrays over runs (C order of
+    ``plan.shape``) and the compile and compute seconds."""
+    robot0, scenario0, settings = plan.robot, plan.scenario, plan.settings
+    values = plan.run_values() if plan.axes else {}
+    names = list(values)
+    R = plan.num_runs
+    cols = np.stack([values[k] for k in names], -1) if names else np.zeros((R, 0))
+    ders = list(opts["derivatives"])
+    base = float(plan.duration if plan.duration is not None else scenario0.profile.duration)
+    n = max(2, int(round(base / plan.dt)) + 1)
+    v_peak0 = float(np.max(np.asarray(scenario0.profile.knots()[1])))
+
+    def point(col, dvals):
+        robot, sc = apply(robot0, scenario0, dict(zip(names, col, strict=True)))
+        if ders:
+            robot, sc = apply(robot, sc, dict(zip(ders, dvals, strict=True)))
+        t = jnp.linspace(0.0, sc.profile.duration, n)
+        env = speed_envelope(robot, sc, settings, t, opts["lower"], opts["upper"], opts["rtol"])
+        return env
+
+    def outputs(col, dvals):
+        env = point(col, dvals)
+        s = env.run.summary
+        b = jnp.argmax(s.peak_slip_ratio)
+        out = {
+            "v_star": env.v_star,
+            "status": env.status.astype(jnp.int8),
+            "binding_wheel": b.astype(jnp.int8),
+            "binding_component": s.peak_slip_component[b].astype(jnp.int8),
+            "binding_s_E": s.peak_slip_s_E[b],
+            "binding_time": s.peak_slip_time[b],
+            "iterations": env.iterations.astype(jnp.int32),
+        }
+        return out
+
+    def with_derivatives(col, dvals):
+        out = outputs(col, dvals)
+        if ders:
+            grad = jax.grad(lambda d: point(col, d).v_star)(dvals)
+            for k, name in enumerate(ders):
+                out[f"d_v_star_d_{_label(name)}"] = grad[k]
+        return out
+
+    d0 = np.array([_current(robot0, scenario0, d) for d in ders], float)
+    fn = jax.jit(jax.vmap(with_derivatives, in_axes=(0, None)))
+    size = min(CHUNK, R)
+    chunks = math.ceil(R / size)
+    results: dict[str, list] = {}
+    compile_s = None
+    start = time.perf_counter()
+    for i in range(chunks):
+        idx = np.arange(i * size, min((i + 1) * size, R))
+        pad = np.concatenate([idx, np.full(size - len(idx), idx[-1])])
+        t0 = time.perf_counter()
+        got = fn(jnp.asarray(cols[pad]), jnp.asarray(d0))
+        got = {k: np.asarray(v)[: len(idx)] for k, v in got.items()}
+        if compile_s is None:
+            compile_s = time.perf_counter() - t0
+        for k, v in got.items():
+            results.setdefault(k, []).append(v)
+        if progress is not None:
+            progress(len(idx))
+    total = time.perf_counter() - start
+    out = {k: np.concatenate(v) for k, v in results.items()}
+    out["v_A_peak"] = out["v_star"] * v_peak0
+    return out, compile_s, total - compile_s
+
+
+def _current(robot, scenario, name):
+    """The value of parameter ``name`` in the base robot / scenario."""
+    parts = name.split(".")
+    if parts[0] == "robot":
+        return float(getattr(robot, parts[1]))
+    if parts[0] == "path":
+        return float(getattr(scenario.path.segments[int(parts[2])], parts[3]))
+    return float(getattr(scenario.profile, parts[1]))
+
+
+def envelope_dataset(plan, opts, results):
+    """The labelled dataset of `compute_envelopes`' results."""
+    import xarray as xr
+
+    robot = plan.robot
+    contacts = robot.wheel_contacts
+    grid = plan.mode == "grid" and plan.axes
+    dims = tuple(a.label for a in plan.axes) if grid else ("run",)
+    shape = plan.shape if grid else (plan.num_runs,)
+    coords = {}
+    if grid:
+        for a in plan.axes:
+            coords[a.label] = (a.label, a.values, {"units": a.units, "parameter": a.param})
+    else:
+        for a in plan.axes:
+            coords[a.label] = ("run", plan.run_values()[a.param],
+                               {"units": a.units, "parameter": a.param})  # fmt: skip
+    meta = {
+        "v_star": ("1", "largest slip-safe speed scale c (profile played c times as fast)", {}),
+        "v_A_peak": ("m/s", "peak speed of A at v_star", {}),
+        "status": ("1", "envelope status", {"flag_values": list(range(len(ENVELOPE_STATUS))),
+                                            "flag_meanings": " ".join(ENVELOPE_STATUS)}),
+        "binding_wheel": ("1", "wheel that reaches mu N at v_star", {
+            "flag_values": list(range(len(contacts))), "flag_meanings": " ".join(contacts)}),
+        "binding_component": ("1", "larger friction component there", {
+            "flag_values": [0, 1], "flag_meanings": " ".join(COMPONENTS)}),
+        "binding_s_E": ("m", "path position of E where the binding wheel peaks", {}),
+        "binding_time": ("s", "time of that peak in the run at v_star", {}),
+        "iterations": ("1", "Newton / bisection steps after the scan", {}),
+    }  # fmt: skip
+    for d in opts["derivatives"]:
+        meta[f"d_v_star_d_{_label(d)}"] = (
+            f"1/({units(d, robot, plan.scenario)})", f"d v_star / d {d}", {"parameter": d})
+    data = {}
+    for k, (u, what, extra) in meta.items():
+        data[k] = (dims, results[k].reshape(shape), {"units": u, "long_name": what, **extra})
+    ds = xr.Dataset(data, coords=coords)
+    ds.attrs.update({
+        "config": plan.config_text, "config_sha256": plan.config_sha256,
+        "envelope_speed": opts["speed"], "envelope_lower": opts["lower"],
+        "envelope_upper": opts["upper"], "envelope_rtol": opts["rtol"],
+    })  # fmt: skip
+    from .store import versions
+
+    ds.attrs.update({f"version_{k}": v for k, v in versions().items()})
+    return ds
+
+
+def envelope_figures(ds, robot, out_dir) -> list:
+    """v_star against the first axis for each value of the second (lines), and a heatmap
+    over the first two axes with the binding wheel marked. Returns the written paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    dims = [d for d in ds.v_star.dims if d != "run"]
+    if not dims:
+        return paths
+    x = dims[0]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    v = ds.v_star
+    if len(dims) >= 2:
+        y = dims[1]
+        other = {d: 0 for d in dims[2:]}
+        for j in range(ds.sizes[y]):
+            line = v.isel({y: j, **other})
+            ax.plot(ds[x], line, marker=".", label=f"{y} = {float(ds[y][j]):.3g}")
+        if ds.sizes[y] <= 10:
+            ax.legend(fontsize=7)
+    else:
+        ax.plot(ds[x], v.isel({d: 0 for d in dims[1:]}), marker=".")
+    ax.set_xlabel(f"{x} [{ds[x].attrs.get('units', '')}]")
+    ax.set_ylabel("v* (speed scale)")
+    ax.set_title("largest slip-safe speed scale")
+    ax.grid(alpha=0.3)
+    p = out_dir / "v_star.png"
+    fig.tight_layout()
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    paths.append(p)
+    if len(dims) >= 2:
+        y = dims[1]
+        sel = {d: 0 for d in dims[2:]}
+        vv = v.isel(sel).transpose(y, x)
+        bw = ds.binding_wheel.isel(sel).transpose(y, x)
+        fig, ax = plt.subplots(figsize=(6.5, 4.5))
+        mesh = ax.pcolormesh(ds[x], ds[y], vv, shading="nearest", cmap="viridis")
+        fig.colorbar(mesh, ax=ax, label="v* (speed scale)")
+        names = robot.wheel_contacts
+        markers = "os^vD"
+        X, Y = np.meshgrid(ds[x].values, ds[y].values)
+        for k, w in enumerate(names):
+            m = np.asarray(bw) == k
+            if m.any():
+                ax.scatter(X[m], Y[m], s=12, marker=markers[k % len(markers)],
+                           facecolors="none", edgecolors="w", linewidths=0.7,
+                           label=f"binds: wheel {w}")  # fmt: skip
+        ax.legend(fontsize=7, loc="upper left")
+        ax.set_xlabel(f"{x} [{ds[x].attrs.get('units', '')}]")
+        ax.set_ylabel(f"{y} [{ds[y].attrs.get('units', '')}]")
+        ax.set_title("slip-safe speed envelope")
+        p = out_dir / "v_star_map.png"
+        fig.tight_layout()
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        paths.append(p)
+    return paths
