@@ -155,7 +155,7 @@ def _log(line: str) -> None:
 
 
 STATUS = {"flag_values": [0, 1, 2, 3], "flag_meanings": "ok infeasible solver_failed non_finite"}
-WHEELS = {"flag_values": [0, 1], "flag_meanings": "2z 4"}
+WHEELS = {"flag_values": [0, 1, 2], "flag_meanings": "2 3 4"}
 
 
 class FakeEvaluator:
@@ -229,7 +229,7 @@ def fake_results(values: dict, n: int) -> dict[str, np.ndarray]:
         "status": np.where(bad, 1, 0).astype(np.int8),
         "slips": np.where(bad, False, ratio > 1.0),
         "peak_slip_ratio": ratio,
-        "binding_wheel": (c * R > 4.0).astype(np.int8),
+        "binding_wheel": np.where(c * R > 4.0, 2, 0).astype(np.int8),  # wheel "4" or "2"
         "peak_drive_motor_torque": torque,
         "num_steps": (100 + 10 * R).astype(np.int32),
     }

@@ -62,13 +62,17 @@ def test_simulate_writes_timeseries_with_units(paper_out, paper_three):
     for name, unit in [("drive_torque", "N m"), ("drive_motor_torque", "N m"),
                        ("steer_torque", "N m"), ("lambda_1", "N"), ("lambda_4", "N"),
                        ("power", "W"), ("energy", "J")] + [
-        (f"{q}_{w}", u) for w in ("2z", "4") for q, u in (("friction_long", "N"),
+        (f"{q}_{w}", u) for w in ("2", "3", "4") for q, u in (("friction_long", "N"),
         ("friction_lat", "N"), ("friction", "N"), ("friction_limit", "N"), ("slip_ratio", "1"))
     ]:  # fmt: skip
         assert name in ds, f"{name} missing from timeseries.nc"
         assert ds[name].attrs["units"] == unit, f"{name} units {ds[name].attrs['units']}"
-    # The paper quotes 1024.2 N, to 0.1 N: within half a unit of its last digit (1024.164 N).
-    assert_close(ds.friction_limit_2z.values, 1024.2, atol=0.05, name="mu N of 2z", unit="N")
+    # The paper quotes 1024.2 N for the axle (substitute wheel 2z), to 0.1 N: within half a
+    # unit of its last digit (1024.164 N); wheels 2 and 3 carry half each (h_z = 0).
+    assert_close(ds.friction_limit_2.values + ds.friction_limit_3.values, 1024.2, atol=0.05,
+                 name="mu (N_2 + N_3) of the driving axle", unit="N")  # fmt: skip
+    assert_close(ds.friction_limit_2.values, ds.friction_limit_3.values, rtol=1e-15,
+                 name="mu N_2 vs mu N_3 (equal static loads)", unit="N")  # fmt: skip
     for fig in ("fig5_path.png", "fig6_kinematics.png", "fig8_loads.png"):
         assert (paper_out / fig).stat().st_size > 10_000, f"{fig} missing or empty"
 

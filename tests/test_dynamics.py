@@ -50,7 +50,8 @@ def test_mass_constants_and_loads_match_table1():
     # Measured: M, K exact, J 2e-16 relative; N_2z 2e-16 relative.
     assert_close(robot.mass_constants(), [M_TOTAL, K_TOTAL, J_TOTAL], rtol=1e-14,
                  name="M, K, J of the kinetic energy", unit="kg, kg m, kg m^2")  # fmt: skip
-    assert_close(robot.normal_loads(), [N_2Z, N_4], rtol=1e-14, name="N_2z, N_4", unit="N")
+    assert_close(robot.normal_loads(), [N_2Z / 2, N_2Z / 2, N_4], rtol=1e-14,
+                 name="N_2 = N_3 = N_2z / 2, N_4", unit="N")  # fmt: skip
 
 
 def _closed_form(m):
@@ -129,8 +130,9 @@ def test_paper_motor_torques(paper_loads, t0, t1, paper, what):
 
 
 def test_friction_limits(paper_loads):
-    assert_close(paper_loads.friction_limit, [1024.2, 1008.5], atol=0.1,
-                 name="friction limits mu N (2z, 4)", unit="N")  # fmt: skip
+    # The paper's 1024.2 N is the axle's (substitute wheel 2z): wheels 2 and 3 half each.
+    assert_close(paper_loads.friction_limit, [512.1, 512.1, 1008.5], atol=0.05,
+                 name="friction limits mu N (2, 3, 4)", unit="N")  # fmt: skip
 
 
 def test_straight_line_friction_is_longitudinal(paper_loads):

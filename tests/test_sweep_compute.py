@@ -49,8 +49,9 @@ def grid_results():
 
 
 SUMMARY = {  # result variable -> (Summary field, index or None)
-    "peak_slip_ratio_2z": ("peak_slip_ratio", 0),
-    "peak_slip_ratio_4": ("peak_slip_ratio", 1),
+    "peak_slip_ratio_2": ("peak_slip_ratio", 0),
+    "peak_slip_ratio_3": ("peak_slip_ratio", 1),
+    "peak_slip_ratio_4": ("peak_slip_ratio", 2),
     "peak_drive_torque": ("peak_drive_torque", None),
     "peak_steer_torque": ("peak_torque", 1),
     "rms_drive_motor_torque": ("rms_drive_motor_torque", None),

@@ -65,13 +65,13 @@ def test_flags_decode_to_labels(tmp_path):
     ds = open_results(out)
     want = fakes.expected(plan)
     np.testing.assert_array_equal(
-        ds.binding_wheel.values, np.array(["2z", "4"])[want["binding_wheel"]]
+        ds.binding_wheel.values, np.array(["2", "3", "4"])[want["binding_wheel"]]
     )
     np.testing.assert_array_equal(ds.status.values == "infeasible", want["status"] == 1)
     assert set(np.unique(ds.status.values)) == {"ok", "infeasible"}
-    assert ds.binding_wheel.attrs["categories"] == "2z 4"
+    assert ds.binding_wheel.attrs["categories"] == "2 3 4"
     assert "flag_values" not in ds.binding_wheel.attrs
-    assert ds.sel(R1=3.0, speed_scale=1.0, mu=0.5).binding_wheel.item() == "2z"
+    assert ds.sel(R1=3.0, speed_scale=1.0, mu=0.5).binding_wheel.item() == "2"
 
 
 def test_zip_mode_has_a_run_dimension_with_parameter_coordinates(tmp_path):
@@ -236,7 +236,7 @@ def test_export_netcdf_round_trip(tmp_path):
         want = open_results(out, decode=False).load()
         for name in want.data_vars:
             np.testing.assert_array_equal(got[name].values, want[name].values, err_msg=name)
-        assert got.binding_wheel.attrs["flag_meanings"] == "2z 4"
+        assert got.binding_wheel.attrs["flag_meanings"] == "2 3 4"
         assert got.attrs["config_sha256"] == plan.config_sha256
         assert got.R1.attrs["units"] == "m"
 

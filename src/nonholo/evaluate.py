@@ -58,6 +58,11 @@ class Summary(eqx.Module):
     - `peak_drive_torque`, `peak_drive_motor_torque`, `rms_drive_motor_torque` (N m)
     - `energy` (J): integral of the actuators' power; `peak_power` (W): largest |power|
     - `travel_time` (s): time of the profile's last knot
+    - `min_load_ratio` (nw,): smallest normal load of each contact over the run divided by
+      its static value (`robot.normal_loads()`), over the grid and event samples (not
+      refined as the peaks are: a smallest load inside a smooth piece, e.g. mid-arc, is the
+      best grid sample's, above the true one by O(dt^2)); `tip_margin`: the smallest of them. 1 without load transfer (``h_z = 0``); the robot
+      lifts a wheel and tips at 0
     - `regularised_fraction`: share of the moving grid samples (v_A > 0) where a resisted
       rate lies within a few smooth-sign widths of zero (moments there depend on the width)
     - `status` (index into `STATUS`), `ok`, `num_steps` (ODE steps of the geometry);
@@ -79,6 +84,8 @@ class Summary(eqx.Module):
     energy: Array
     peak_power: Array
     travel_time: Array
+    min_load_ratio: Float[Array, " nw"]
+    tip_margin: Array
     regularised_fraction: Array
     status: Int[Array, ""]
     ok: Bool[Array, ""]
@@ -232,6 +239,8 @@ def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Arra
     )  # fmt: skip
     ok = status == OK
     nan = lambda x: jnp.where(ok, x, jnp.nan)
+    load_ratio = jnp.where(valid[:, None], L.normal_load / robot.normal_loads(), jnp.inf)
+    min_load_ratio = jnp.min(load_ratio, axis=0)  # grid + events (docs/models.md)
     summary = Summary(
         peak_slip_ratio=nan(peak[:nw]), peak_slip_time=nan(peak_t[:nw]),
         peak_slip_s_E=nan(peak_s_E[:nw]), peak_slip_component=component,
@@ -241,6 +250,7 @@ def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Arra
         peak_drive_motor_torque=nan(peak[nw + nu] / ratios[0]),
         rms_drive_motor_torque=nan(rms_drive_motor), energy=nan(energy),
         peak_power=nan(peak[nw + nu + 1]), travel_time=profile.duration,
+        min_load_ratio=nan(min_load_ratio), tip_margin=nan(jnp.min(min_load_ratio)),
         regularised_fraction=nan(frac), status=status, ok=ok, num_steps=geometry.num_steps,
         stop_s_E=geometry.s_E_stop,
         robot_type=type(robot),

@@ -89,6 +89,7 @@ def summary_attrs(summary, robot) -> dict:
     out["summary_peak_drive_motor_torque"] = float(summary.peak_drive_motor_torque)
     out["summary_energy"] = float(summary.energy)
     out["summary_peak_power"] = float(summary.peak_power)
+    out["summary_tip_margin"] = float(summary.tip_margin)
     out["summary_regularised_fraction"] = float(summary.regularised_fraction)
     return out
 

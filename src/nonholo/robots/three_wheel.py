@@ -47,6 +47,9 @@ class ThreeWheelRobot(AbstractRobot):
 
     - `l`: rear axle A -> steering axis / centre of wheel 4 (m)
     - `h`: A -> centre of gravity of the frame (m) (the paper's l1 in eq. 6)
+    - `h_z`: height of the frame's centre of gravity above the ground (m); moves the normal
+      loads with the accelerations (load transfer, `dynamic_normal_loads`); 0 in the preset,
+      which keeps the static loads of the planar model
     - `l2`: A -> contact point of a driving wheel, half track (m) (the paper's b)
     - `k`: centre of wheel 4 -> sensor point E (m) (the paper's l3)
     - `r`: radius of all wheels (m)
@@ -67,6 +70,7 @@ class ThreeWheelRobot(AbstractRobot):
 
     l: Array = _f()
     h: Array = _f()
+    h_z: Array = _f()
     l2: Array = _f()
     k: Array = _f()
     r: Array = _f()
@@ -123,6 +127,7 @@ class ThreeWheelRobot(AbstractRobot):
     def __check_init__(self):
         check_value("ThreeWheelRobot", "M_o", self.M_o, low=0.0, low_open=False)
         check_value("ThreeWheelRobot", "f", self.f, low=0.0, low_open=False)
+        check_value("ThreeWheelRobot", "h_z", self.h_z, low=0.0, low_open=False)
         check_value("ThreeWheelRobot", "h", self.h)  # finite; its range follows
         # h is not in `positive_fields`: h <= 0 (centre of gravity on or just behind the axle)
         # is a valid design as long as the robot's centre of gravity stays inside the support,
@@ -210,8 +215,12 @@ class ThreeWheelRobot(AbstractRobot):
         Actuator("M_n", "drive_torque", "drive_motor_torque", "drive moment M_n on psi"),
         Actuator("M_s", "steer_torque", "steer_motor_torque", "steering moment M_s on phi"),
     )
+    #: The physical wheels. The planar dynamics lumps wheels 2 and 3 into the substitute
+    #: wheel 2z at A (multipliers lambda1, lambda2); `wheel_loads` splits its friction
+    #: between them in proportion to their normal loads.
     contacts: ClassVar[tuple[Part, ...]] = (
-        Part("2z", "substitute wheel 2z (driven wheels 2 and 3 together)"),
+        Part("2", "driven wheel 2 (left)"),
+        Part("3", "driven wheel 3 (right)"),
         Part("4", "steered wheel 4"),
     )
 
@@ -235,28 +244,63 @@ class ThreeWheelRobot(AbstractRobot):
                 + 0.5 * self.I_x4 * (gd + phid) ** 2)  # fmt: skip
 
     def normal_loads(self) -> Array:
-        r"""Static normal loads on the substitute wheel 2z and on wheel 4 (N), from the moment
-        balance about the rear axle (docs/models.md): frame weight $m_1 g$ at $h$ ahead
-        of A, wheel 4 with its weight $m_4 g$ at $l$, driving wheels $2 m_2 g$ at A:
+        r"""Static normal loads on wheels 2, 3 and 4 (N), from the moment balance about the
+        rear axle (docs/models.md): frame weight $m_1 g$ at $h$ ahead of A, wheel 4 with its
+        weight $m_4 g$ at $l$, driving wheels $2 m_2 g$ at A; the axle's load
+        $N_{2z} = N_2 + N_3$ is shared equally (the frame's centre of gravity lies on the
+        body axis):
 
             N_4  = m4 g + m1 g h / l
-            N_2z = 2 m2 g + m1 g (1 - h / l)
+            N_2z = 2 m2 g + m1 g (1 - h / l),    N_2 = N_3 = N_2z / 2
 
-        The paper's $(m_4 + m_1/2) g$ and $(2 m_2 + m_1/2) g$ are the case $h = l/2$. Both
+        The paper's $(m_4 + m_1/2) g$ and $(2 m_2 + m_1/2) g$ are the case $h = l/2$. All
         loads are positive exactly for $-m_4 l / m_1 < h < l (1 + 2 m_2 / m_1)$, which
         construction checks."""
         on_4 = self.m1 * self.h / self.l  # share of the frame's mass carried by wheel 4
-        return self.g * jnp.stack([2 * self.m2 + (self.m1 - on_4), self.m4 + on_4])
+        half = 0.5 * self.g * (2 * self.m2 + (self.m1 - on_4))
+        return jnp.stack([half, half, self.g * (self.m4 + on_4)])
+
+    def frame_acceleration(self, q: Array, qd: Array, qdd: Array) -> Array:
+        r"""Acceleration of the frame's centre of gravity $G = A + h\,e(\gamma)$ in body
+        axes (forward, left) (m/s^2):
+
+            a_x = x_A'' cos(gamma) + y_A'' sin(gamma) - h gamma'^2
+            a_y = -x_A'' sin(gamma) + y_A'' cos(gamma) + h gamma''"""
+        gamma, gd, gdd = q[2], qd[2], qdd[2]
+        c, s = jnp.cos(gamma), jnp.sin(gamma)
+        return jnp.stack([qdd[0] * c + qdd[1] * s - self.h * gd**2,
+                          -qdd[0] * s + qdd[1] * c + self.h * gdd])  # fmt: skip
+
+    def dynamic_normal_loads(self, q: Array, qd: Array, qdd: Array) -> Array:
+        r"""Normal loads on wheels 2, 3, 4 (N) at one sample, with load transfer: the
+        vertical force balance and the pitch and roll moment balances about the contact
+        plane, the frame's d'Alembert force $-m_1 a_G$ acting at the height `h_z` of its
+        centre of gravity (docs/models.md, load transfer). The other bodies (driving wheels,
+        wheel 4 with the steering wheel) carry their inertial forces at ground level:
+
+            N_4 = m4 g + m1 (g h - a_x h_z) / l
+            N_2 = (M g - N_4) / 2 - m1 a_y h_z / (2 l2)
+            N_3 = (M g - N_4) / 2 + m1 a_y h_z / (2 l2)
+
+        with $(a_x, a_y)$ from `frame_acceleration` and $M = m_1 + 2 m_2 + m_4$. For
+        $h_z = 0$ these are `normal_loads`."""
+        a_x, a_y = self.frame_acceleration(q, qd, qdd)
+        on_4 = self.m1 * (self.h - a_x * self.h_z / self.g) / self.l  # mass on wheel 4
+        half = 0.5 * self.g * (2 * self.m2 + (self.m1 - on_4))
+        roll = self.m1 * a_y * self.h_z / (2 * self.l2)
+        return jnp.stack([half - roll, half + roll, self.g * (self.m4 + on_4)])
 
     def passive_forces(self, q: Array, qd: Array) -> Array:
-        """Rolling resistance f N on the spins psi and alpha4, steering resistance M_o on phi,
-        each opposing its rate (smooth sign). Generalised forces (N m)."""
-        N2, N4 = self.normal_loads()
+        """Rolling resistance f N on the spins psi (N = N_2z = N_2 + N_3, the axle's static
+        load) and alpha4 (static N_4), steering resistance M_o on phi, each opposing its rate
+        (smooth sign). Generalised forces (N m). The rolling resistance stays on the static
+        loads: load transfer moves the friction limits only (docs/models.md)."""
+        N2, N3, N4 = self.normal_loads()
         z = jnp.zeros_like(q[0])
         return jnp.stack([
             z, z, z,
             -N4 * self.f * self.smooth_sign(qd[3]),
-            -N2 * self.f * self.smooth_sign(qd[4]),
+            -(N2 + N3) * self.f * self.smooth_sign(qd[4]),
             -self.M_o * self.smooth_sign(qd[5]),
         ])  # fmt: skip
 
@@ -265,18 +309,34 @@ class ThreeWheelRobot(AbstractRobot):
         B = jnp.zeros((6, 2))
         return B.at[4, 0].set(1.0).at[5, 1].set(1.0)
 
-    def contact_forces(self, q: Array, lam: Array) -> dict[str, Array]:
-        """Ground forces on 2z and wheel 4 from the multipliers (world frame lambda1..4),
-        split into circumferential (along the wheel) and transverse components (N)."""
+    def _lumped_forces(self, q: Array, lam: Array) -> tuple[Array, Array]:
+        """(circumferential, transverse) ground force on the substitute wheel 2z and on
+        wheel 4 from the multipliers (world frame lambda1..4) (N)."""
         gamma, phi = q[2], q[5]
-        out = {}
-        for name, (fx, fy), heading in (
-            ("2z", (lam[0], lam[1]), gamma),
-            ("4", (lam[2], lam[3]), gamma + phi),
-        ):
+        out = []
+        for (fx, fy), heading in (((lam[0], lam[1]), gamma), ((lam[2], lam[3]), gamma + phi)):
             c, s = jnp.cos(heading), jnp.sin(heading)
-            out[name] = jnp.stack([fx * c + fy * s, -fx * s + fy * c])
-        return out
+            out.append(jnp.stack([fx * c + fy * s, -fx * s + fy * c]))
+        return out[0], out[1]
+
+    def contact_forces(self, q: Array, lam: Array) -> dict[str, Array]:
+        """Ground forces on wheels 2, 3 and 4 from the multipliers, split into
+        circumferential (along the wheel) and transverse components (N). Wheels 2 and 3
+        share the substitute wheel 2z's force in proportion to their static loads, i.e.
+        equally; `wheel_loads` shares it by the loads with load transfer."""
+        f2z, f4 = self._lumped_forces(q, lam)
+        return {"2": 0.5 * f2z, "3": 0.5 * f2z, "4": f4}
+
+    def wheel_loads(self, q: Array, qd: Array, qdd: Array, lam: Array) -> tuple[Array, Array]:
+        """Friction (nw, 2) and normal load (nw,) of wheels 2, 3, 4 at one sample (N): the
+        loads with load transfer (`dynamic_normal_loads`); the force of the substitute wheel
+        2z split between wheels 2 and 3 in proportion to their loads, F_i = F_2z N_i /
+        (N_2 + N_3), so that both use the same share of their limit mu N_i (equal
+        utilisation, docs/models.md)."""
+        N = self.dynamic_normal_loads(q, qd, qdd)
+        f2z, f4 = self._lumped_forces(q, lam)
+        axle = N[0] + N[1]
+        return jnp.stack([f2z * (N[0] / axle), f2z * (N[1] / axle), f4]), N
 
     def gear_ratios(self) -> Array:
         return jnp.stack([self.i_N, self.i_s])
@@ -301,13 +361,15 @@ def robocar_c80(**overrides) -> ThreeWheelRobot:
     """The Robocar C80 of the paper's Table 1 (docs/models.md), with optional overrides.
 
     With Table 1's h = l / 2 = 0.35 m the static normal loads are N_2z = (32 + 490) 9.81 =
-    5120.82 N and N_4 = (24 + 490) 9.81 = 5042.34 N, so mu N = 1024.2 / 1008.5 N, the
-    paper's friction limits. Overrides of h, l or the masses move the loads by the moment
+    5120.82 N on the axle (N_2 = N_3 = 2560.41 N) and N_4 = (24 + 490) 9.81 = 5042.34 N, so
+    mu N = 1024.2 / 1008.5 N on the axle and wheel 4, the paper's friction limits. The
+    height of the frame's centre of gravity is not in Table 1: h_z = 0 (no load transfer,
+    the paper's planar model); set it to model load transfer and tip-over. Overrides of h, l or the masses move the loads by the moment
     balance (`ThreeWheelRobot.normal_loads`); h must lie in (-m4 l / m1, l (1 + 2 m2 / m1)),
     (-0.0171, 0.7229) m for Table 1's l and masses.
     """
     params = dict(
-        l=0.70, h=0.35, l2=0.35, k=0.30, r=0.15,
+        l=0.70, h=0.35, h_z=0.0, l2=0.35, k=0.30, r=0.15,
         m1=980.0, m2=16.0, m4=24.0,
         I_x2=6.0, I_x4=10.2, I_z1=108.0, I_z2=2.8,
         M_o=40.36, f=0.02, mu=0.2, i_N=60.0, i_s=120.0, g=9.81, sign_width=1e-3,

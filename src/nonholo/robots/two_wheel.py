@@ -56,6 +56,8 @@ class TwoWheelRobot(AbstractRobot):
 
     - `m1`: body (kg), centre of gravity at `h` ahead of A on the body axis (m; negative:
       behind the axle; every static load stays positive for -l (1 + 2 m2 / m1) < h < m4 l / m1)
+    - `h_z`: height of the body's centre of gravity above the ground (m); moves the normal
+      loads with the accelerations (load transfer, `dynamic_normal_loads`); 0 in the preset
     - `m2`: each driving wheel with its gearmotor's moving parts (kg); `m4`: caster (kg)
     - `I_z1`: body yaw inertia about its centre of gravity (kg m^2)
     - `I_x2`: a driving wheel about the vertical axis; `I_z2`: its spin inertia (kg m^2)
@@ -74,6 +76,7 @@ class TwoWheelRobot(AbstractRobot):
     g: Array = _f()
     m1: Array = _f()
     h: Array = _f()
+    h_z: Array = _f()
     m2: Array = _f()
     m4: Array = _f()
     I_z1: Array = _f()
@@ -124,6 +127,7 @@ class TwoWheelRobot(AbstractRobot):
 
     def __check_init__(self):
         check_value("TwoWheelRobot", "f", self.f, low=0.0, low_open=False)
+        check_value("TwoWheelRobot", "h_z", self.h_z, low=0.0, low_open=False)
         check_value("TwoWheelRobot", "h", self.h)  # finite; its range follows
         # The robot's centre of gravity inside the support, i.e. all static loads of
         # `normal_loads` positive (wheel masses included):
@@ -249,8 +253,40 @@ class TwoWheelRobot(AbstractRobot):
         return self.g * jnp.stack([0.5 * axle + self.m2, 0.5 * axle + self.m2,
                                    body_on_caster + self.m4])  # fmt: skip
 
+    def frame_acceleration(self, q: Array, qd: Array, qdd: Array) -> Array:
+        r"""Acceleration of the body's centre of gravity $G = A + h\,e(\gamma)$ in body
+        axes (forward, left) (m/s^2):
+
+            a_x = x_A'' cos(gamma) + y_A'' sin(gamma) - h gamma'^2
+            a_y = -x_A'' sin(gamma) + y_A'' cos(gamma) + h gamma''"""
+        gamma, gd, gdd = q[2], qd[2], qdd[2]
+        c, s = jnp.cos(gamma), jnp.sin(gamma)
+        return jnp.stack([qdd[0] * c + qdd[1] * s - self.h * gd**2,
+                          -qdd[0] * s + qdd[1] * c + self.h * gdd])  # fmt: skip
+
+    def dynamic_normal_loads(self, q: Array, qd: Array, qdd: Array) -> Array:
+        r"""Normal loads on wheels 2, 3 and the caster 4 (N) at one sample, with load
+        transfer: the vertical force balance and the pitch and roll moment balances about
+        the contact plane, the body's d'Alembert force $-m_1 a_G$ acting at the height `h_z`
+        of its centre of gravity (docs/models.md, load transfer). The driving wheels and the
+        caster carry their inertial forces at ground level:
+
+            N_4 = m4 g - m1 (g h - a_x h_z) / l
+            N_2 = (M g - N_4) / 2 - m1 a_y h_z / (2 l2)
+            N_3 = (M g - N_4) / 2 + m1 a_y h_z / (2 l2)
+
+        with $(a_x, a_y)$ from `frame_acceleration` and $M = m_1 + 2 m_2 + m_4$. For
+        $h_z = 0$ these are `normal_loads`."""
+        a_x, a_y = self.frame_acceleration(q, qd, qdd)
+        body_on_caster = -self.m1 * (self.h - a_x * self.h_z / self.g) / self.l
+        axle = self.m1 - body_on_caster
+        roll = self.m1 * a_y * self.h_z / (2 * self.l2)
+        half = self.g * (0.5 * axle + self.m2)
+        return jnp.stack([half - roll, half + roll, self.g * (body_on_caster + self.m4)])
+
     def passive_forces(self, q: Array, qd: Array) -> Array:
-        """Rolling resistance f N on the spins of wheels 2, 3, 4, opposing them (N m)."""
+        """Rolling resistance f N on the spins of wheels 2, 3, 4, opposing them (N m), with
+        the static loads N: load transfer moves the friction limits only (docs/models.md)."""
         N2, N3, N4 = self.normal_loads()
         z = jnp.zeros_like(q[0])
         sg = self.smooth_sign
@@ -270,10 +306,23 @@ class TwoWheelRobot(AbstractRobot):
 
     def contact_forces(self, q: Array, lam: Array) -> dict[str, Array]:
         """Circumferential and transverse ground forces on wheels 2, 3, 4 (N). The axle's
-        lateral force lambda1 is shared equally by wheels 2 and 3 (equal normal loads)."""
+        lateral force lambda1 is shared by wheels 2 and 3 in proportion to their static
+        loads, i.e. equally; `wheel_loads` shares it by the loads with load transfer."""
         z = jnp.zeros_like(lam[0])
         return {"2": jnp.stack([lam[1], 0.5 * lam[0]]), "3": jnp.stack([lam[2], 0.5 * lam[0]]),
                 "4": jnp.stack([lam[3], z])}  # fmt: skip
+
+    def wheel_loads(self, q: Array, qd: Array, qdd: Array, lam: Array) -> tuple[Array, Array]:
+        """Friction (nw, 2) and normal load (nw,) of wheels 2, 3, 4 at one sample (N): the
+        loads with load transfer (`dynamic_normal_loads`); the axle's lateral force lambda1
+        split between wheels 2 and 3 in proportion to their loads (docs/models.md)."""
+        N = self.dynamic_normal_loads(q, qd, qdd)
+        axle = N[0] + N[1]
+        z = jnp.zeros_like(lam[0])
+        friction = jnp.stack([jnp.stack([lam[1], lam[0] * (N[0] / axle)]),
+                              jnp.stack([lam[2], lam[0] * (N[1] / axle)]),
+                              jnp.stack([lam[3], z])])  # fmt: skip
+        return friction, N
 
     def gear_ratios(self) -> Array:
         return jnp.stack([self.i_N, self.i_N, jnp.ones_like(self.i_N)])
@@ -311,6 +360,8 @@ def pioneer_2dx(**overrides) -> TwoWheelRobot:
       Static normal loads (`TwoWheelRobot.normal_loads`): N_2 = N_3 = (0.6 + 3.145) 9.81 =
       36.73845 N, N_4 = (0.4 + 1.11) 9.81 = 14.8131 N; h must lie in
       (-l (1 + 2 m2 / m1), m4 l / m1) = (-0.2324, 0.0108) m.
+    - h_z = 0: the height of the body's centre of gravity (not in the paper) is left out,
+      as in the paper's planar model (no load transfer); set it to model load transfer.
     - I_z1 = m1 (0.44^2 + 0.38^2) / 12 = 0.2084 kg m^2 (a 44 x 38 cm box).
     - I_z2 = m2 r^2 / 2 = 2.04e-3 kg m^2, I_x2 = m2 r^2 / 4 = 1.02e-3 kg m^2 (solid discs).
     - I_x4 = 2e-4 kg m^2 (caster fork about the swivel), I_z4 = 0.1 kg (r2)^2 / 2.
@@ -319,7 +370,7 @@ def pioneer_2dx(**overrides) -> TwoWheelRobot:
     r = 0.0825
     params = dict(
         r=r, l2=0.165, r2=r / 3.0, l1=0.20, l=0.20, mu=0.5, g=9.81,
-        m1=7.4, h=-0.03, m2=0.6, m4=0.4,
+        m1=7.4, h=-0.03, h_z=0.0, m2=0.6, m4=0.4,
         I_z1=7.4 * (0.44**2 + 0.38**2) / 12.0, I_x2=0.6 * r**2 / 4.0, I_z2=0.6 * r**2 / 2.0,
         I_x4=2e-4, I_z4=0.1 * (r / 3.0) ** 2 / 2.0, f=0.001, i_N=38.3, sign_width=1e-3,
     )  # fmt: skip

@@ -49,7 +49,7 @@ SPEED_SCALE = "profile.speed_scale"
 
 #: Units of robot fields, by field name (both robots share the names and meanings).
 _ROBOT_UNITS = {
-    "l": "m", "h": "m", "l1": "m", "l2": "m", "k": "m", "r": "m", "r2": "m", "f": "m",
+    "l": "m", "h": "m", "h_z": "m", "l1": "m", "l2": "m", "k": "m", "r": "m", "r2": "m", "f": "m",
     "m1": "kg", "m2": "kg", "m4": "kg",
     "I_x2": "kg m^2", "I_x4": "kg m^2", "I_z1": "kg m^2", "I_z2": "kg m^2", "I_z4": "kg m^2",
     "M_o": "N m", "mu": "1", "i_N": "1", "i_s": "1", "g": "m/s^2", "sign_width": "rad/s",

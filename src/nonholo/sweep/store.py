@@ -555,7 +555,7 @@ def open_results(out: str | FsPath, *, decode: bool = True):
     """The results of a sweep as an `xarray.Dataset` (lazily read, no dask).
 
     ``out`` is the sweep folder (or its ``results.zarr``). With ``decode``, flag variables
-    (``status``, ``binding_wheel``, ...) hold their labels (``"ok"``, ``"2z"``, ...) instead of
+    (``status``, ``binding_wheel``, ...) hold their labels (``"ok"``, ``"2"``, ...) instead of
     their codes. attrs ``chunks_done`` / ``chunks_total`` say how much was computed; a partial
     store warns, and its runs not yet computed read NaN / ``not_computed``."""
     import xarray as xr
