@@ -70,7 +70,7 @@ def test_zero_height_is_the_static_model(paper_run):
         expected = np.stack([np.hypot(lam[:, 1], half), np.hypot(lam[:, 2], half)], -1) / (
             mu * 3.745 * G)  # fmt: skip
     assert_close(L.slip_ratio[:, :2], expected, rtol=1e-12, atol=1e-15,
-                 name=f"{robot.kind}: slip ratios of wheels 2, 3 with h_z = 0", unit="1")  # fmt: skip
+                 name=f"{robot.kind}: slip ratios (2, 3) with h_z = 0", unit="1")  # fmt: skip
     # The base class's default hook (contact forces and static loads) gives the same.
     q, qd, qdd = m.q[100], m.qd[100], m.qdd[100]
     f_ref, n_ref = AbstractRobot.wheel_loads(robot, q, qd, qdd, L.lam[100])

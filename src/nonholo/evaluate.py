@@ -61,8 +61,8 @@ class Summary(eqx.Module):
     - `min_load_ratio` (nw,): smallest normal load of each contact over the run divided by
       its static value (`robot.normal_loads()`), over the grid and event samples (not
       refined as the peaks are: a smallest load inside a smooth piece, e.g. mid-arc, is the
-      best grid sample's, above the true one by O(dt^2)); `tip_margin`: the smallest of them. 1 without load transfer (``h_z = 0``); the robot
-      lifts a wheel and tips at 0
+      best grid sample's, above the true one by O(dt^2)); `tip_margin`: the smallest of
+      them. 1 without load transfer (``h_z = 0``); the robot lifts a wheel and tips at 0
     - `regularised_fraction`: share of the moving grid samples (v_A > 0) where a resisted
       rate lies within a few smooth-sign widths of zero (moments there depend on the width)
     - `status` (index into `STATUS`), `ok`, `num_steps` (ODE steps of the geometry);

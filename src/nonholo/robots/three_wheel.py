@@ -364,9 +364,10 @@ def robocar_c80(**overrides) -> ThreeWheelRobot:
     5120.82 N on the axle (N_2 = N_3 = 2560.41 N) and N_4 = (24 + 490) 9.81 = 5042.34 N, so
     mu N = 1024.2 / 1008.5 N on the axle and wheel 4, the paper's friction limits. The
     height of the frame's centre of gravity is not in Table 1: h_z = 0 (no load transfer,
-    the paper's planar model); set it to model load transfer and tip-over. Overrides of h, l or the masses move the loads by the moment
-    balance (`ThreeWheelRobot.normal_loads`); h must lie in (-m4 l / m1, l (1 + 2 m2 / m1)),
-    (-0.0171, 0.7229) m for Table 1's l and masses.
+    the paper's planar model); set it to model load transfer and tip-over. Overrides of h,
+    l or the masses move the loads by the moment balance (`ThreeWheelRobot.normal_loads`);
+    h must lie in (-m4 l / m1, l (1 + 2 m2 / m1)), (-0.0171, 0.7229) m for Table 1's l and
+    masses.
     """
     params = dict(
         l=0.70, h=0.35, h_z=0.0, l2=0.35, k=0.30, r=0.15,
