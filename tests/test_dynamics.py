@@ -240,7 +240,7 @@ def test_vmap_over_parameters_without_recompilation():
     batched = jax.vmap(peak_slip)
     a = batched(jnp.array([900.0, 980.0]), jnp.array([0.2, 0.3]), jnp.array([2.0, 2.5]))
     b = batched(jnp.array([700.0, 1100.0]), jnp.array([0.4, 0.2]), jnp.array([3.0, 1.8]))
-    assert a.shape == b.shape == (2, 2)
+    assert a.shape == b.shape == (2, 3)  # runs x wheels 2, 3, 4
     assert bool(jnp.all(a[1] < a[0])), "higher friction coefficient, lower slip ratio"
 
 
