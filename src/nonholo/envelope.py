@@ -6,6 +6,9 @@ $v_c(t) = c\,v(ct)$ (``profile.speed_scale`` = c: the same path, the same speeds
 
 $$ m(c) = 1 - \max_{\text{samples},\ w} \frac{|F_w|}{\mu N_w}, $$
 
+or, by default, the nearer of that and the tip margin (the smallest normal load over its
+static value: a wheel lifts at 0; `limit_margin`),
+
 taken on the sampling policy of every run (`nonholo.sampling`: grid, both sides of every
 event, refined peaks). The envelope speed $c^*$ is the largest $c$ in [lower, upper] with
 $m \ge 0$ on all of [lower, c]. Along the family nothing but the loads changes: the geometry
@@ -61,18 +64,31 @@ class Envelope(eqx.Module):
     - `margin`: $m(c^*)$ (0 at a found root, to the bracket's width)
     - `run`: the run at $c^*$ (its summary names the binding wheel, the friction component,
       where and when: `Summary.peak_slip_*`); at the bracket's safe end for a found root
+    - `binding_cause`: index into `CAUSES`: slip, or tip (a wheel's load reaches zero first)
     """
 
     v_star: Array
     status: Array
     iterations: Array
     margin: Array
+    binding_cause: Array
     run: Run
 
 
 def slip_margin(run: Run) -> Array:
     """1 - the largest peak slip ratio over the contacts of ``run`` (slips below 0)."""
     return 1.0 - jnp.max(run.summary.peak_slip_ratio)
+
+
+def limit_margin(run: Run) -> Array:
+    """The nearer of the two limits: min(slip margin, tip margin), where the tip margin is
+    the smallest normal load over its static value (a wheel lifts at 0; with the centre of
+    gravity at ground height it never moves from 1)."""
+    return jnp.minimum(slip_margin(run), run.summary.tip_margin)
+
+
+#: What binds at the envelope (`Envelope.binding_cause`).
+CAUSES = ("slip", "tip")
 
 
 def _search(margin, lower, upper, rtol):
@@ -122,13 +138,14 @@ def _search(margin, lower, upper, rtol):
 
 
 def speed_envelope(robot, scenario: Scenario, settings: SolverSettings, t,
-                   lower=0.05, upper=5.0, rtol=1e-8, *, margin_of=slip_margin) -> Envelope:  # fmt: skip
+                   lower=0.05, upper=5.0, rtol=1e-8, *, margin_of=limit_margin) -> Envelope:  # fmt: skip
     """The envelope speed scale of ``robot`` on ``scenario`` (its profile at scale 1 sampled
     on the grid ``t`` over its duration; the variant at scale c on ``t / c``). Solves the
     geometry once. Pure, jittable, vmappable, differentiable in any parameter of ``robot``
     and ``scenario`` (implicit differentiation at the root).
 
-    ``margin_of(run)``: the margin whose first zero is sought (default: the slip margin)."""
+    ``margin_of(run)``: the margin whose first zero is sought (default: `limit_margin`, the
+    nearer of slip and tip; `slip_margin` for slip alone)."""
     sigma_end = scenario.profile.distance(scenario.profile.duration) * (1.0 + 1e-12)
     geometry = solve_path_geometry(robot, scenario.path, sigma_end, settings)
     family = speed_family(robot, scenario, geometry, t)
@@ -137,7 +154,7 @@ def speed_envelope(robot, scenario: Scenario, settings: SolverSettings, t,
 
 
 def envelope_on_family(robot, scenario, geometry, family: SpeedFamily, lower, upper, rtol,
-                       *, margin_of=slip_margin) -> Envelope:  # fmt: skip
+                       *, margin_of=limit_margin) -> Envelope:  # fmt: skip
     """`speed_envelope` on an already solved geometry and its `SpeedFamily`; ``robot`` may
     differ from the family's in dynamic parameters and friction."""
     lower = jnp.asarray(lower, float)
@@ -161,8 +178,11 @@ def envelope_on_family(robot, scenario, geometry, family: SpeedFamily, lower, up
     infeasible = infeasible & (run.summary.status == 1)
     status = jnp.where(infeasible, INFEASIBLE, status)
     v = jnp.where((status == SLIPS_AT_LOWER) | (status == INFEASIBLE), jnp.nan, v)
-    return Envelope(v_star=v, status=status, iterations=iterations, margin=m, run=run)
+    cause = (run.summary.tip_margin < slip_margin(run)).astype(jnp.int8)
+    return Envelope(v_star=v, status=status, iterations=iterations, margin=m,
+                    binding_cause=cause, run=run)  # fmt: skip
 
 
-__all__ = ["ENVELOPE_STATUS", "Envelope", "envelope_on_family", "slip_margin",
+__all__ = ["CAUSES", "ENVELOPE_STATUS", "Envelope", "envelope_on_family", "limit_margin",
+           "slip_margin",
            "speed_envelope"]  # fmt: skip

@@ -115,6 +115,8 @@ def compute_envelopes(plan, opts, *, progress=None):
             "binding_s_E": s.peak_slip_s_E[b],
             "binding_time": s.peak_slip_time[b],
             "iterations": env.iterations.astype(jnp.int32),
+            "binding_cause": env.binding_cause,
+            "tip_margin": s.tip_margin,
         }
         return out
 
@@ -183,13 +185,16 @@ def envelope_dataset(plan, opts, results):
         "v_A_peak": ("m/s", "peak speed of A at v_star", {}),
         "status": ("1", "envelope status", {"flag_values": list(range(len(ENVELOPE_STATUS))),
                                             "flag_meanings": " ".join(ENVELOPE_STATUS)}),
-        "binding_wheel": ("1", "wheel that reaches mu N at v_star", {
+        "binding_wheel": ("1", "wheel whose slip ratio peaks highest at v_star", {
             "flag_values": list(range(len(contacts))), "flag_meanings": " ".join(contacts)}),
         "binding_component": ("1", "larger friction component there", {
             "flag_values": [0, 1], "flag_meanings": " ".join(COMPONENTS)}),
         "binding_s_E": ("m", "path position of E where the binding wheel peaks", {}),
         "binding_time": ("s", "time of that peak in the run at v_star", {}),
         "iterations": ("1", "Newton / bisection steps after the scan", {}),
+        "binding_cause": ("1", "the limit reached at v_star", {
+            "flag_values": [0, 1], "flag_meanings": "slip tip"}),
+        "tip_margin": ("1", "smallest normal load / its static value at v_star", {}),
     }  # fmt: skip
     for d in opts["derivatives"]:
         meta[f"d_v_star_d_{_label(d)}"] = (
