@@ -293,6 +293,74 @@ def plot(
         _fail(str(e))
 
 
+@app.command()
+def sensitivities(
+    config: Annotated[FsPath, typer.Argument(help="sweep config (TOML): robot, scenario, "
+                                             "sampling, solver; its axes are the default "
+                                             "parameters")],
+    metric: Annotated[
+        list[str] | None, typer.Option("--metric", help="metric name (repeat); default: all")
+    ] = None,
+    param: Annotated[
+        list[str] | None,
+        typer.Option("--param", help="dotted parameter name (repeat); default: the axes"),
+    ] = None,
+    out_file: Annotated[
+        FsPath | None, typer.Option("--out", help="also write the table as netCDF (FILE.nc)")
+    ] = None,
+) -> None:
+    """Gradients and elasticities d ln(metric) / d ln(parameter) of the config's base run."""
+    if not config.is_file():
+        _fail(f"CONFIG: no such file: {config}")
+    if out_file is not None and out_file.is_dir():
+        _fail(f"--out {out_file} is a folder, not a file")
+    with err.status("importing JAX ..."):
+        from nonholo import sensitivities as sens
+        from nonholo.config import ConfigError
+        from nonholo.sweep.config import load_sweep
+    try:
+        plan = load_sweep(config)
+    except ConfigError as e:
+        _fail(str(e))
+    metrics = list(metric) if metric else sens.default_metrics(plan.robot)
+    params = list(param) if param else sens.default_params(plan)
+    known = sens.metric_names(plan.robot)
+    for m in metrics:
+        if m not in known:
+            _fail(f"--metric: unknown metric {m!r}; accepted: {', '.join(known)}")
+    try:
+        sens.validate(plan.robot, plan.scenario, metrics, params)
+    except sens.MissingCapability as e:
+        _fail(f"--metric: {e}")
+    except ConfigError as e:
+        _fail(f"--param: {e}")
+    start = time.perf_counter()
+    with err.status(f"compiling and differentiating ({len(metrics)} metrics x {len(params)} "
+                    "parameters) ..."):  # fmt: skip
+        ds = sens.from_plan(plan, metrics, params)
+    err.print(f"done in {time.perf_counter() - start:.1f} s (compile included; "
+              f"{ds.attrs['mode']} mode, {ds.attrs['num_samples']} samples, run "
+              f"{ds.attrs['status']})")  # fmt: skip
+    from rich.table import Table
+
+    table = Table(title=f"sensitivities of {plan.robot_kind} ({config.name})")
+    for c in sens.TABLE_COLUMNS:
+        table.add_column(c, no_wrap=c in ("metric", "parameter"), justify="right" if c in (
+            "value", "theta", "gradient", "elasticity") else "left")  # fmt: skip
+    for row in sens.table_rows(ds):
+        table.add_row(*row)
+    # A pipe or file gets the whole table (rich would squeeze it into 80 columns).
+    (out if out.is_terminal else Console(width=180)).print(table)
+    if out_file is not None:
+        from nonholo.io import write_dataset
+
+        write_dataset(ds, out_file)
+        out.print(str(out_file))
+    if ds.attrs["status"] != "ok":
+        err.print(f"[bold red]the run failed ({ds.attrs['status']}): values are NaN[/]")
+        raise typer.Exit(code=1)
+
+
 def main() -> None:
     try:
         app()
