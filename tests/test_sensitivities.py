@@ -64,6 +64,10 @@ def _reference(robot, scenario, params, metrics):
 # and the solver's 1e-12 noise). Measured worst relative error over all metrics and parameters:
 # see MEASURED; the tolerance is ~30x that, never below 1e-8 where the error is rounding.
 RTOL = 1e-5
+#: The C80's energy against R1 (dE/dR1 = -49.7 J/m of 30.7 kJ, an elasticity of -3e-3):
+#: measured 1.6e-5 on the 1e-2 |J| / theta floor; the quadrature's error has kinks where an
+#: event passes a grid instant (tests/test_sampling.py), which central differences feel.
+LOOSER = {("energy", "path.segments.1.radius"): 1e-4}
 #: Open: the C80's peak steering moment (a spike just after E leaves A2, refined inside its
 #: piece) against the parameters that move that join. Measured on this run (dt = 0.2 s,
 #: rtol = 1e-12): d/d l autodiff 1.71614 vs central difference 1.70937 N m/m (4.0e-3),
@@ -104,7 +108,7 @@ def test_gradients_match_central_differences(kind):
             print(f"{kind} d {m} / d {p}: ad {g[i]:.10g} fd {fd[i]:.10g} rel {err[i]:.2e}")
             if (m, p) in KNOWN_BAD:
                 continue
-            if not err[i] <= RTOL:
+            if not err[i] <= LOOSER.get((m, p), RTOL):
                 failures.append(
                     f"d {m} [{ds.metric_units.values[i]}] / d {p} "
                     f"[{ds.parameter_units.values[j]}]: autodiff {g[i]!r}, central difference "
@@ -217,3 +221,34 @@ def test_cli_bad_names_exit_2(tmp_path, args, message):
     assert proc.returncode == 2, proc.stderr
     assert message in " ".join(proc.stderr.split()), proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.slow
+def test_design_optimisation_improves_and_a_fresh_run_meets_the_limits():
+    """The C80 design (i_N, r, speed scale; r changes the geometry) shortens the travel time,
+    and a fresh `nonholo.evaluate.run` of the optimum, read through its `Summary` alone,
+    meets every limit. Measured: 40 s -> 30.88 s in 15 BFGS steps (66 s here, compile
+    included)."""
+    from nonholo import design
+
+    settings = nh.SolverSettings(rtol=1e-8, atol=1e-8)
+    problem = design.DesignProblem(
+        nh.robocar_c80(), nh.paper_scenario(), ("robot.i_N", "robot.r", "profile.speed_scale"),
+        slip_limit=0.9, torque_limits={"drive_motor_torque": 4.5}, motor_speed_limit=480.0,
+        dt=0.2, settings=settings,
+    )  # fmt: skip
+    res = design.optimise(problem, max_steps=15)
+    assert res.travel_time < 0.9 * res.travel_time0, (res.travel_time, res.travel_time0)
+    values = dict(zip(problem.params, res.theta, strict=True))
+    robot, scenario = apply(problem.robot, problem.scenario,
+                            {k: jnp.asarray(v) for k, v in values.items()})  # fmt: skip
+    T = float(scenario.profile.duration)
+    t = jnp.linspace(0.0, T, S.num_samples(40.0, 0.2))
+    fresh = eqx.filter_jit(run)(robot, scenario, t, settings)
+    s = fresh.summary
+    assert bool(s.ok)
+    assert_close(T, res.travel_time, rtol=1e-12, name="travel time of the optimum", unit="s")
+    assert np.all(np.asarray(s.peak_slip_ratio) <= 0.9), np.asarray(s.peak_slip_ratio)
+    assert float(s.peak_drive_motor_torque) <= 4.5
+    omega = np.asarray(fresh.grid()[0].omega)[:, :2]
+    assert float(robot.i_N) * np.max(np.abs(omega)) <= 480.0

@@ -79,11 +79,16 @@ class DesignProblem:
                                  f"{self.robot.wheel_names}")  # fmt: skip
 
 
-def _figures(problem: DesignProblem, theta):
-    """Travel time (s) and the constraint values g (<= 0 feasible) at ``theta``."""
+def _num_samples(problem: DesignProblem) -> int:
+    """Grid instants (host side): the base profile's duration over dt, plus one."""
+    return num_samples(float(problem.scenario.profile.duration), problem.dt)
+
+
+def _figures(problem: DesignProblem, theta, n: int):
+    """Travel time (s) and the constraint values g (<= 0 feasible) at ``theta``, on ``n``
+    instants over the run's own duration."""
     robot, scenario = P.apply(problem.robot, problem.scenario,
                               dict(zip(problem.params, theta, strict=True)))  # fmt: skip
-    n = num_samples(float(problem.scenario.profile.duration), problem.dt)
     t = jnp.linspace(0.0, scenario.profile.duration, n)
     res = run(robot, scenario, t, problem.settings)
     s = res.summary
@@ -125,7 +130,8 @@ def optimise(problem: DesignProblem, *, max_steps: int = 30, rtol: float = 1e-6,
     """Minimise the travel time under the constraints (module docstring). The start (the
     base robot and scenario) must be feasible; raises `ValueError` if it is not."""
     theta0 = jnp.asarray(base_values(problem.robot, problem.scenario, problem.params))
-    figures = eqx.filter_jit(lambda th: _figures(problem, th))
+    n = _num_samples(problem)
+    figures = eqx.filter_jit(lambda th: _figures(problem, th, n))
     T0, g0, ok0 = figures(theta0)
     if not bool(ok0) or not bool(jnp.all(g0 < 0)):
         bad = [n for n, v in zip(constraint_names(problem), np.asarray(g0), strict=True)
@@ -133,7 +139,7 @@ def optimise(problem: DesignProblem, *, max_steps: int = 30, rtol: float = 1e-6,
         raise ValueError(f"the start is not feasible (run ok: {bool(ok0)}); violated: {bad}")
 
     def objective(u, args):
-        T, g, ok = _figures(problem, theta0 * jnp.exp(u))
+        T, g, ok = _figures(problem, theta0 * jnp.exp(u), n)
         feasible = ok & jnp.all(g < 0)
         # Outside the feasible set (or for a failed run) the objective is +inf, so the line
         # search refuses the step; the log sees a safe value there, so that no NaN leaks
@@ -162,7 +168,8 @@ def check(problem: DesignProblem, theta: Sequence[float]) -> tuple[float, np.nda
     returning (travel time, constraint values, run ok)."""
     values = {p: float(v) for p, v in zip(problem.params, theta, strict=True)}
     P.check_values(problem.robot, problem.scenario, values)
-    T, g, ok = jax.jit(lambda th: _figures(problem, th))(jnp.asarray(list(values.values())))
+    n = _num_samples(problem)
+    T, g, ok = jax.jit(lambda th: _figures(problem, th, n))(jnp.asarray(list(values.values())))
     return float(T), np.asarray(g), bool(ok)
 
 
