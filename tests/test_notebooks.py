@@ -52,8 +52,8 @@ def test_notebook_runs(name, monkeypatch):
     src = str(REPO / "src")
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([src, os.environ.get("PYTHONPATH", "")]))
     nb = jupytext.read(REPO / "notebooks" / f"{name}.ipynb")
-    client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
-                                     resources={"metadata": {"path": str(REPO / "notebooks")}})  # fmt: skip
+    where = {"metadata": {"path": str(REPO / "notebooks")}}
+    client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3", resources=where)
     start = time.perf_counter()
     client.execute()
     elapsed = time.perf_counter() - start

@@ -13,9 +13,9 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_close
 
 import nonholo as nh
+from conftest import assert_close
 from nonholo import sensitivities as S
 from nonholo.config import ConfigError
 from nonholo.evaluate import run

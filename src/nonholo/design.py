@@ -46,7 +46,7 @@ from .sweep import params as P
 
 @dataclasses.dataclass(frozen=True)
 class DesignProblem:
-    """The problem's data: the base robot and scenario, the design variables (dotted names),
+    r"""The problem's data: the base robot and scenario, the design variables (dotted names),
     the limits, the sampling (``dt`` s over the profile's own duration) and the solver.
 
     - `slip_limit`: largest admissible peak slip ratio of every wheel contact (1);

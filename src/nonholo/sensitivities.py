@@ -393,7 +393,8 @@ def table_rows(ds: xr.Dataset) -> list[list[str]]:
     for m in ds.metric.values:
         for p in ds.parameter.values:
             rows.append([
-                str(m), fmt(float(ds.value.sel(metric=m))), str(ds.metric_units.sel(metric=m).item()),
+                str(m), fmt(float(ds.value.sel(metric=m))),
+                str(ds.metric_units.sel(metric=m).item()),
                 str(p), fmt(float(ds.parameter_value.sel(parameter=p))),
                 fmt(float(ds.gradient.sel(metric=m, parameter=p))),
                 str(ds.gradient_units.sel(metric=m, parameter=p).item()),
