@@ -349,6 +349,7 @@ def envelope(
             err.print(f"figure: {p}")
 
 
+@app.command()
 def sensitivities(
     config: Annotated[FsPath, typer.Argument(help="sweep config (TOML): robot, scenario, "
                                              "sampling, solver; its axes are the default "
