@@ -80,12 +80,15 @@ def test_search_agrees_with_bisection_over_a_grid(kind):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name,rel_step", [("robot.mu", 1e-3), ("robot.m1", 1e-3),
-                                           ("path.segments.1.radius", 1e-2)])  # fmt: skip
+                                           ("path.segments.1.radius", 1e-2),
+                                           ("robot.h_z", 1e-2)])  # fmt: skip
 def test_derivatives_match_central_differences(name, rel_step):
     # R1 = 1.2 m, mu = 0.3: the binding peak sits in the first arc, so R1 matters
-    base = {"path.segments.1.radius": 1.2, "robot.mu": 0.3}
+    # (h_z = 0.5 m: load transfer on, the slip limit still binding)
+    base = {"path.segments.1.radius": 1.2, "robot.mu": 0.3, "robot.h_z": 0.5}
     robot, sc, _ = _case("three_wheel", base)
-    x0 = {"robot.mu": 0.3, "path.segments.1.radius": 1.2, "robot.m1": float(robot.m1)}[name]
+    x0 = {"robot.mu": 0.3, "path.segments.1.radius": 1.2, "robot.m1": float(robot.m1),
+          "robot.h_z": 0.5}[name]  # fmt: skip
     f = lambda x: _envelope("three_wheel", {**base, name: x}).v_star
     grad = float(jax.jit(jax.grad(f))(x0))
     h = rel_step * x0

@@ -33,8 +33,10 @@ from .params import SPEED_SCALE, apply, units, validate_names
 
 ENVELOPE_DEFAULTS = {"speed": SPEED_SCALE, "lower": 0.05, "upper": 5.0, "rtol": 1e-8,
                      "derivatives": [], "fastest": False}  # fmt: skip
-#: Grid points per compiled chunk.
-CHUNK = 16
+#: Grid points per compiled call. Larger vmapped chunks of the search (16 points) wedged
+#: XLA:CPU on this project's 2-core machine (every thread idle on a futex; see the sweep
+#: kernel's MAX_EVALUATIONS); one point per call runs.
+CHUNK = 1
 
 
 def envelope_options(plan) -> dict:
@@ -129,7 +131,9 @@ def compute_envelopes(plan, opts, *, progress=None):
         return out
 
     d0 = np.array([_current(robot0, scenario0, d) for d in ders], float)
-    fn = jax.jit(jax.vmap(with_derivatives, in_axes=(0, None)))
+    one = jax.jit(with_derivatives)
+    fn = jax.jit(jax.vmap(with_derivatives, in_axes=(0, None))) if CHUNK > 1 else (
+        lambda cols, d: jax.tree.map(lambda x: x[None], one(cols[0], d)))  # fmt: skip
     size = min(CHUNK, R)
     chunks = math.ceil(R / size)
     results: dict[str, list] = {}
