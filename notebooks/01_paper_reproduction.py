@@ -124,7 +124,8 @@ rows = [
                                                              "mean")),
     ("M_NS accelerating 0.5 -> 1.0 m/s [N m]", 3.97, at(ds3, "drive_motor_torque", 18.6, 21.4)),
     ("M_NS braking [N m]", 2.92, at(ds3, "drive_motor_torque", 30.5, 37.0, "mean")),
-    ("friction limit mu N on 2z [N]", 1024.2, float(ds3.friction_limit_2z[0])),
+    ("friction limit mu N on 2z = 2 + 3 [N]", 1024.2,
+     float(ds3.friction_limit_2[0] + ds3.friction_limit_3[0])),
     ("friction limit mu N on wheel 4 [N]", 1008.5, float(ds3.friction_limit_4[0])),
 ]
 print(f"{'quantity':48s} {'paper':>9s} {'here':>9s} {'diff':>7s}")

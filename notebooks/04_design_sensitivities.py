@@ -61,7 +61,7 @@ scenario = nh.paper_scenario()
 c80 = nh.robocar_c80()
 ds3 = sens.sensitivities(
     c80, scenario,
-    ["peak_drive_motor_torque", "rms_drive_motor_torque", "energy", "peak_slip_ratio_2z",
+    ["peak_drive_motor_torque", "rms_drive_motor_torque", "energy", "peak_slip_ratio_2",
      "peak_slip_ratio_4"],
     ["robot.m1", "robot.i_N", "robot.I_z1", "robot.M_o", "profile.speed_scale"],
     dt=0.2, settings=settings,

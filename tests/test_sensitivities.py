@@ -31,7 +31,7 @@ CASES = {
         ["robot.r", "robot.l", "robot.k", "path.segments.1.radius",
          "robot.m1", "robot.i_N", "robot.I_z1", "robot.M_o"],
         ["peak_drive_motor_torque", "rms_drive_motor_torque", "peak_steer_torque",
-         "peak_steer_motor_torque", "energy", "peak_slip_ratio_2z", "peak_slip_ratio_4",
+         "peak_steer_motor_torque", "energy", "peak_slip_ratio_2", "peak_slip_ratio_3", "peak_slip_ratio_4",
          "travel_time"],
     ),
     "two_wheel": (
@@ -183,7 +183,7 @@ def test_forward_and_reverse_mode_agree_and_series_jacobian():
 # -- compile-free checks ------------------------------------------------------------------------
 def test_metric_names_follow_the_declarations():
     c80, p2 = nh.robocar_c80(), nh.pioneer_2dx()
-    assert {"peak_slip_ratio_2z", "peak_slip_ratio_4", "peak_steer_torque",
+    assert {"peak_slip_ratio_2", "peak_slip_ratio_3", "peak_slip_ratio_4", "peak_steer_torque",
             "rms_drive_motor_torque", "energy", "travel_time", "v_star"} <= set(
         S.metric_names(c80))  # fmt: skip
     assert {"peak_slip_ratio_2", "peak_slip_ratio_3", "peak_motor_torque_2",

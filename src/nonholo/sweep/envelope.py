@@ -33,10 +33,8 @@ from .params import SPEED_SCALE, apply, units, validate_names
 
 ENVELOPE_DEFAULTS = {"speed": SPEED_SCALE, "lower": 0.05, "upper": 5.0, "rtol": 1e-8,
                      "derivatives": [], "fastest": False}  # fmt: skip
-#: Grid points per compiled call. Larger vmapped chunks of the search (16 points) wedged
-#: XLA:CPU on this project's 2-core machine (every thread idle on a futex; see the sweep
-#: kernel's MAX_EVALUATIONS); one point per call runs.
-CHUNK = 1
+#: Grid points per compiled call.
+CHUNK = 8
 
 
 def envelope_options(plan) -> dict:
@@ -122,18 +120,23 @@ def compute_envelopes(plan, opts, *, progress=None):
         }
         return out
 
-    def with_derivatives(col, dvals):
-        out = outputs(col, dvals)
+    # Values and derivatives are compiled apart: one program holding both the search and the
+    # reverse pass through it wedged XLA:CPU (every thread idle), each alone runs.
+    values_fn = jax.jit(jax.vmap(outputs))
+    grad_fn = jax.jit(jax.vmap(jax.grad(lambda col, d: point(col, d).v_star, argnums=1)))
+
+    def fn(cols, d):
+        out = values_fn(cols, d)
         if ders:
-            grad = jax.grad(lambda d: point(col, d).v_star)(dvals)
+            grad = grad_fn(cols, d)
             for k, name in enumerate(ders):
-                out[f"d_v_star_d_{_label(name)}"] = grad[k]
+                out[f"d_v_star_d_{_label(name)}"] = grad[:, k]
         return out
 
-    d0 = np.array([_current(robot0, scenario0, d) for d in ders], float)
-    one = jax.jit(with_derivatives)
-    fn = jax.jit(jax.vmap(with_derivatives, in_axes=(0, None))) if CHUNK > 1 else (
-        lambda cols, d: jax.tree.map(lambda x: x[None], one(cols[0], d)))  # fmt: skip
+    # each run's own value of every differentiated parameter (an axis's, else the base's)
+    dcols = np.stack([cols[:, names.index(d)] if d in names else
+                      np.full(R, _current(robot0, scenario0, d)) for d in ders], -1) if ders else (
+        np.zeros((R, 0)))  # fmt: skip
     size = min(CHUNK, R)
     chunks = math.ceil(R / size)
     results: dict[str, list] = {}
@@ -143,7 +146,7 @@ def compute_envelopes(plan, opts, *, progress=None):
         idx = np.arange(i * size, min((i + 1) * size, R))
         pad = np.concatenate([idx, np.full(size - len(idx), idx[-1])])
         t0 = time.perf_counter()
-        got = fn(jnp.asarray(cols[pad]), jnp.asarray(d0))
+        got = fn(jnp.asarray(cols[pad]), jnp.asarray(dcols[pad]))
         got = {k: np.asarray(v)[: len(idx)] for k, v in got.items()}
         if compile_s is None:
             compile_s = time.perf_counter() - t0
