@@ -95,10 +95,17 @@ def test_two_wheel_from_scenario_file(tmp_path):
         "--out",
         str(tmp_path / "out"),
         "--no-figures",
+        "--set",
+        "h_z=0.3",
     )
     assert proc.returncode == 0, proc.stderr
     ds = xr.open_dataset(tmp_path / "out" / "timeseries.nc")
     assert "phi" not in ds and "omega_4" in ds and ds.attrs["robot"] == "two_wheel"
+    # --set h_z: the loads move with the accelerations (load transfer), their sum does not
+    assert ds.attrs["param_h_z"] == 0.3
+    total = (ds.normal_load_2 + ds.normal_load_3 + ds.normal_load_4).values
+    assert np.ptp(total) < 1e-12 * total[0]
+    assert np.ptp(ds.normal_load_4.values) > 1.0 and ds.attrs["summary_tip_margin"] < 1.0
     for name in [
         "wheel_torque_2",
         "wheel_torque_3",
@@ -121,6 +128,9 @@ def test_two_wheel_from_scenario_file(tmp_path):
         (["--robot", "four_wheel"], "--robot: unknown robot 'four_wheel'"),
         (["--robot", "two_wheel", "--scenario", "nowhere.toml"], "neither a named scenario"),
         (["--robot", "two_wheel", "--rtol", "0"], "--rtol must lie in (0, 1)"),
+        (["--robot", "two_wheel", "--set", "nope=1"], "--set: pioneer_2dx: unknown parameter"),
+        (["--robot", "two_wheel", "--set", "h_z"], "--set: expected NAME=VALUE"),
+        (["--robot", "three_wheel", "--set", "m1=-1"], "--set: ThreeWheelRobot.m1 must lie in"),
     ],
 )
 def test_bad_input_exits_2_without_traceback(tmp_path, args, message):

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,7 +17,11 @@ from nonholo.envelope import (
     FOUND,
     NO_SLIP,
     SLIPS_AT_LOWER,
+    affine_loads,
+    closed_form_envelope,
+    envelope_on_family,
     limit_margin,
+    sampled_margin,
     speed_envelope,
 )
 from nonholo.evaluate import run_scaled, speed_family
@@ -42,40 +47,62 @@ def _envelope(kind, values, lower=0.05, upper=5.0, rtol=1e-12):
     return speed_envelope(robot, sc, SETTINGS, t, lower, upper, rtol)
 
 
-def _bisection(kind, values, lo, hi, steps=60):
-    """60 halvings of [lo, hi] on the same margin (geometry and family built here)."""
-    robot, sc, t = _case(kind, values)
-    end = sc.profile.distance(sc.profile.duration) * (1 + 1e-12)
-    geometry = solve_path_geometry(robot, sc.path, end, SETTINGS)
-    family = speed_family(robot, sc, geometry, t)
-    margin = lambda c: limit_margin(run_scaled(robot, sc, geometry, family, c))
-
-    def body(_, b):
-        lo, hi = b
-        mid = 0.5 * (lo + hi)
-        safe = margin(mid) >= 0
-        return jnp.where(safe, mid, lo), jnp.where(safe, hi, mid)
-
-    return jax.lax.fori_loop(0, steps, body, (jnp.asarray(lo), jnp.asarray(hi)))[0]
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["three_wheel", "two_wheel"])
-def test_search_agrees_with_bisection_over_a_grid(kind):
-    radii = jnp.array([1.5, 3.0, 5.0])
-    mus = jnp.array([0.1, 0.3, 0.6])
-    R, M = jnp.meshgrid(radii, mus, indexing="ij")
-    R, M = R.reshape(-1), M.reshape(-1)
-    vals = lambda r, m: {"path.segments.1.radius": r, "robot.mu": m}
-    env = jax.jit(jax.vmap(lambda r, m: _envelope(kind, vals(r, m))))(R, M)
-    assert np.all(np.asarray(env.status) == FOUND), env.status
-    # bisection from a bracket that holds the root but is not the search's own
-    ref = jax.jit(jax.vmap(lambda r, m, v: _bisection(kind, vals(r, m), 0.05, 2.0 * v)))(
-        R, M, env.v_star)
-    rel = np.abs(np.asarray(env.v_star) - np.asarray(ref)) / np.asarray(ref)
-    print(kind, "v*", np.asarray(env.v_star), "worst rel", rel.max(), "iterations",
-          np.asarray(env.iterations))  # fmt: skip
-    assert rel.max() < 1e-6
+def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
+    """Over 20 radii x 20 friction coefficients: the bracketed Newton search against the
+    closed form on the same samples (`sampled_margin`), and against 60 halvings of a bracket
+    that is not the search's own (the default margin, peaks refined between samples). One
+    geometry per radius; the friction axis only moves the limit."""
+    radii = jnp.linspace(1.2, 6.0, 20)
+    mus = jnp.linspace(0.1, 0.6, 20)
+    lower, upper = 0.05, 5.0
+    t = jnp.linspace(0.0, nh.paper_scenario().profile.duration, 101)
+
+    def per_radius(radius):
+        robot, sc = apply(_robot(kind), nh.paper_scenario(), {"path.segments.1.radius": radius})
+        end = sc.profile.distance(sc.profile.duration) * (1 + 1e-12)
+        geometry = solve_path_geometry(robot, sc.path, end, SETTINGS)
+        family = speed_family(robot, sc, geometry, t)
+        affine = affine_loads(robot, family)
+
+        def per_mu(mu):
+            r = eqx.tree_at(lambda x: x.mu, robot, mu)
+            closed = closed_form_envelope(affine, mu, lower, upper)
+            sampled = envelope_on_family(r, sc, geometry, family, lower, upper, 1e-12,
+                                         margin_of=sampled_margin)  # fmt: skip
+            refined = envelope_on_family(r, sc, geometry, family, lower, upper, 1e-12)
+            margin = lambda c: limit_margin(run_scaled(r, sc, geometry, family, c))
+
+            def halve(_, b):
+                mid = 0.5 * (b[0] + b[1])
+                safe = margin(mid) >= 0
+                return jnp.where(safe, mid, b[0]), jnp.where(safe, b[1], mid)
+
+            top = jnp.where(jnp.isfinite(refined.v_star), 2.0 * refined.v_star, upper)
+            bisected = jax.lax.fori_loop(0, 60, halve, (jnp.asarray(lower), top))[0]
+            return (closed.v_star, closed.status, sampled.v_star, sampled.status,
+                    refined.v_star, refined.status, bisected)
+
+        return affine.residual, jax.vmap(per_mu)(mus)
+
+    residual, out = jax.jit(jax.vmap(per_radius))(radii)
+    cf, cf_status, vs, vs_status, vr, vr_status, vb = (np.asarray(x) for x in out)
+    print(kind, "affinity residual", float(np.max(residual)), "statuses",
+          np.unique(vr_status, return_counts=True))  # fmt: skip
+    assert float(np.max(residual)) < 1e-12  # measured 8e-15 (C80), 5e-15 (Pioneer)
+    assert np.array_equal(cf_status, vs_status) and np.array_equal(vs_status, vr_status)
+    assert np.sum(vr_status == FOUND) >= 300  # most of the grid has a root in [lower, upper]
+    found = vr_status == FOUND
+    rel_cf = np.abs(cf[found] - vs[found]) / vs[found]
+    # the bisection's bracket ends within 2^-60 of its width of the root: compare where the
+    # root lies below the bracket top
+    rel_b = np.abs(vb[found] - vr[found]) / vr[found]
+    print(kind, "closed form vs search", rel_cf.max(), "bisection vs search", rel_b.max(),
+          "refined below sampled by at most", np.max((vs[found] - vr[found]) / vs[found]))
+    assert rel_cf.max() < 1e-9  # measured ~1e-13 at the paper case
+    assert rel_b.max() < 1e-6
+    assert np.all(vr[found] <= vs[found] * (1 + 1e-12))  # refinement only adds peaks
 
 
 @pytest.mark.slow

@@ -48,6 +48,11 @@ def simulate(
         bool,
         typer.Option(help="also write the event instants (joins, knots; both one-sided values)"),
     ] = False,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="robot parameter NAME=VALUE over the preset (SI units; "
+                     "repeatable), e.g. --set h_z=0.5 --set mu=0.3"),
+    ] = None,
 ) -> None:
     """Run one scenario: writes OUT/timeseries.nc and the figures (paper Figs. 5-8).
 
@@ -75,7 +80,19 @@ def simulate(
         loaded = load_scenario(scenario)
     except ConfigError as e:
         _fail(str(e))
-    model = nh.robot_preset(robot)
+    overrides = {}
+    for item in set_ or []:
+        name, eq, value = item.partition("=")
+        try:
+            overrides[name.strip()] = float(value) if eq else None
+        except ValueError:
+            overrides[name.strip()] = None
+        if overrides[name.strip()] is None or not np.isfinite(overrides[name.strip()]):
+            _fail(f"--set: expected NAME=VALUE with a finite number, got {item!r}")
+    try:
+        model = nh.robot_preset(robot, **overrides)
+    except ValueError as e:
+        _fail(f"--set: {e}")
     settings = nh.SolverSettings(rtol=rtol, atol=atol)
     t = jnp.asarray(loaded.t)
     start = time.perf_counter()

@@ -44,6 +44,7 @@ import jax.numpy as jnp
 from ._types import Array
 from .evaluate import OK, Run, SpeedFamily, run_scaled, speed_family
 from .geometry import SolverSettings, solve_path_geometry
+from .loads import loads
 from .scenario import Scenario
 
 #: Envelope status codes (CF flag_values 0..4).
@@ -85,6 +86,14 @@ def limit_margin(run: Run) -> Array:
     the smallest normal load over its static value (a wheel lifts at 0; with the centre of
     gravity at ground height it never moves from 1)."""
     return jnp.minimum(slip_margin(run), run.summary.tip_margin)
+
+
+def sampled_margin(run: Run) -> Array:
+    """`limit_margin` on the run's samples alone (grid and both sides of every event, no
+    refinement between them): the margin whose first zero `closed_form_envelope` gives in
+    closed form."""
+    ratio = jnp.where(run.samples.valid[:, None], run.loads.slip_ratio, -jnp.inf)
+    return jnp.minimum(1.0 - jnp.max(ratio), run.summary.tip_margin)
 
 
 #: What binds at the envelope (`Envelope.binding_cause`).
@@ -137,8 +146,8 @@ def _search(margin, lower, upper, rtol):
     return c_star, status, it
 
 
-def speed_envelope(robot, scenario: Scenario, settings: SolverSettings, t,
-                   lower=0.05, upper=5.0, rtol=1e-8, *, margin_of=limit_margin) -> Envelope:  # fmt: skip
+def speed_envelope(robot, scenario: Scenario, settings: SolverSettings, t, lower=0.05,
+                   upper=5.0, rtol=1e-8, *, margin_of=limit_margin) -> Envelope:  # fmt: skip
     """The envelope speed scale of ``robot`` on ``scenario`` (its profile at scale 1 sampled
     on the grid ``t`` over its duration; the variant at scale c on ``t / c``). Solves the
     geometry once. Pure, jittable, vmappable, differentiable in any parameter of ``robot``
@@ -183,6 +192,112 @@ def envelope_on_family(robot, scenario, geometry, family: SpeedFamily, lower, up
                     binding_cause=cause, run=run)  # fmt: skip
 
 
-__all__ = ["CAUSES", "ENVELOPE_STATUS", "Envelope", "envelope_on_family", "limit_margin",
-           "slip_margin",
-           "speed_envelope"]  # fmt: skip
+# -- the closed form along the time-scaled family --------------------------------------------
+
+
+class AffineLoads(eqx.Module):
+    r"""Each sample's friction and normal load along the time-scaled family as affine
+    functions of $x = c^2$: with $\dot q_c = c\,\dot q$ and $\ddot q_c = c^2 \ddot q$ at a fixed
+    distance, and the passive forces constant once their smooth signs saturate,
+
+        F_w(x) = F0 + x F1,      N_w(x) = N0 + x N1
+
+    per sample (leading axis n, the family's samples only) and wheel contact (axis nw); F has
+    a last axis (circumferential, transverse). `valid`: the samples that count.
+    `residual`: the largest relative departure from affinity at $x = 9$ (c = 3) over all
+    samples and wheels: rounding-sized when the model is affine along the family (the robot's
+    split of a lumped force between wheels in proportion to loads that move with $x$, with
+    load transfer, is not: then the closed form does not apply)."""
+
+    F0: Array
+    F1: Array
+    N0: Array
+    N1: Array
+    valid: Array
+    residual: Array
+
+
+def affine_loads(robot, family: SpeedFamily) -> AffineLoads:
+    """The `AffineLoads` of ``robot`` along ``family`` from its loads at c = 1 and c = 2
+    (checked at c = 3). ``robot`` may differ from the family's in its dynamic parameters."""
+    ns = family.samples.t.shape[0]
+    head = lambda tree: jax.tree.map(
+        lambda x: x[:ns] if eqx.is_array(x) and x.ndim >= 1 and x.shape[0] > ns else x, tree)
+    inverse = head(family.inverse)
+
+    def at(c):
+        L = loads(robot, head(family.scaled_motion(c)), inverse)
+        return L.friction, L.normal_load
+
+    (F_1, N_1), (F_4, N_4), (F_9, N_9) = at(1.0), at(2.0), at(3.0)
+    F1, N1 = (F_4 - F_1) / 3.0, (N_4 - N_1) / 3.0
+    F0, N0 = F_1 - F1, N_1 - N1
+    scale = jnp.maximum(jnp.max(jnp.abs(F_9)), jnp.max(jnp.abs(N_9)))
+    valid = family.samples.valid
+    off = jnp.maximum(jnp.max(jnp.abs(F0 + 9.0 * F1 - F_9), axis=(1, 2)),
+                      jnp.max(jnp.abs(N0 + 9.0 * N1 - N_9), axis=1))  # fmt: skip
+    residual = jnp.max(jnp.where(valid, off, 0.0)) / scale
+    return AffineLoads(F0=F0, F1=F1, N0=N0, N1=N1, valid=valid, residual=residual)
+
+
+class ClosedForm(eqx.Module):
+    """`closed_form_envelope`'s result (scalars): `v_star`, `status` (found,
+    no_slip_up_to_upper or slips_at_lower), `binding_cause` (index into `CAUSES`), and the
+    binding `sample` (index into the family's samples) and `wheel` (index into the robot's
+    contacts)."""
+
+    v_star: Array
+    status: Array
+    binding_cause: Array
+    sample: Array
+    wheel: Array
+
+
+def closed_form_envelope(affine: AffineLoads, mu, lower=0.05, upper=5.0) -> ClosedForm:
+    r"""The envelope speed scale on the family's samples in closed form: the first $x = c^2$
+    above ``lower``^2 at which a sample's friction leaves its cone, $q(x) = |F0 + x F1|^2 -
+    \mu^2 (N0 + x N1)^2$ crossing zero upwards (a quadratic in x), or its load reaches zero
+    ($N0 + x N1 = 0$, tip), minimised over samples and wheels. Equal to `speed_envelope`
+    with ``margin_of=sampled_margin`` (no refinement between samples) to the search's
+    tolerance. ``mu`` only moves the limit: vmap this over friction coefficients on one
+    `AffineLoads`. Differentiable in ``mu`` and through ``affine`` in every parameter."""
+    mu = jnp.asarray(mu, float)
+    x_lo = jnp.asarray(lower, float) ** 2
+    x_hi = jnp.asarray(upper, float) ** 2
+    F0, F1, N0, N1 = affine.F0, affine.F1, affine.N0, affine.N1
+    m2 = mu**2
+    A = jnp.sum(F1 * F1, -1) - m2 * N1**2
+    B = jnp.sum(F0 * F1, -1) - m2 * N0 * N1
+    C = jnp.sum(F0 * F0, -1) - m2 * N0**2
+    disc = B**2 - A * C
+    real = disc >= 0
+    root = jnp.sqrt(jnp.where(real, disc, 0.0))
+    qq = -(B + jnp.where(B >= 0, root, -root))  # the roots are qq / A and C / qq
+    safe_div = lambda a, b: jnp.where(b != 0, a / jnp.where(b != 0, b, 1.0), jnp.inf)
+    inf = jnp.full_like(A, jnp.inf)
+
+    def upward(r):  # a crossing into slip above the range's lower end
+        return real & jnp.isfinite(r) & (r > x_lo) & (A * r + B > 0)
+
+    r1, r2 = safe_div(qq, A), safe_div(C, qq)
+    x_slip = jnp.minimum(jnp.where(upward(r1), r1, inf), jnp.where(upward(r2), r2, inf))
+    r_tip = safe_div(-N0, N1)
+    x_tip = jnp.where((N1 < 0) & (r_tip > x_lo), r_tip, inf)
+    valid = affine.valid[:, None]
+    x_slip, x_tip = jnp.where(valid, x_slip, jnp.inf), jnp.where(valid, x_tip, jnp.inf)
+    unsafe_lo = valid & ((A * x_lo**2 + 2 * B * x_lo + C > 0) | (N0 + N1 * x_lo <= 0))
+    x_all = jnp.minimum(x_slip, x_tip)
+    flat = jnp.argmin(jax.lax.stop_gradient(x_all))
+    sample, wheel = jnp.unravel_index(flat, x_all.shape)
+    x_star = x_all.reshape(-1)[flat]
+    cause = (x_tip.reshape(-1)[flat] <= x_slip.reshape(-1)[flat]).astype(jnp.int8)
+    status = jnp.where(jnp.any(unsafe_lo), SLIPS_AT_LOWER,
+                       jnp.where(x_star >= x_hi, NO_SLIP, FOUND))  # fmt: skip
+    v = jnp.sqrt(jnp.where(status == FOUND, x_star, 1.0))
+    v = jnp.where(status == FOUND, v, jnp.where(status == NO_SLIP, upper, jnp.nan))
+    return ClosedForm(v_star=v, status=status, binding_cause=cause, sample=sample, wheel=wheel)
+
+
+__all__ = ["CAUSES", "ENVELOPE_STATUS", "AffineLoads", "ClosedForm", "Envelope", "affine_loads",
+           "closed_form_envelope", "envelope_on_family", "limit_margin", "sampled_margin",
+           "slip_margin", "speed_envelope"]  # fmt: skip

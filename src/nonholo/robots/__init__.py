@@ -9,10 +9,12 @@ from .two_wheel import pioneer_2dx as pioneer_2dx
 ROBOTS = {"three_wheel": robocar_c80, "two_wheel": pioneer_2dx}
 
 
-def robot_preset(kind: str) -> AbstractRobot:
+def robot_preset(kind: str, **overrides) -> AbstractRobot:
     """The default preset of a robot kind: ``"three_wheel"`` -> `robocar_c80`,
-    ``"two_wheel"`` -> `pioneer_2dx`."""
+    ``"two_wheel"`` -> `pioneer_2dx`, with parameter ``overrides`` (names of the preset's
+    fields; unknown names and values out of range raise ValueError)."""
     try:
-        return ROBOTS[kind]()
+        make = ROBOTS[kind]
     except KeyError:
         raise ValueError(f"unknown robot {kind!r}; accepted: {', '.join(sorted(ROBOTS))}") from None
+    return make(**overrides)
