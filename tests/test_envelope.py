@@ -158,3 +158,51 @@ def test_bad_envelope_tables_exit_2_naming_the_key(tmp_path, table, key):
     r = _cli("envelope", str(tmp_path / "c.toml"), "--out", str(tmp_path / "o"), cwd=tmp_path)
     assert r.returncode == 2, r.stderr
     assert key in r.stderr and "Traceback" not in r.stderr
+
+
+_STATUS_CONFIG = """
+[robot]
+kind = "three_wheel"
+preset = "robocar_c80"
+[scenario]
+preset = "paper"
+[sampling]
+dt = 0.4
+[solver]
+rtol = 1e-8
+atol = 1e-8
+{axes}
+[envelope]
+lower = 0.5
+upper = 5.0
+rtol = 1e-8
+max_iterations = {iterations}
+"""
+
+
+@pytest.mark.slow
+def test_every_status_through_the_cli(tmp_path):
+    """Each status of `ENVELOPE_STATUS` from `nonholo envelope`: a first arc too tight for the
+    C80 (infeasible), a floor too slippery for the lowest speed (slips_at_lower), the paper's
+    floor (found), a grippy one that never slips up to 5x (no_slip_up_to_upper); and one
+    Newton step allowed (not_converged)."""
+    import xarray as xr
+
+    axes = ('[[axes]]\nparam = "path.segments.1.radius"\nlabel = "R1"\nvalues = [0.2, 2.0]\n'
+            '[[axes]]\nparam = "robot.mu"\nlabel = "mu"\nvalues = [0.01, 0.2, 5.0]\n')
+    (tmp_path / "a.toml").write_text(_STATUS_CONFIG.format(axes=axes, iterations=60))
+    (tmp_path / "b.toml").write_text(_STATUS_CONFIG.format(axes="", iterations=1))
+    got = {}
+    for name in ("a", "b"):
+        r = _cli("envelope", str(tmp_path / f"{name}.toml"), "--out", str(tmp_path / name),
+                 "--no-figures", cwd=tmp_path)  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        ds = xr.open_zarr(tmp_path / name / "envelope.zarr")
+        meanings = ds.status.attrs["flag_meanings"].split()
+        got[name] = (ds, [meanings[int(k)] for k in np.ravel(ds.status.values)])
+    ds, statuses = got["a"]
+    assert statuses == ["infeasible"] * 3 + ["slips_at_lower", "found", "no_slip_up_to_upper"]
+    v = ds.v_star.values
+    assert np.all(np.isnan(v[0])) and np.isnan(v[1, 0]) and v[1, 2] == 5.0
+    assert v[1, 1] == pytest.approx(1.3488, rel=1e-3)  # the paper floor (docs: 1.34878)
+    assert got["b"][1] == ["not_converged"]

@@ -100,7 +100,7 @@ def sampled_margin(run: Run) -> Array:
 CAUSES = ("slip", "tip")
 
 
-def _search(margin, lower, upper, rtol):
+def _search(margin, lower, upper, rtol, max_iterations=MAX_ITERATIONS):
     """Scan + safeguarded Newton on ``margin(c)`` (gradients stopped: values only)."""
     cs = jnp.geomspace(lower, upper, SCAN_POINTS)
     ms = jax.vmap(margin)(cs)
@@ -117,7 +117,7 @@ def _search(margin, lower, upper, rtol):
 
     def cond(carry):
         lo, hi, x, m_x, it = carry
-        return (hi - lo > rtol * hi) & (it < MAX_ITERATIONS) & (m_x != 0)
+        return (hi - lo > rtol * hi) & (it < max_iterations) & (m_x != 0)
 
     def body(carry):
         lo, hi, x, m_x, it = carry
@@ -147,23 +147,26 @@ def _search(margin, lower, upper, rtol):
 
 
 def speed_envelope(robot, scenario: Scenario, settings: SolverSettings, t, lower=0.05,
-                   upper=5.0, rtol=1e-8, *, margin_of=limit_margin) -> Envelope:  # fmt: skip
+                   upper=5.0, rtol=1e-8, *, margin_of=limit_margin,
+                   max_iterations: int = MAX_ITERATIONS) -> Envelope:  # fmt: skip
     """The envelope speed scale of ``robot`` on ``scenario`` (its profile at scale 1 sampled
     on the grid ``t`` over its duration; the variant at scale c on ``t / c``). Solves the
     geometry once. Pure, jittable, vmappable, differentiable in any parameter of ``robot``
     and ``scenario`` (implicit differentiation at the root).
 
     ``margin_of(run)``: the margin whose first zero is sought (default: `limit_margin`, the
-    nearer of slip and tip; `slip_margin` for slip alone)."""
+    nearer of slip and tip; `slip_margin` for slip alone). ``max_iterations``: the most
+    Newton / bisection steps after the scan (then status not_converged)."""
     sigma_end = scenario.profile.distance(scenario.profile.duration) * (1.0 + 1e-12)
     geometry = solve_path_geometry(robot, scenario.path, sigma_end, settings)
     family = speed_family(robot, scenario, geometry, t)
     return envelope_on_family(robot, scenario, geometry, family, lower, upper, rtol,
-                              margin_of=margin_of)  # fmt: skip
+                              margin_of=margin_of, max_iterations=max_iterations)  # fmt: skip
 
 
 def envelope_on_family(robot, scenario, geometry, family: SpeedFamily, lower, upper, rtol,
-                       *, margin_of=limit_margin) -> Envelope:  # fmt: skip
+                       *, margin_of=limit_margin,
+                       max_iterations: int = MAX_ITERATIONS) -> Envelope:  # fmt: skip
     """`speed_envelope` on an already solved geometry and its `SpeedFamily`; ``robot`` may
     differ from the family's in dynamic parameters and friction."""
     lower = jnp.asarray(lower, float)
@@ -174,7 +177,7 @@ def envelope_on_family(robot, scenario, geometry, family: SpeedFamily, lower, up
         r, sc, g, f = frozen
         return margin_of(run_scaled(r, sc, g, f, c))
 
-    c_star, status, iterations = _search(margin_frozen, lower, upper, rtol)
+    c_star, status, iterations = _search(margin_frozen, lower, upper, rtol, max_iterations)
     c_star = jax.lax.stop_gradient(c_star)
     run = run_scaled(robot, scenario, geometry, family, c_star)
     m = margin_of(run)

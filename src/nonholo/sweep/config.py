@@ -76,7 +76,7 @@ DEFAULT_SERIES_RUNS = 10
 #: Named scenarios for ``[scenario] preset``.
 SCENARIOS = {"paper": paper_scenario}
 #: Keys of the ``[envelope]`` table (validated for finiteness only; used by a later issue).
-ENVELOPE_KEYS = ("speed", "lower", "upper", "rtol", "derivatives", "fastest")
+ENVELOPE_KEYS = ("speed", "lower", "upper", "rtol", "max_iterations", "derivatives", "fastest")
 
 _LABEL = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*$")
 
@@ -153,6 +153,7 @@ class EnvelopeSection(_Strict):
     lower: Any = None
     upper: Any = None
     rtol: Any = None
+    max_iterations: Any = None
     derivatives: Any = None
     fastest: Any = None
 

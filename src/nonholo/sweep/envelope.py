@@ -8,6 +8,7 @@ The config is a sweep config (robot, scenario, sampling, solver, axes) plus an
     lower = 0.05                      # search range of the speed scale
     upper = 5.0
     rtol = 1e-8                       # relative width of the final bracket
+    max_iterations = 60               # Newton / bisection steps after the scan
     derivatives = ["robot.mu", "path.segments.1.radius"]   # d v_star / d(parameter)
 
 Every grid point (run) gets its envelope (`nonholo.envelope.speed_envelope`: one geometry
@@ -27,12 +28,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import ConfigError
-from ..envelope import ENVELOPE_STATUS, speed_envelope
+from ..envelope import ENVELOPE_STATUS, MAX_ITERATIONS, speed_envelope
 from ..evaluate import COMPONENTS
 from .params import SPEED_SCALE, apply, units, validate_names
 
 ENVELOPE_DEFAULTS = {"speed": SPEED_SCALE, "lower": 0.05, "upper": 5.0, "rtol": 1e-8,
-                     "derivatives": [], "fastest": False}  # fmt: skip
+                     "max_iterations": MAX_ITERATIONS, "derivatives": [],
+                     "fastest": False}  # fmt: skip
 #: Grid points per compiled call.
 CHUNK = 8
 
@@ -60,6 +62,9 @@ def envelope_options(plan) -> dict:
                   f"upper = {opts['upper']}")  # fmt: skip
     if not 1e-14 <= opts["rtol"] <= 1e-2:
         raise bad("rtol", f"must lie in [1e-14, 1e-2], got {opts['rtol']}")
+    it = opts["max_iterations"]
+    if isinstance(it, bool) or not isinstance(it, int) or not 1 <= it <= 1000:
+        raise bad("max_iterations", f"must be an integer in [1, 1000], got {it!r}")
     ders = opts["derivatives"]
     if not isinstance(ders, list) or not all(isinstance(d, str) for d in ders):
         raise bad("derivatives", f"must be a list of parameter names, got {ders!r}")
@@ -100,7 +105,8 @@ def compute_envelopes(plan, opts, *, progress=None):
         if ders:
             robot, sc = apply(robot, sc, dict(zip(ders, dvals, strict=True)))
         t = jnp.linspace(0.0, sc.profile.duration, n)
-        env = speed_envelope(robot, sc, settings, t, opts["lower"], opts["upper"], opts["rtol"])
+        env = speed_envelope(robot, sc, settings, t, opts["lower"], opts["upper"], opts["rtol"],
+                             max_iterations=opts["max_iterations"])
         return env
 
     def outputs(col, dvals):
