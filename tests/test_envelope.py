@@ -15,8 +15,6 @@ import pytest
 import nonholo as nh
 from nonholo.envelope import (
     FOUND,
-    NO_SLIP,
-    SLIPS_AT_LOWER,
     affine_loads,
     closed_form_envelope,
     envelope_on_family,
@@ -86,7 +84,7 @@ def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
 
         return affine.residual, jax.vmap(per_mu)(mus)
 
-    residual, out = jax.jit(jax.vmap(per_radius))(radii)
+    residual, out = jax.jit(lambda r: jax.lax.map(per_radius, r))(radii)
     cf, cf_status, vs, vs_status, vr, vr_status, vb = (np.asarray(x) for x in out)
     print(kind, "affinity residual", float(np.max(residual)), "statuses",
           np.unique(vr_status, return_counts=True))  # fmt: skip
@@ -105,35 +103,44 @@ def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
     assert np.all(vr[found] <= vs[found] * (1 + 1e-12))  # refinement only adds peaks
 
 
+#: The differentiated parameters and the relative steps of their central differences.
+DERIVATIVES = {"robot.mu": 1e-3, "robot.m1": 1e-3, "path.segments.1.radius": 1e-2,
+               "robot.h_z": 1e-2}  # fmt: skip
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name,rel_step", [("robot.mu", 1e-3), ("robot.m1", 1e-3),
-                                           ("path.segments.1.radius", 1e-2),
-                                           ("robot.h_z", 1e-2)])  # fmt: skip
-def test_derivatives_match_central_differences(name, rel_step):
-    # R1 = 1.2 m, mu = 0.3: the binding peak sits in the first arc, so R1 matters
-    # (h_z = 0.5 m: load transfer on, the slip limit still binding)
+def test_derivatives_match_central_differences():
+    """d v*/d(mu, m1, R1, h_z) by implicit differentiation (one reverse pass) against central
+    differences with Richardson extrapolation (steps h and h/2: the O(h^2) truncation of a
+    1e-2 step was 7e-4 of d v*/d R1), all perturbed envelopes in one compiled program.
+    R1 = 1.2 m, mu = 0.3: the binding peak sits in the first arc, so R1 matters; h_z = 0.5 m:
+    load transfer on, the slip limit still binding."""
+    names = list(DERIVATIVES)
     base = {"path.segments.1.radius": 1.2, "robot.mu": 0.3, "robot.h_z": 0.5}
-    robot, sc, _ = _case("three_wheel", base)
-    x0 = {"robot.mu": 0.3, "path.segments.1.radius": 1.2, "robot.m1": float(robot.m1),
-          "robot.h_z": 0.5}[name]  # fmt: skip
-    f = lambda x: _envelope("three_wheel", {**base, name: x}).v_star
-    grad = float(jax.jit(jax.grad(f))(x0))
-    h = rel_step * x0
-    fj = jax.jit(f)
-    fd = float((fj(x0 + h) - fj(x0 - h)) / (2 * h))
-    rel = abs(grad - fd) / abs(fd)
-    print(name, "grad", grad, "fd", fd, "rel", rel)
-    assert rel < 1e-4
+    robot, _, _ = _case("three_wheel", base)
+    x0 = np.array([{**base, "robot.m1": float(robot.m1)}[n] for n in names])
+    f = lambda x: _envelope("three_wheel", {**base, **dict(zip(names, x, strict=True))}).v_star
+    grad = np.asarray(jax.jit(jax.grad(f))(jnp.asarray(x0)))
+    steps = np.array([DERIVATIVES[n] for n in names]) * np.abs(x0)
+    rows = [x0 + sign * frac * steps[j] * np.eye(len(names))[j]
+            for j in range(len(names)) for frac in (1.0, 0.5) for sign in (1.0, -1.0)]
+    vals = np.asarray(jax.jit(lambda X: jax.lax.map(f, X))(jnp.asarray(np.stack(rows))))
+    vals = vals.reshape(len(names), 2, 2)
+    fd_h = (vals[:, 0, 0] - vals[:, 0, 1]) / (2 * steps)
+    fd_h2 = (vals[:, 1, 0] - vals[:, 1, 1]) / steps
+    fd = (4 * fd_h2 - fd_h) / 3
+    rel = np.abs(grad - fd) / np.abs(fd)
+    for j, n in enumerate(names):
+        print(f"d v*/d {n}: implicit {grad[j]!r}, central {fd_h[j]!r} (h), {fd_h2[j]!r} (h/2), "
+              f"extrapolated {fd[j]!r}, rel {rel[j]:.1e}")
+    assert rel.max() < 1e-4
 
 
 @pytest.mark.slow
-def test_statuses_and_tip_cause():
-    slips = _envelope("three_wheel", {"robot.mu": 0.05}, lower=3.0, upper=5.0)
-    assert int(slips.status) == SLIPS_AT_LOWER and np.isnan(float(slips.v_star))
-    safe = _envelope("three_wheel", {"robot.mu": 0.5}, lower=0.05, upper=0.2)
-    assert int(safe.status) == NO_SLIP and float(safe.v_star) == pytest.approx(0.2)
-    # a tall C80 (centre of gravity 1.5 m up) on a grippy floor lifts its inner wheel first
-    tall = _envelope("three_wheel", {"robot.mu": 0.6, "robot.h_z": 1.5})
+def test_tip_cause():
+    """A tall C80 (centre of gravity 1.5 m up) on a grippy floor lifts its inner wheel before
+    any wheel slips (the other statuses: `test_every_status_through_the_cli`)."""
+    tall = jax.jit(lambda: _envelope("three_wheel", {"robot.mu": 0.6, "robot.h_z": 1.5}))()
     assert int(tall.status) == FOUND and int(tall.binding_cause) == 1
     assert 1.8 < float(tall.v_star) < 2.0  # tip margin 0.03 at 1.8, -0.2 at 2.0
     assert abs(float(tall.run.summary.tip_margin)) < 1e-6

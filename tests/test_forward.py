@@ -44,7 +44,7 @@ def test_failed_forward_run_says_so_and_is_nan():
         assert bool(jnp.all(jnp.isnan(getattr(run, name)))), f"{name} of a failed run is not NaN"
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 @pytest.mark.parametrize("transition", [None, 0.5])
 def test_two_wheel_forward_dynamics_with_pd_on_the_actuated_coordinates(transition):
     """Open loop, the zero-offset caster's swivel (a double integrator of tiny inertia) drifts
