@@ -120,7 +120,7 @@ def _cli(*args, cwd):
 @pytest.mark.parametrize("table,key", [
     ("", "envelope"),
     ('[envelope]\nspeed = "profile.cruise_speed"\n', "envelope.speed"),
-    ("[envelope]\nfastest = true\n", "envelope.fastest"),
+    ("[envelope]\nfastest = 1\n", "envelope.fastest"),
     ("[envelope]\nlower = 2.0\nupper = 1.0\n", "envelope.lower"),
     ('[envelope]\nderivatives = ["robot.nope"]\n', "envelope.derivatives"),
 ])  # fmt: skip

@@ -306,7 +306,9 @@ def envelope(
 ) -> None:
     """Largest slip-safe speed scale v* at every point of a config's axes: which wheel and
     friction component bind, where and when, and d v*/d(parameter) for the parameters the
-    [envelope] table names. Writes OUT/envelope.zarr, OUT/v_star.png, OUT/v_star_map.png."""
+    [envelope] table names. Writes OUT/envelope.zarr, OUT/v_star.png, OUT/v_star_map.png;
+    with `fastest = true` also OUT/fastest/<point>.toml (the time-optimal slip-safe profile
+    of each point, a scenario file) and OUT/fastest.png."""
     if not config.is_file():
         _fail(f"CONFIG: no such file: {config}")
     if out_dir.exists() and not out_dir.is_dir():
@@ -331,8 +333,17 @@ def envelope(
         task = bar.add_task("envelopes", total=plan.num_runs)
         results, compile_s, compute_s = envmod.compute_envelopes(
             plan, opts, progress=lambda k: bar.advance(task, k))
-    ds = envmod.envelope_dataset(plan, opts, results)
     out_dir.mkdir(parents=True, exist_ok=True)
+    kept = []
+    if opts["fastest"]:
+        with Progress(console=err, transient=True) as bar:
+            task = bar.add_task("fastest profiles", total=plan.num_runs)
+            times, kept, failures = envmod.compute_fastest(
+                plan, opts, out_dir, progress=lambda k: bar.advance(task, k))
+        results["fastest_travel_time"] = times
+        for f in failures:
+            err.print(f"[yellow]no fastest profile[/] {f}")
+    ds = envmod.envelope_dataset(plan, opts, results)
     ds.to_zarr(target, mode="w", consolidated=False)
     status = results["status"]
     rows = [("envelopes", str(plan.num_runs))]
@@ -346,6 +357,9 @@ def envelope(
     out.print(str(target))
     if figures:
         for p in envmod.envelope_figures(ds, plan.robot, out_dir):
+            err.print(f"figure: {p}")
+        p = envmod.fastest_figure(kept, out_dir)
+        if p is not None:
             err.print(f"figure: {p}")
 
 

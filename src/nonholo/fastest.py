@@ -271,6 +271,9 @@ def _vertices(on_mask, verts):
     return jnp.where(need[..., None], verts[None, None], jnp.nan)
 
 
+_solve = eqx.filter_jit(solve_path_geometry)
+
+
 @eqx.filter_jit
 def _coefficients_on_grid(robot, scenario, geometry, sigma, piece):
     """Coefficients at every knot, both sides: leaves (n, 2, ...)."""
@@ -378,7 +381,7 @@ def fastest_profile(
         raise ValueError(f"fastest_profile: v_cap must lie in (0, 100] m/s, got {v_cap}")
     path = scenario.path
     reach = 2.0 * float(path.length) + 10.0
-    geometry = eqx.filter_jit(solve_path_geometry)(robot, path, reach, settings)
+    geometry = _solve(robot, path, reach, settings)
     joins = np.asarray(geometry.joins)
     stop = float(geometry.sigma_stop)
     end_E = float(joins[-1]) if joins[-1] < reach else math.nan
@@ -466,11 +469,14 @@ def _segment_toml(seg) -> str:
 def scenario_toml(scenario: Scenario, fastest: FastestProfile, dt: float | None = None,
                   header: str = "") -> str:  # fmt: skip
     """A scenario file (`nonholo.config`) with ``scenario``'s path and the fastest profile's
-    knots, sampled every ``dt`` s (default: the shortest knot interval, at most 0.01 s)."""
+    knots, sampled every ``dt`` s or a little less, so that the grid ends on the last knot
+    (default: the shortest knot interval, at most 0.01 s)."""
     t = np.asarray(fastest.profile.t)
     v = np.asarray(fastest.profile.v)
     if dt is None:
         dt = float(min(0.01, np.min(np.diff(t))))
+    # a whole number of steps to the last knot: the sampled grid ends at the arrival
+    dt = float(t[-1]) / math.ceil(float(t[-1]) / dt)
     path = scenario.path
     segs = ",\n".join(f"  {_segment_toml(s)}" for s in path.segments)
     lines = [f"# {line}" for line in header.splitlines()] + [

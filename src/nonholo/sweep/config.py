@@ -76,7 +76,8 @@ DEFAULT_SERIES_RUNS = 10
 #: Named scenarios for ``[scenario] preset``.
 SCENARIOS = {"paper": paper_scenario}
 #: Keys of the ``[envelope]`` table (validated for finiteness only; used by a later issue).
-ENVELOPE_KEYS = ("speed", "lower", "upper", "rtol", "derivatives", "fastest")
+ENVELOPE_KEYS = ("speed", "lower", "upper", "rtol", "derivatives", "fastest", "fastest_points",
+                 "fastest_margin")
 
 _LABEL = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*$")
 
@@ -155,6 +156,8 @@ class EnvelopeSection(_Strict):
     rtol: Any = None
     derivatives: Any = None
     fastest: Any = None
+    fastest_points: Any = None
+    fastest_margin: Any = None
 
 
 class SweepSpec(_Strict):

@@ -32,7 +32,10 @@ from ..evaluate import COMPONENTS
 from .params import SPEED_SCALE, apply, units, validate_names
 
 ENVELOPE_DEFAULTS = {"speed": SPEED_SCALE, "lower": 0.05, "upper": 5.0, "rtol": 1e-8,
-                     "derivatives": [], "fastest": False}  # fmt: skip
+                     "derivatives": [], "fastest": False, "fastest_points": 2001,
+                     "fastest_margin": 1e-3}  # fmt: skip
+#: Most grid points of a config with ``fastest = true`` (one profile search each).
+FASTEST_MAX_RUNS = 64
 #: Grid points per compiled call.
 CHUNK = 8
 
@@ -73,8 +76,15 @@ def envelope_options(plan) -> dict:
         raise bad("speed", f"{SPEED_SCALE} is searched: it cannot also be an axis")
     if not isinstance(opts["fastest"], bool):
         raise bad("fastest", f"must be true or false, got {opts['fastest']!r}")
-    if opts["fastest"]:
-        raise bad("fastest", "the fastest slip-safe profile is not implemented in this version")
+    if opts["fastest"] and plan.num_runs > FASTEST_MAX_RUNS:
+        raise bad("fastest", f"true for at most {FASTEST_MAX_RUNS} grid points (one profile "
+                  f"search each), the config has {plan.num_runs}")  # fmt: skip
+    pts = opts["fastest_points"]
+    if isinstance(pts, bool) or not isinstance(pts, int) or not 3 <= pts <= 200_001:
+        raise bad("fastest_points", f"must be an integer in [3, 200001], got {pts!r}")
+    mg = opts["fastest_margin"]
+    if isinstance(mg, bool) or not isinstance(mg, int | float) or not 0 <= mg < 0.5:
+        raise bad("fastest_margin", f"must be a number in [0, 0.5), got {mg!r}")
     return opts
 
 
@@ -160,6 +170,77 @@ def compute_envelopes(plan, opts, *, progress=None):
     return out, compile_s, total - compile_s
 
 
+def point_label(plan, r: int) -> str:
+    """File name stem of run ``r``: its index and each axis's value."""
+    values = plan.run_values() if plan.axes else {}
+    parts = [f"{r:03d}"] + [f"{a.label}_{float(values[a.param][r]):.6g}" for a in plan.axes]
+    return "_".join(parts)
+
+
+def compute_fastest(plan, opts, out_dir, *, progress=None):
+    """The fastest slip-safe profile (`nonholo.fastest.fastest_profile`) of every run of
+    ``plan``: writes ``out_dir/fastest/<label>.toml`` (a scenario file that ``nonholo
+    simulate`` runs) and returns the travel times (NaN where no profile exists, with the
+    reason), and the profiles of the first runs (for the figure)."""
+    from ..fastest import fastest_profile, scenario_toml
+
+    values = plan.run_values() if plan.axes else {}
+    folder = out_dir / "fastest"
+    folder.mkdir(parents=True, exist_ok=True)
+    times = np.full(plan.num_runs, np.nan)
+    kept, failures = [], []
+    for r in range(plan.num_runs):
+        point = {k: jnp.asarray(v[r]) for k, v in values.items()}
+        robot, sc = apply(plan.robot, plan.scenario, point)
+        label = point_label(plan, r)
+        try:
+            fp = fastest_profile(robot, sc, plan.settings, n=opts["fastest_points"],
+                                 margin=opts["fastest_margin"])  # fmt: skip
+        except ValueError as e:
+            failures.append(f"{label}: {e}")
+        else:
+            times[r] = float(fp.travel_time)
+            head = (f"Fastest slip-safe profile of {plan.source}, run {label} "
+                    f"(travel time {times[r]:.6g} s).\nRun it with: nonholo simulate --robot "
+                    f"{plan.robot.kind} --scenario {label}.toml --out DIR")  # fmt: skip
+            (folder / f"{label}.toml").write_text(scenario_toml(sc, fp, header=head))
+            if len(kept) < 3:
+                kept.append((label, fp))
+        if progress is not None:
+            progress(1)
+    return times, kept, failures
+
+
+def fastest_figure(kept, out_dir):
+    """Speed of A against the maximum-velocity curve along the distance of A, for the first
+    runs' fastest profiles. Returns the written path (None without a profile)."""
+    if not kept:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for k, (label, fp) in enumerate(kept):
+        color = f"C{k}"
+        sigma = np.asarray(fp.sigma)
+        ax.plot(sigma, np.asarray(fp.profile.v), color=color,
+                label=f"{label}: fastest ({float(fp.travel_time):.4g} s)")  # fmt: skip
+        ax.plot(sigma, np.asarray(fp.v_max), color=color, ls=":", lw=1,
+                label=f"{label}: maximum-velocity curve")  # fmt: skip
+    ax.set_xlabel("distance travelled by A, sigma [m]")
+    ax.set_ylabel("v_A [m/s]")
+    ax.set_title("fastest slip-safe profile")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    p = out_dir / "fastest.png"
+    fig.tight_layout()
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return p
+
+
 def _current(robot, scenario, name):
     """The value of parameter ``name`` in the base robot / scenario."""
     parts = name.split(".")
@@ -203,6 +284,9 @@ def envelope_dataset(plan, opts, results):
             "flag_values": [0, 1], "flag_meanings": "slip tip"}),
         "tip_margin": ("1", "smallest normal load / its static value at v_star", {}),
     }  # fmt: skip
+    if "fastest_travel_time" in results:
+        meta["fastest_travel_time"] = ("s", "travel time of the fastest slip-safe profile "
+                                       "(rest to rest, E to the path's end)", {})  # fmt: skip
     for d in opts["derivatives"]:
         meta[f"d_v_star_d_{_label(d)}"] = (
             f"1/({units(d, robot, plan.scenario)})", f"d v_star / d {d}", {"parameter": d})
@@ -214,6 +298,7 @@ def envelope_dataset(plan, opts, results):
         "config": plan.config_text, "config_sha256": plan.config_sha256,
         "envelope_speed": opts["speed"], "envelope_lower": opts["lower"],
         "envelope_upper": opts["upper"], "envelope_rtol": opts["rtol"],
+        "envelope_fastest": int(opts["fastest"]),
     })  # fmt: skip
     from .store import versions
 

@@ -1,0 +1,148 @@
+"""The fastest slip-safe profile (`nonholo.fastest`): the closed-form acceleration interval of
+one friction cone against brute force, the affine model's residual, rest at both ends, the
+profile run through the simulator (no wheel beyond its limit, faster than the best
+time-scaled paper profile), the refusals, and the envelope verb with ``fastest = true``."""
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import nonholo as nh
+from nonholo.config import scenario_from_dict
+from nonholo.evaluate import run
+from nonholo.fastest import cone_interval, fastest_profile, linear_interval, scenario_toml
+from nonholo.geometry import SolverSettings
+from nonholo.profiles import TimeScaledProfile
+
+ROOT = Path(__file__).resolve().parents[1]
+SETTINGS = SolverSettings(1e-10, 1e-10)
+
+
+def _brute(P, D, m0, m1, a):
+    """Membership of each a (grid) in ||P + a D|| <= m0 + a m1."""
+    lhs = np.linalg.norm(P[None] + a[:, None] * D[None], axis=-1)
+    return lhs <= m0 + a * m1
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_cone_interval_matches_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    a = np.linspace(-20.0, 20.0, 40001)
+    step = a[1] - a[0]
+    checked = {"A>0": 0, "A<0": 0, "empty": 0}
+    for _ in range(200):
+        P, D = rng.normal(size=2) * rng.choice([0.1, 1, 10]), rng.normal(size=2)
+        m0, m1 = rng.normal() * 3, rng.normal() * rng.choice([0.0, 0.5, 2.0])
+        lo, hi = (float(x) for x in cone_interval(jnp.asarray(P), jnp.asarray(D),
+                                                  jnp.asarray(m0), jnp.asarray(m1)))  # fmt: skip
+        inside = _brute(P, D, m0, m1, a)
+        A = D @ D - m1**2
+        checked["A>0" if A > 0 else "A<0"] += 1
+        if not inside.any():
+            # empty, or narrower than the grid's spacing, or outside the grid
+            assert lo > hi or hi - lo < 2 * step or lo > a[-1] or hi < a[0]
+            checked["empty"] += lo > hi
+            continue
+        got = (a >= lo - 1e-9) & (a <= hi + 1e-9)
+        # the brute force and the closed form agree away from the ends (one grid step)
+        near = np.minimum(np.abs(a - lo), np.abs(a - hi)) < 2 * step
+        assert np.all(got[~near] == inside[~near]), (P, D, m0, m1, lo, hi)
+    assert min(checked.values()) > 0, checked
+
+
+def test_linear_interval_cases():
+    lo, hi = linear_interval(jnp.array([1.0, 1.0, 1.0, -1.0]), jnp.array([2.0, -2.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(np.asarray(lo), [-0.5, -np.inf, -np.inf, np.inf])
+    np.testing.assert_array_equal(np.asarray(hi), [np.inf, 0.5, np.inf, -np.inf])
+
+
+def test_refusals_name_the_argument():
+    sc = nh.paper_scenario()
+    with pytest.raises(ValueError, match="h_z"):
+        fastest_profile(nh.pioneer_2dx(h_z=0.1), sc, SETTINGS)
+    with pytest.raises(ValueError, match="n must"):
+        fastest_profile(nh.robocar_c80(), sc, SETTINGS, n=2)
+    with pytest.raises(ValueError, match="margin"):
+        fastest_profile(nh.robocar_c80(), sc, SETTINGS, margin=0.7)
+    with pytest.raises(ValueError, match="v_cap"):
+        fastest_profile(nh.robocar_c80(), sc, SETTINGS, v_cap=0.0)
+
+
+@pytest.fixture(scope="module")
+def c80():
+    robot, sc = nh.robocar_c80(), nh.paper_scenario()
+    return robot, sc, fastest_profile(robot, sc, SETTINGS, n=401)
+
+
+def test_affine_rest_to_rest_and_within_the_curve(c80):
+    robot, sc, fp = c80
+    assert float(fp.affinity_residual) < 1e-12  # measured ~1e-16
+    v = np.asarray(fp.profile.v)
+    assert v[0] == 0.0 and v[-1] == 0.0 and np.all(v[1:-1] > 0)
+    assert np.all(v <= np.asarray(fp.v_max) * (1 + 1e-12))
+    assert np.all(v <= np.asarray(fp.v_stop) * (1 + 1e-12) + 1e-12)
+    # the knots carry the distance: sigma(t_i) = sigma_i
+    t = np.asarray(fp.profile.t)
+    sig = np.asarray([float(fp.profile.distance(x)) for x in t[:: len(t) // 10]])
+    np.testing.assert_allclose(sig, np.asarray(fp.sigma)[:: len(t) // 10], atol=1e-9)
+    # the profile reaches the end of the path with E
+    joins = nh.geometry.solve_path_geometry(robot, sc.path, 40.0, SETTINGS).joins
+    assert abs(float(fp.sigma[-1]) - float(joins[-1])) < 1e-9
+    # the rest knots have the resistances taken both on and off
+    assert np.asarray(fp.low_speed)[[0, -1]].any()
+
+
+def test_scenario_file_round_trip(c80):
+    _, sc, fp = c80
+    loaded = scenario_from_dict(tomllib.loads(scenario_toml(sc, fp)))
+    np.testing.assert_allclose(np.asarray(loaded.scenario.profile.v), np.asarray(fp.profile.v))
+    assert float(loaded.scenario.path.length) == pytest.approx(float(sc.path.length), rel=1e-12)
+    assert loaded.t[-1] == pytest.approx(float(fp.travel_time), rel=1e-12)
+
+
+@pytest.mark.slow
+def test_simulated_profile_never_slips_and_beats_the_scaled_paper_profile(c80):
+    robot, sc, fp = c80
+    fast = eqx.tree_at(lambda s: s.profile, sc, fp.profile)
+    T = float(fp.travel_time)
+    s = eqx.filter_jit(run)(robot, fast, jnp.linspace(0.0, T, 2001), SETTINGS).summary
+    assert int(s.status) == 0
+    # measured at n = 401: the largest ratio 0.99904 (margin 1e-3, overshoot ~4e-5)
+    assert float(jnp.max(s.peak_slip_ratio)) <= 1.0 + 1e-6
+    # T < 40 s / c*: the paper's profile played 40 / T times as fast (as fast as this one
+    # overall) slips, so c* < 40 / T (c* = 1.349 is 29.7 s; this profile ~16.2 s)
+    scaled = eqx.tree_at(lambda s: s.profile, sc, TimeScaledProfile(sc.profile, 40.0 / T))
+    s2 = eqx.filter_jit(run)(robot, scaled, jnp.linspace(0.0, T, 2001), SETTINGS).summary
+    assert int(s2.status) == 0 and float(jnp.max(s2.peak_slip_ratio)) > 1.0
+
+
+def _cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "nonholo.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=900)  # fmt: skip
+
+
+@pytest.mark.slow
+def test_envelope_verb_writes_fastest_profiles(tmp_path):
+    import xarray as xr
+
+    text = (ROOT / "sweeps" / "envelope.toml").read_text()
+    text = text.replace("num = 12", "num = 2").replace("num = 8", "num = 1")
+    text = text.replace('derivatives = ["robot.mu", "path.segments.1.radius"]',
+                        "derivatives = []\nfastest = true\nfastest_points = 201")  # fmt: skip
+    (tmp_path / "c.toml").write_text(text)
+    r = _cli("envelope", str(tmp_path / "c.toml"), "--out", str(tmp_path / "o"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    files = sorted((tmp_path / "o" / "fastest").glob("*.toml"))
+    assert len(files) == 2
+    ds = xr.open_zarr(tmp_path / "o" / "envelope.zarr")
+    times = ds.fastest_travel_time.values.ravel()
+    assert np.all(np.isfinite(times)) and np.all(times > 0)
+    assert (tmp_path / "o" / "fastest.png").is_file()
+    got = scenario_from_dict(tomllib.loads(files[0].read_text()))
+    assert float(got.scenario.profile.duration) == pytest.approx(times[0], rel=1e-9)
