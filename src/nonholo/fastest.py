@@ -429,7 +429,8 @@ def fastest_profile(
         on = _vertices(jnp.asarray(low), verts)
         u, a, u_max, kk, ok = _search(coef, on, mu, sig, u_cap)
         v = np.sqrt(np.maximum(np.asarray(u), 0.0))
-        grown = low | (z1 * v[:, None, None] < width)
+        grown = low.copy()
+        grown[:, :, active] |= z1[:, :, active] * v[:, None, None] < width
         if np.array_equal(grown, low) or passes >= MAX_PASSES:
             break
         low = grown
@@ -470,11 +471,12 @@ def scenario_toml(scenario: Scenario, fastest: FastestProfile, dt: float | None 
                   header: str = "") -> str:  # fmt: skip
     """A scenario file (`nonholo.config`) with ``scenario``'s path and the fastest profile's
     knots, sampled every ``dt`` s or a little less, so that the grid ends on the last knot
-    (default: the shortest knot interval, at most 0.01 s)."""
+    (default: the median knot interval, at most 0.01 s; the simulator samples both sides of
+    every knot besides)."""
     t = np.asarray(fastest.profile.t)
     v = np.asarray(fastest.profile.v)
     if dt is None:
-        dt = float(min(0.01, np.min(np.diff(t))))
+        dt = float(min(0.01, np.median(np.diff(t))))
     # a whole number of steps to the last knot: the sampled grid ends at the arrival
     dt = float(t[-1]) / math.ceil(float(t[-1]) / dt)
     path = scenario.path
