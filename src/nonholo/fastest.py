@@ -294,7 +294,7 @@ def _search(coef: _Coefficients, on: Array, mu, sigma, u_cap):
         def feasible(u):
             lo1, hi1 = _interval(cr, onr, mu, u, 0.0)
             lo2, hi2 = _interval(cl, onl, mu, u, 0.0)
-            return (jnp.maximum(lo1, lo2) <= jnp.minimum(hi1, hi2))
+            return jnp.maximum(lo1, lo2) <= jnp.minimum(hi1, hi2)
 
         return _bisect_largest(feasible, u_cap)
 
@@ -389,8 +389,10 @@ def fastest_profile(
     if not np.isfinite(end) or end <= 0:
         raise ValueError("fastest_profile: E does not reach the path's end (infeasible path?)")
     if not end <= min(stop, reach):
-        raise ValueError(f"fastest_profile: distance must lie in (0, {min(stop, reach):g}] m "
-                         f"(the robot's kinematics turns singular beyond), got {end:g}")  # fmt: skip
+        raise ValueError(
+            f"fastest_profile: distance must lie in (0, {min(stop, reach):g}] m (the robot's "
+            f"kinematics turns singular beyond), got {end:g}"
+        )
     sigma = _grid(joins, end, n)
     is_join = np.isin(sigma, joins)
     piece_r = np.asarray(geometry.piece(jnp.asarray(sigma), False))
