@@ -9,6 +9,7 @@ import tomllib
 from pathlib import Path
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ import nonholo as nh
 from nonholo.config import scenario_from_dict
 from nonholo.evaluate import run
 from nonholo.fastest import cone_interval, fastest_profile, linear_interval, scenario_toml
-from nonholo.geometry import SolverSettings
+from nonholo.geometry import SolverSettings, solve_path_geometry
 from nonholo.profiles import TimeScaledProfile
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,11 +89,10 @@ def test_affine_rest_to_rest_and_within_the_curve(c80):
     assert np.all(v <= np.asarray(fp.v_max) * (1 + 1e-12))
     assert np.all(v <= np.asarray(fp.v_stop) * (1 + 1e-12) + 1e-12)
     # the knots carry the distance: sigma(t_i) = sigma_i
-    t = np.asarray(fp.profile.t)
-    sig = np.asarray([float(fp.profile.distance(x)) for x in t[:: len(t) // 10]])
-    np.testing.assert_allclose(sig, np.asarray(fp.sigma)[:: len(t) // 10], atol=1e-9)
+    sig = jax.jit(jax.vmap(fp.profile.distance))(fp.profile.t)
+    np.testing.assert_allclose(np.asarray(sig), np.asarray(fp.sigma), atol=1e-9)
     # the profile reaches the end of the path with E
-    joins = nh.geometry.solve_path_geometry(robot, sc.path, 40.0, SETTINGS).joins
+    joins = eqx.filter_jit(solve_path_geometry)(robot, sc.path, 40.0, SETTINGS).joins
     assert abs(float(fp.sigma[-1]) - float(joins[-1])) < 1e-9
     # the rest knots have the resistances taken both on and off
     assert np.asarray(fp.low_speed)[[0, -1]].any()
