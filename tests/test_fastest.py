@@ -132,7 +132,9 @@ def test_envelope_verb_writes_fastest_profiles(tmp_path):
     import xarray as xr
 
     text = (ROOT / "sweeps" / "envelope.toml").read_text()
-    text = text.replace("num = 12", "num = 2").replace("num = 8", "num = 1")
+    text = text.replace("start = 1.0\nstop = 5.0\nnum = 12", "start = 2.0\nstop = 3.0\nnum = 2")
+    text = text.replace("start = 0.1\nstop = 0.8\nnum = 8", "start = 0.2\nstop = 0.2\nnum = 1")
+    assert text.count("num = ") == 2 and "num = 12" not in text and "num = 8" not in text
     text = text.replace('derivatives = ["robot.mu", "path.segments.1.radius"]',
                         "derivatives = []\nfastest = true\nfastest_points = 201")  # fmt: skip
     (tmp_path / "c.toml").write_text(text)
@@ -140,7 +142,7 @@ def test_envelope_verb_writes_fastest_profiles(tmp_path):
     assert r.returncode == 0, r.stderr
     files = sorted((tmp_path / "o" / "fastest").glob("*.toml"))
     assert len(files) == 2
-    ds = xr.open_zarr(tmp_path / "o" / "envelope.zarr")
+    ds = xr.open_zarr(tmp_path / "o" / "envelope.zarr", consolidated=False)
     times = ds.fastest_travel_time.values.ravel()
     assert np.all(np.isfinite(times)) and np.all(times > 0)
     assert (tmp_path / "o" / "fastest.png").is_file()
