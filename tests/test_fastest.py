@@ -73,6 +73,10 @@ def test_refusals_name_the_argument():
         fastest_profile(nh.robocar_c80(), sc, SETTINGS, margin=0.7)
     with pytest.raises(ValueError, match="v_cap"):
         fastest_profile(nh.robocar_c80(), sc, SETTINGS, v_cap=0.0)
+    with pytest.raises(ValueError, match="motor_torque_limits"):
+        fastest_profile(nh.robocar_c80(), sc, SETTINGS, motor_torque_limits=[4.0])
+    with pytest.raises(ValueError, match="motor_torque_limits"):
+        fastest_profile(nh.robocar_c80(), sc, SETTINGS, motor_torque_limits=[4.0, 0.0])
 
 
 @pytest.fixture(scope="module")
@@ -120,6 +124,23 @@ def test_simulated_profile_never_slips_and_beats_the_scaled_paper_profile(c80):
     scaled = eqx.tree_at(lambda s: s.profile, sc, TimeScaledProfile(sc.profile, 40.0 / T))
     s2 = eqx.filter_jit(run)(robot, scaled, jnp.linspace(0.0, T, 2001), SETTINGS).summary
     assert int(s2.status) == 0 and float(jnp.max(s2.peak_slip_ratio)) > 1.0
+
+
+@pytest.mark.slow
+def test_motor_torque_limit_is_kept(c80):
+    robot, sc, free = c80
+    limit = 4.0  # N m at the drive motor; the free profile peaks at ~4.45 N m
+    fp = fastest_profile(robot, sc, SETTINGS, n=401, motor_torque_limits=[limit, np.inf])
+    fast = eqx.tree_at(lambda s: s.profile, sc, fp.profile)
+    T = float(fp.travel_time)
+    s = eqx.filter_jit(run)(robot, fast, jnp.linspace(0.0, T, 2001), SETTINGS).summary
+    assert int(s.status) == 0
+    # measured 3.996 (the margin 1e-3) and slip 0.999
+    assert float(s.peak_motor_torque[0]) <= limit * (1 + 1e-6)
+    assert float(jnp.max(s.peak_slip_ratio)) <= 1.0 + 1e-6
+    assert T > float(free.travel_time)
+    with pytest.raises(ValueError, match="even at rest"):  # below the rolling resistance
+        fastest_profile(robot, sc, SETTINGS, n=401, motor_torque_limits=[3.0, np.inf])
 
 
 def _cli(*args, cwd):

@@ -25,6 +25,8 @@ the tip condition $N_w \ge 0$ a half-plane. This module
    largest admissible acceleration on each interval (`jax.lax.scan`), the acceleration of
    interval $i$ admissible at both of its ends,
 
+optionally with limits on the motor moments (affine in $(u, a)$ as well: half-planes),
+
 and returns the profile as a `nonholo.profiles.KnotProfile` (piecewise-constant
 acceleration in distance is speed linear in time between knots).
 
@@ -179,15 +181,18 @@ def cone_interval(P, D, m0, m1) -> tuple[Array, Array]:
 
 # -- affine coefficients ----------------------------------------------------------------------
 class _Coefficients(eqx.Module):
-    """Affine model of one knot side: cone forces F (3, nc, 2) and loads N (3, nc) as
-    [constant, per u, per a] with no passive force, the wheels' loads T (3, nw), the
-    friction of each smooth-sign coordinate's saturated resistance Pj (k, nc, 2), those
-    coordinates' rates per unit speed z1 (k,), and the residual of the fit."""
+    """Affine model of one knot side, each as [constant, per u, per a] with no passive force:
+    cone forces F (3, nc, 2) and loads N (3, nc), the wheels' loads T (3, nw) and the
+    actuator moments U (3, nu); the friction Pj (k, nc, 2) and moments Uj (k, nu) of each
+    smooth-sign coordinate's saturated resistance, those coordinates' rates per unit speed
+    z1 (k,), and the relative residual of the fit."""
 
     F: Array
     N: Array
     T: Array
+    U: Array
     Pj: Array
+    Uj: Array
     z1: Array
     residual: Array
 
@@ -201,38 +206,43 @@ def _coefficients(robot, scenario, y, piece) -> _Coefficients:
     # saturated resistances: the sign of each rate (a rate of exactly 0 gives 0)
     Q_sat = robot.passive_forces(q, d1 * 1e12)
 
-    def cones(v, a, Q):
+    def model(v, a, Q):
         qd, qdd = d1 * v, d2 * v**2 + d1 * a
-        _, lam, _ = inverse_dynamics(robot.kinetic_energy, robot.load_constraints,
+        u, lam, _ = inverse_dynamics(robot.kinetic_energy, robot.load_constraints,
                                      lambda q, qd: Q, B, q, qd, qdd)  # fmt: skip
-        return friction_cones(robot, q, qd, qdd, lam)
+        return (*friction_cones(robot, q, qd, qdd, lam), u)
 
     zero = jnp.zeros(nq)
-    g10, g20, g11 = cones(1.0, 0.0, zero), cones(2.0, 0.0, zero), cones(1.0, 1.0, zero)
+    g10, g20, g11 = model(1.0, 0.0, zero), model(2.0, 0.0, zero), model(1.0, 1.0, zero)
     per_u = [(b - a_) / 3.0 for a_, b in zip(g10, g20, strict=True)]
     const = [a_ - p for a_, p in zip(g10, per_u, strict=True)]
     per_a = [c - a_ for a_, c in zip(g10, g11, strict=True)]
-    F, N, T = (jnp.stack([c, p, d]) for c, p, d in zip(const, per_u, per_a, strict=True))
+    F, N, T, U = (jnp.stack([c, p, d]) for c, p, d in zip(const, per_u, per_a, strict=True))
     # passive parts, one coordinate at a time, and the check at a fourth point with all on
-    Pj = jnp.stack([cones(0.0, 0.0, zero.at[j].set(Q_sat[j]))[0] - const[0] for j in idx]) if (
-        idx) else jnp.zeros((0,) + F.shape[1:])  # fmt: skip
+    parts = [model(0.0, 0.0, zero.at[j].set(Q_sat[j])) for j in idx]
+    Pj = jnp.stack([g[0] - const[0] for g in parts]) if idx else jnp.zeros((0,) + F.shape[1:])
+    Uj = jnp.stack([g[3] - const[3] for g in parts]) if idx else jnp.zeros((0,) + U.shape[1:])
     v4, a4 = 1.5, -0.7
-    g4 = cones(v4, a4, Q_sat)
+    g4 = model(v4, a4, Q_sat)
     u4 = v4**2
-    model = (F[0] + jnp.sum(Pj, 0) + u4 * F[1] + a4 * F[2], N[0] + u4 * N[1] + a4 * N[2],
-             T[0] + u4 * T[1] + a4 * T[2])  # fmt: skip
-    scale = jnp.max(jnp.abs(N[0])) + jnp.max(jnp.abs(F)) + 1e-300
-    res = jnp.max(jnp.stack([jnp.max(jnp.abs(m - g)) for m, g in zip(model, g4, strict=True)]))
-    return _Coefficients(F=F, N=N, T=T, Pj=Pj, z1=d1[jnp.asarray(idx, int)] if idx else
-                         jnp.zeros(0), residual=res / scale)  # fmt: skip
+    fit = (F[0] + jnp.sum(Pj, 0) + u4 * F[1] + a4 * F[2], N[0] + u4 * N[1] + a4 * N[2],
+           T[0] + u4 * T[1] + a4 * T[2], U[0] + jnp.sum(Uj, 0) + u4 * U[1] + a4 * U[2])
+    rel = lambda m, g: jnp.max(jnp.abs(m - g)) / (jnp.max(jnp.abs(g)) + 1.0)  # noqa: E731
+    # forces against the largest load, moments against the largest moment (each + 1 N, N m)
+    scale = jnp.max(jnp.abs(N[0])) + 1.0
+    res = jnp.maximum(jnp.max(jnp.stack([jnp.max(jnp.abs(m - g)) for m, g in
+                                         zip(fit[:3], g4[:3], strict=True)])) / scale,
+                      rel(fit[3], g4[3]))  # fmt: skip
+    return _Coefficients(F=F, N=N, T=T, U=U, Pj=Pj, Uj=Uj, z1=d1[jnp.asarray(idx, int)] if idx
+                         else jnp.zeros(0), residual=res)  # fmt: skip
 
 
-def _interval(c: _Coefficients, on: Array, mu, u, e) -> tuple[Array, Array]:
+def _interval(c: _Coefficients, on: Array, mu, limits, u, e) -> tuple[Array, Array]:
     """Admissible accelerations at one knot side for speed squared ``u`` at the start of the
     interval and ``e`` = 0 (the interval's start) or 2 h (its end, where u + e a applies).
     ``on`` (nv, k): the factors of the resistances at each vertex that is required (NaN
-    rows: not required)."""
-    F, N, T = c.F, c.N, c.T
+    rows: not required); ``limits`` (nu,): largest |moment| of each actuator (inf: none)."""
+    F, N, T, U = c.F, c.N, c.T, c.U
     need = ~jnp.any(jnp.isnan(on), axis=1)  # (nv,)
     fac = jnp.nan_to_num(on)
     F0 = F[0][None] + jnp.einsum("vk,knc->vnc", fac, c.Pj)  # (nv, nc, 2)
@@ -242,6 +252,13 @@ def _interval(c: _Coefficients, on: Array, mu, u, e) -> tuple[Array, Array]:
     m1 = mu * (N[2] + e * N[1])
     lo, hi = cone_interval(P, D, jnp.broadcast_to(m0, P.shape[:-1]),
                            jnp.broadcast_to(m1, P.shape[:-1]))  # fmt: skip
+    # |U| <= limit: two half-planes per actuator and vertex
+    U0 = U[0][None] + fac @ c.Uj + u * U[1][None]  # (nv, nu)
+    U1 = jnp.broadcast_to(U[2] + e * U[1], U0.shape)
+    lo_p, hi_p = linear_interval(limits - U0, -U1)
+    lo_m, hi_m = linear_interval(limits + U0, U1)
+    lo = jnp.concatenate([lo, lo_p, lo_m], axis=1)
+    hi = jnp.concatenate([hi, hi_p, hi_m], axis=1)
     lo = jnp.max(jnp.where(need[:, None], lo, -jnp.inf))
     hi = jnp.min(jnp.where(need[:, None], hi, jnp.inf))
     tlo, thi = linear_interval(T[0] + u * T[1], T[2] + e * T[1])
@@ -283,7 +300,7 @@ def _coefficients_on_grid(robot, scenario, geometry, sigma, piece):
 
 
 @eqx.filter_jit
-def _search(coef: _Coefficients, on: Array, mu, sigma, u_cap):
+def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
     """Max-velocity curve, backward and forward pass for one set of required vertices."""
     h = jnp.diff(sigma)
     right = jax.tree.map(lambda x: x[:, 1], coef)
@@ -292,8 +309,8 @@ def _search(coef: _Coefficients, on: Array, mu, sigma, u_cap):
 
     def at_knot(cr, cl, onr, onl):
         def feasible(u):
-            lo1, hi1 = _interval(cr, onr, mu, u, 0.0)
-            lo2, hi2 = _interval(cl, onl, mu, u, 0.0)
+            lo1, hi1 = _interval(cr, onr, mu, limits, u, 0.0)
+            lo2, hi2 = _interval(cl, onl, mu, limits, u, 0.0)
             return jnp.maximum(lo1, lo2) <= jnp.minimum(hi1, hi2)
 
         return _bisect_largest(feasible, u_cap)
@@ -309,8 +326,8 @@ def _search(coef: _Coefficients, on: Array, mu, sigma, u_cap):
     on_s, on_e = on_both[:-1], on_both[1:]
 
     def window(c_s, c_e, o_s, o_e, hh, u, k_next):
-        lo1, hi1 = jax.vmap(lambda c, o: _interval(c, o, mu, u, 0.0))(c_s, o_s)
-        lo2, hi2 = jax.vmap(lambda c, o: _interval(c, o, mu, u, 2.0 * hh))(c_e, o_e)
+        lo1, hi1 = jax.vmap(lambda c, o: _interval(c, o, mu, limits, u, 0.0))(c_s, o_s)
+        lo2, hi2 = jax.vmap(lambda c, o: _interval(c, o, mu, limits, u, 2.0 * hh))(c_e, o_e)
         lo = jnp.maximum(jnp.maximum(jnp.max(lo1), jnp.max(lo2)), -u / (2.0 * hh))
         hi = jnp.minimum(jnp.minimum(jnp.min(hi1), jnp.min(hi2)), (k_next - u) / (2.0 * hh))
         return lo, hi
@@ -361,6 +378,7 @@ def fastest_profile(
     margin: float = 1e-3,
     distance: float | None = None,
     v_cap: float = 5.0,
+    motor_torque_limits=None,
 ) -> FastestProfile:
     """The fastest profile of A from rest to rest along ``scenario``'s path on which no
     wheel slips or tips (module docstring); ``scenario.profile`` is not used.
@@ -370,6 +388,9 @@ def fastest_profile(
       loads between knots, O(spacing^2) (docs/models.md: measured)
     - ``distance``: the distance of A (m), by default where E reaches the path's end
     - ``v_cap``: largest speed considered (m/s), (0, 100]
+    - ``motor_torque_limits``: largest |moment| at each actuator's motor (N m; the moment at
+      the joint over its gear ratio), in the order of ``robot.actuator_names``; > 0, inf for
+      none; None (default): no limit. They are linear in (v^2, a) too, and get the margin
 
     Host-side driver (compiles two programs); not itself jittable."""
     _check_robot(robot)
@@ -379,6 +400,17 @@ def fastest_profile(
         raise ValueError(f"fastest_profile: margin must lie in [0, 0.5), got {margin}")
     if not 0.0 < v_cap <= 100.0:
         raise ValueError(f"fastest_profile: v_cap must lie in (0, 100] m/s, got {v_cap}")
+    nu = len(robot.actuator_names)
+    if motor_torque_limits is None:
+        limits = np.full(nu, np.inf)
+    else:
+        limits = np.asarray(motor_torque_limits, dtype=float)
+        if limits.shape != (nu,) or np.any(np.isnan(limits)) or np.any(limits <= 0):
+            raise ValueError(
+                f"fastest_profile: motor_torque_limits must be {nu} numbers > 0 (inf: none), "
+                f"one per actuator {robot.actuator_names}, got {motor_torque_limits!r}"
+            )
+    limits = jnp.asarray(limits * np.asarray(robot.gear_ratios()) * (1.0 - margin))
     path = scenario.path
     reach = 2.0 * float(path.length) + 10.0
     geometry = _solve(robot, path, reach, settings)
@@ -410,6 +442,9 @@ def fastest_profile(
     pj = np.asarray(coef.Pj)
     scale = float(np.max(np.abs(np.asarray(coef.N[:, :, 0])))) + 1e-300
     active = [j for j in range(k) if np.max(np.abs(pj[:, :, j])) > 1e-12 * scale]
+    if motor_torque_limits is not None:  # a resistance moves the moments of its actuator
+        uj = np.abs(np.asarray(coef.Uj))
+        active = sorted(set(active) | {j for j in range(k) if np.max(uj[:, :, j]) > 1e-12})
     verts = np.ones((2 ** len(active), k))
     for r, combo in enumerate(itertools.product((1.0, 0.0), repeat=len(active))):
         verts[r, active] = combo
@@ -429,7 +464,7 @@ def fastest_profile(
     while True:
         passes += 1
         on = _vertices(jnp.asarray(low), verts)
-        u, a, u_max, kk, ok = _search(coef, on, mu, sig, u_cap)
+        u, a, u_max, kk, ok = _search(coef, on, mu, limits, sig, u_cap)
         v = np.sqrt(np.maximum(np.asarray(u), 0.0))
         grown = low.copy()
         grown[:, :, active] |= z1[:, :, active] * v[:, None, None] < width
@@ -437,8 +472,11 @@ def fastest_profile(
             break
         low = grown
     if not bool(ok):
-        raise ValueError("fastest_profile: no admissible acceleration at some knot (the robot "
-                         "slips at rest on this path, or a failed solve)")  # fmt: skip
+        raise ValueError(
+            "fastest_profile: no admissible acceleration at some knot: even at rest the loads "
+            "there exceed mu N, lift a wheel or exceed motor_torque_limits (e.g. a drive limit "
+            "below what overcomes the rolling resistance), or a solve failed"
+        )
     h = np.diff(sigma)
     vs = v[:-1] + v[1:]
     if np.any(vs <= 0):
