@@ -15,8 +15,9 @@ constant (smooth signs saturated):
 The no-slip condition $\|F_w\| \le \mu N_w$ is then a second-order cone in $(u, a)$ and
 the tip condition $N_w \ge 0$ a half-plane. This module
 
-1. lays a grid in $\sigma$ from rest to rest (the joins of the path inserted as knots, each
-   interval using its own one-sided geometry at its ends),
+1. lays a grid in $\sigma$ from rest to rest (the joins of the path inserted as knots; at a
+   join both one-sided geometries bind both intervals that meet there, because the
+   simulator may pair either side's acceleration with either side's geometry),
 2. extracts the affine coefficients at every grid point from three evaluations of the
    model and checks affinity at a fourth (`FastestProfile.affinity_residual`),
 3. computes the maximum-velocity curve $u_{max}(\sigma)$ (bisection on $u$ with the
