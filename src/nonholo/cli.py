@@ -361,7 +361,7 @@ def envelope(
         for f in failures:
             err.print(f"[yellow]no fastest profile[/] {f}")
     ds = envmod.envelope_dataset(plan, opts, results)
-    ds.to_zarr(target, mode="w", consolidated=False)
+    ds.to_zarr(target, mode="w", consolidated=True)  # written once: xarray.open_zarr reads it
     status = results["status"]
     rows = [("envelopes", str(plan.num_runs))]
     from nonholo.envelope import ENVELOPE_STATUS
@@ -371,6 +371,18 @@ def envelope(
             rows.append((name, str(int(np.sum(status == k)))))
     rows += [("compile", f"{compile_s:.1f} s"), ("compute", f"{compute_s:.2f} s")]
     err.print(_rows_table(rows))
+    if plan.num_runs <= 12:  # a few points: each one's result
+        wheels = plan.robot.wheel_contacts
+        for i in range(plan.num_runs):
+            line = (f"  point {i}: v* = {results['v_star'][i]:.6g} "
+                    f"({ENVELOPE_STATUS[int(status[i])]}")
+            if int(status[i]) == 0:
+                line += (f", wheel {wheels[int(results['binding_wheel'][i])]} at s_E = "
+                         f"{results['binding_s_E'][i]:.3f} m")
+            line += ")"
+            if "fastest_travel_time" in results:
+                line += f", fastest profile {results['fastest_travel_time'][i]:.3f} s"
+            err.print(line, highlight=False)
     out.print(str(target))
     if figures:
         for p in envmod.envelope_figures(ds, plan.robot, out_dir):
