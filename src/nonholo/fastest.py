@@ -64,8 +64,6 @@ from .lagrange import inverse_dynamics
 from .motion import kinematics_at
 from .profiles import KnotProfile
 from .robots.base import AbstractRobot
-from .robots.three_wheel import ThreeWheelRobot
-from .robots.two_wheel import TwoWheelRobot
 from .scenario import Scenario
 
 #: A resisted rate at least this many smooth-sign widths from zero counts as saturated
@@ -106,28 +104,15 @@ class FastestProfile(eqx.Module):
 
 # -- cones ------------------------------------------------------------------------------------
 def friction_cones(robot: AbstractRobot, q, qd, qdd, lam) -> tuple[Array, Array, Array]:
-    """The friction cones of one sample: force (nc, 2) and load (nc,) of each cone, and the
-    normal load of every wheel (nw,) for the tip condition. For the three-wheeled robot the
-    lumped force of wheels 2 and 3 against their summed load (module docstring), else one
-    cone per contact (`AbstractRobot.wheel_loads`)."""
-    if isinstance(robot, ThreeWheelRobot):
-        f = robot.contact_forces(q, lam)
-        N = robot.dynamic_normal_loads(q, qd, qdd)
-        F = jnp.stack([f["2"] + f["3"], f["4"]])
-        return F, jnp.stack([N[0] + N[1], N[2]]), N
-    F, N = robot.wheel_loads(q, qd, qdd, lam)
-    return F, N, N
+    """The friction cones of one sample (`AbstractRobot.friction_cones`): force (nc, 2) and
+    load (nc,) of each cone, and the normal load of every wheel (nw,) for the tip condition."""
+    return robot.friction_cones(q, qd, qdd, lam)
 
 
 def _check_robot(robot: AbstractRobot) -> None:
-    if isinstance(robot, TwoWheelRobot):
-        h_z = np.asarray(robot.h_z)
-        if h_z.ndim or float(h_z) != 0.0:
-            raise ValueError(
-                "fastest_profile: the two-wheeled robot needs h_z = 0 (its preset; no load "
-                "transfer): with h_z > 0 its axle's lateral force is split between wheels 2 "
-                f"and 3 by their loads, which is not a friction cone; got h_z = {h_z}"
-            )
+    problem = robot.friction_cones_problem()
+    if problem is not None:
+        raise ValueError(f"fastest_profile: {problem}")
 
 
 # -- closed-form intervals of the acceleration ------------------------------------------------

@@ -186,6 +186,21 @@ class AbstractRobot(eqx.Module):
         forces = self.contact_forces(q, lam)
         return jnp.stack([forces[w] for w in self.wheel_contacts]), self.normal_loads()
 
+    def friction_cones(self, q: Array, qd: Array, qdd: Array, lam: Array
+                       ) -> tuple[Array, Array, Array]:  # fmt: skip
+        """The no-slip conditions of one sample as friction cones |F_c| <= mu N_c, with F_c
+        and N_c affine in the multipliers and the accelerations (what a time-optimal profile
+        needs, `nonholo.fastest`): force (nc, 2), load (nc,), and every wheel's normal load
+        (nw,) for the tip condition N >= 0. The default: one cone per wheel contact
+        (`wheel_loads`); a robot that splits a lumped force between wheels by their loads
+        groups them."""
+        F, N = self.wheel_loads(q, qd, qdd, lam)
+        return F, N, N
+
+    def friction_cones_problem(self) -> str | None:
+        """Why `friction_cones` would not be affine for these parameters, or None."""
+        return None
+
     @abc.abstractmethod
     def gear_ratios(self) -> Array:
         """Gear ratio of each actuator (motor moment = moment / ratio)."""

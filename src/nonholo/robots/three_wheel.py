@@ -338,6 +338,15 @@ class ThreeWheelRobot(AbstractRobot):
         axle = N[0] + N[1]
         return jnp.stack([f2z * (N[0] / axle), f2z * (N[1] / axle), f4]), N
 
+    def friction_cones(self, q: Array, qd: Array, qdd: Array, lam: Array
+                       ) -> tuple[Array, Array, Array]:  # fmt: skip
+        """Two cones: the substitute wheel 2z's force against the axle's load N_2 + N_3
+        (with the split of `wheel_loads`, |F_2| <= mu N_2 and |F_3| <= mu N_3 hold exactly
+        when this does and N_2, N_3 >= 0), and wheel 4's; affine also with load transfer."""
+        f2z, f4 = self._lumped_forces(q, lam)
+        N = self.dynamic_normal_loads(q, qd, qdd)
+        return jnp.stack([f2z, f4]), jnp.stack([N[0] + N[1], N[2]]), N
+
     def gear_ratios(self) -> Array:
         return jnp.stack([self.i_N, self.i_s])
 

@@ -30,6 +30,7 @@ from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from .._checks import as_float, check_value, concrete
 from .._types import Array
@@ -323,6 +324,14 @@ class TwoWheelRobot(AbstractRobot):
                               jnp.stack([lam[2], lam[0] * (N[1] / axle)]),
                               jnp.stack([lam[3], z])])  # fmt: skip
         return friction, N
+
+    def friction_cones_problem(self) -> str | None:
+        h_z = np.asarray(self.h_z)
+        if h_z.ndim == 0 and float(h_z) == 0.0:
+            return None
+        return ("the two-wheeled robot needs h_z = 0 (its preset; no load transfer): with "
+                "h_z > 0 its axle's lateral force is split between wheels 2 and 3 by their "
+                f"loads, which is not a friction cone; got h_z = {h_z}")
 
     def gear_ratios(self) -> Array:
         return jnp.stack([self.i_N, self.i_N, jnp.ones_like(self.i_N)])
