@@ -17,9 +17,8 @@ BUDGET = 180.0
 
 
 def test_notebooks_are_there():
-    assert {"01_paper_reproduction", "02_parameter_sweep", "04_design_sensitivities"} <= set(
-        NAMES
-    )
+    assert {"01_paper_reproduction", "02_parameter_sweep", "03_speed_envelope",
+            "04_design_sensitivities"} <= set(NAMES)  # fmt: skip
 
 
 @pytest.mark.parametrize("name", NAMES)
