@@ -57,35 +57,44 @@ def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
     lower, upper = 0.05, 5.0
     t = jnp.linspace(0.0, nh.paper_scenario().profile.duration, 101)
 
-    def per_radius(radius):
+    def setup(radius):
         robot, sc = apply(_robot(kind), nh.paper_scenario(), {"path.segments.1.radius": radius})
         end = sc.profile.distance(sc.profile.duration) * (1 + 1e-12)
         geometry = solve_path_geometry(robot, sc.path, end, SETTINGS)
-        family = speed_family(robot, sc, geometry, t)
+        return robot, sc, geometry, speed_family(robot, sc, geometry, t)
+
+    @jax.jit
+    def closed(radius):  # every friction coefficient on one set of coefficients
+        robot, _, _, family = setup(radius)
         affine = affine_loads(robot, family)
+        cf = jax.vmap(lambda mu: closed_form_envelope(affine, mu, lower, upper))(mus)
+        return affine.residual, cf.v_star, cf.status
 
-        def per_mu(mu):
-            r = eqx.tree_at(lambda x: x.mu, robot, mu)
-            closed = closed_form_envelope(affine, mu, lower, upper)
-            sampled = envelope_on_family(r, sc, geometry, family, lower, upper, 1e-12,
-                                         margin_of=sampled_margin)  # fmt: skip
-            refined = envelope_on_family(r, sc, geometry, family, lower, upper, 1e-12)
-            margin = lambda c: limit_margin(run_scaled(r, sc, geometry, family, c))
+    # One point per call: programs of many vmapped searches (while loops) were seen to wedge
+    # XLA:CPU on this 2-core machine (every thread idle, for good).
+    @jax.jit
+    def searched(radius, mu):
+        robot, sc, geometry, family = setup(radius)
+        r = eqx.tree_at(lambda x: x.mu, robot, mu)
+        sampled = envelope_on_family(r, sc, geometry, family, lower, upper, 1e-12,
+                                     margin_of=sampled_margin)  # fmt: skip
+        refined = envelope_on_family(r, sc, geometry, family, lower, upper, 1e-12)
+        margin = lambda c: limit_margin(run_scaled(r, sc, geometry, family, c))
 
-            def halve(_, b):
-                mid = 0.5 * (b[0] + b[1])
-                safe = margin(mid) >= 0
-                return jnp.where(safe, mid, b[0]), jnp.where(safe, b[1], mid)
+        def halve(_, b):
+            mid = 0.5 * (b[0] + b[1])
+            safe = margin(mid) >= 0
+            return jnp.where(safe, mid, b[0]), jnp.where(safe, b[1], mid)
 
-            top = jnp.where(jnp.isfinite(refined.v_star), 2.0 * refined.v_star, upper)
-            bisected = jax.lax.fori_loop(0, 60, halve, (jnp.asarray(lower), top))[0]
-            return (closed.v_star, closed.status, sampled.v_star, sampled.status,
-                    refined.v_star, refined.status, bisected)
+        top = jnp.where(jnp.isfinite(refined.v_star), 2.0 * refined.v_star, upper)
+        bisected = jax.lax.fori_loop(0, 60, halve, (jnp.asarray(lower), top))[0]
+        return sampled.v_star, sampled.status, refined.v_star, refined.status, bisected
 
-        return affine.residual, jax.vmap(per_mu)(mus)
-
-    residual, out = jax.jit(lambda r: jax.lax.map(per_radius, r))(radii)
-    cf, cf_status, vs, vs_status, vr, vr_status, vb = (np.asarray(x) for x in out)
+    residual, cf, cf_status = (np.stack(x) for x in zip(*(
+        [np.asarray(y) for y in closed(r)] for r in radii), strict=True))
+    rows = [[np.asarray(y) for y in searched(r, m)] for r in radii for m in mus]
+    vs, vs_status, vr, vr_status, vb = (np.array(x).reshape(radii.size, mus.size)
+                                        for x in zip(*rows, strict=True))
     print(kind, "affinity residual", float(np.max(residual)), "statuses",
           np.unique(vr_status, return_counts=True))  # fmt: skip
     assert float(np.max(residual)) < 1e-12  # measured 8e-15 (C80), 5e-15 (Pioneer)
