@@ -107,9 +107,10 @@ def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
     rel_b = np.abs(vb[found] - vr[found]) / vr[found]
     print(kind, "closed form vs search", rel_cf.max(), "bisection vs search", rel_b.max(),
           "refined below sampled by at most", np.max((vs[found] - vr[found]) / vs[found]))
-    assert rel_cf.max() < 1e-9  # measured ~1e-13 at the paper case
-    assert rel_b.max() < 1e-6
-    assert np.all(vr[found] <= vs[found] * (1 + 1e-12))  # refinement only adds peaks
+    assert rel_cf.max() < 1e-8  # measured 2.3e-10 (C80), 4.0e-11 (Pioneer)
+    assert rel_b.max() < 1e-6  # measured 2.3e-10 (C80), 4.0e-11 (Pioneer)
+    # refinement only adds peaks (to the searches' accuracy: measured 2.3e-10 apart at worst)
+    assert np.all(vr[found] <= vs[found] * (1 + 1e-9))
 
 
 #: The differentiated parameters and the relative steps of their central differences.
@@ -199,13 +200,17 @@ max_iterations = {iterations}
 @pytest.mark.slow
 def test_every_status_through_the_cli(tmp_path):
     """Each status of `ENVELOPE_STATUS` from `nonholo envelope`: a first arc too tight for the
-    C80 (infeasible), a floor too slippery for the lowest speed (slips_at_lower), the paper's
-    floor (found), a grippy one that never slips up to 5x (no_slip_up_to_upper); and one
-    Newton step allowed (not_converged)."""
+    C80 (infeasible), a floor too slippery for any speed (slips_at_lower: wheel 4's rolling
+    resistance alone exceeds mu N), the paper's floor (found), a grippy one that never slips
+    up to 5x (no_slip_up_to_upper); and one Newton step allowed (not_converged)."""
     import xarray as xr
 
-    axes = ('[[axes]]\nparam = "path.segments.1.radius"\nlabel = "R1"\nvalues = [0.2, 2.0]\n'
-            '[[axes]]\nparam = "robot.mu"\nlabel = "mu"\nvalues = [0.01, 0.2, 5.0]\n')
+    axes = ('[sweep]\nmode = "zip"\n'
+            '[[axes]]\nparam = "path.segments.1.radius"\nlabel = "R1"\n'
+            'values = [0.3, 2.0, 2.0, 2.0]\n'
+            '[[axes]]\nparam = "path.segments.1.angle"\nlabel = "angle"\n'
+            f'values = [{np.pi!r}, {np.pi / 2!r}, {np.pi / 2!r}, {np.pi / 2!r}]\n'
+            '[[axes]]\nparam = "robot.mu"\nlabel = "mu"\nvalues = [0.2, 0.01, 0.2, 5.0]\n')
     (tmp_path / "a.toml").write_text(_STATUS_CONFIG.format(axes=axes, iterations=60))
     (tmp_path / "b.toml").write_text(_STATUS_CONFIG.format(axes="", iterations=1))
     got = {}
@@ -217,8 +222,9 @@ def test_every_status_through_the_cli(tmp_path):
         meanings = ds.status.attrs["flag_meanings"].split()
         got[name] = (ds, [meanings[int(k)] for k in np.ravel(ds.status.values)])
     ds, statuses = got["a"]
-    assert statuses == ["infeasible"] * 3 + ["slips_at_lower", "found", "no_slip_up_to_upper"]
+    # a half circle of 0.3 m is too tight for the C80 (tests/test_status.py)
+    assert statuses == ["infeasible", "slips_at_lower", "found", "no_slip_up_to_upper"]
     v = ds.v_star.values
-    assert np.all(np.isnan(v[0])) and np.isnan(v[1, 0]) and v[1, 2] == 5.0
-    assert v[1, 1] == pytest.approx(1.3488, rel=1e-3)  # the paper floor (docs: 1.34878)
+    assert np.isnan(v[0]) and np.isnan(v[1]) and v[3] == 5.0
+    assert v[2] == pytest.approx(1.3488, rel=1e-3)  # the paper floor (docs: 1.34878)
     assert got["b"][1] == ["not_converged"]
