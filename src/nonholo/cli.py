@@ -361,7 +361,11 @@ def envelope(
         for f in failures:
             err.print(f"[yellow]no fastest profile[/] {f}")
     ds = envmod.envelope_dataset(plan, opts, results)
-    ds.to_zarr(target, mode="w", consolidated=True)  # written once: xarray.open_zarr reads it
+    import warnings
+
+    with warnings.catch_warnings():  # zarr 3 notes that v3 has no consolidated metadata yet
+        warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)
+        ds.to_zarr(target, mode="w", consolidated=True)  # written once: open_zarr reads it
     status = results["status"]
     rows = [("envelopes", str(plan.num_runs))]
     from nonholo.envelope import ENVELOPE_STATUS

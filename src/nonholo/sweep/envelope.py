@@ -12,7 +12,7 @@ The config is a sweep config (robot, scenario, sampling, solver, axes) plus an
     derivatives = ["robot.mu", "path.segments.1.radius"]   # d v_star / d(parameter)
 
 Every grid point (run) gets its envelope (`nonholo.envelope.speed_envelope`: one geometry
-solve, a scan and a safeguarded Newton search), in fixed-size vmapped chunks; the
+solve, a scan and a safeguarded Newton search), one point per compiled call; the
 derivatives by reverse-mode autodiff through the root (implicit differentiation). Output:
 ``DIR/envelope.zarr``, an xarray Dataset with one dimension per axis (grid mode) or a
 ``run`` dimension (zip, lhs).
@@ -37,7 +37,7 @@ ENVELOPE_DEFAULTS = {"speed": SPEED_SCALE, "lower": 0.05, "upper": 5.0, "rtol": 
                      "fastest_points": 2001, "fastest_margin": 1e-3}  # fmt: skip
 #: Most grid points of a config with ``fastest = true`` (one profile search each).
 FASTEST_MAX_RUNS = 64
-#: Grid points per compiled call.
+#: Grid points per progress step (each point is its own compiled call).
 CHUNK = 8
 
 
@@ -135,18 +135,23 @@ def compute_envelopes(plan, opts, *, progress=None):
         }
         return out
 
-    # Values and derivatives are compiled apart: one program holding both the search and the
-    # reverse pass through it wedged XLA:CPU (every thread idle), each alone runs.
-    values_fn = jax.jit(jax.vmap(outputs))
-    grad_fn = jax.jit(jax.vmap(jax.grad(lambda col, d: point(col, d).v_star, argnums=1)))
+    # One point per compiled call, values and derivatives compiled apart: programs with
+    # several vmapped searches (batched while loops), or the search and the reverse pass
+    # through it in one program, wedged XLA:CPU on a 2-core machine (every thread idle, for
+    # good). A point costs ~16 ms (bench_envelope.py); the compile is shared by all points.
+    values_fn = jax.jit(outputs)
+    grad_fn = jax.jit(jax.grad(lambda col, d: point(col, d).v_star, argnums=1))
 
     def fn(cols, d):
-        out = values_fn(cols, d)
-        if ders:
-            grad = grad_fn(cols, d)
-            for k, name in enumerate(ders):
-                out[f"d_v_star_d_{_label(name)}"] = grad[:, k]
-        return out
+        outs = []
+        for col, dv in zip(cols, d, strict=True):
+            out = values_fn(col, dv)
+            if ders:
+                grad = grad_fn(col, dv)
+                for k, name in enumerate(ders):
+                    out[f"d_v_star_d_{_label(name)}"] = grad[k]
+            outs.append({k: np.asarray(v) for k, v in out.items()})
+        return {k: np.stack([o[k] for o in outs]) for k in outs[0]}
 
     # each run's own value of every differentiated parameter (an axis's, else the base's)
     dcols = np.stack([cols[:, names.index(d)] if d in names else
@@ -159,10 +164,8 @@ def compute_envelopes(plan, opts, *, progress=None):
     start = time.perf_counter()
     for i in range(chunks):
         idx = np.arange(i * size, min((i + 1) * size, R))
-        pad = np.concatenate([idx, np.full(size - len(idx), idx[-1])])
         t0 = time.perf_counter()
-        got = fn(jnp.asarray(cols[pad]), jnp.asarray(dcols[pad]))
-        got = {k: np.asarray(v)[: len(idx)] for k, v in got.items()}
+        got = fn(jnp.asarray(cols[idx]), jnp.asarray(dcols[idx]))
         if compile_s is None:
             compile_s = time.perf_counter() - t0
         for k, v in got.items():
