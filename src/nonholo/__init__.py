@@ -3,23 +3,12 @@
 Importing nonholo enables float64 in JAX (``jax_enable_x64``) unless the environment variable
 ``JAX_ENABLE_X64`` is set, in which case the user's choice stands.
 
-It also adds ``--xla_cpu_multi_thread_eigen=false`` to ``XLA_FLAGS`` (unless ``XLA_FLAGS``
-already sets that flag; it takes effect only before JAX starts its backends): with XLA:CPU's
-multithreaded Eigen pool, large vmapped programs with while loops (envelope searches over a
-grid, big sweep chunks) were seen to wedge here for good, every XLA thread idle, after
-compiling. Single-threaded Eigen only affects operations inside one kernel (large matrix
-products); nonholo's work is many small ones.
 """
 
 import importlib.metadata
 import os
 
-if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
-    ).strip()
-
-import jax  # noqa: E402
+import jax
 
 if "JAX_ENABLE_X64" not in os.environ:
     jax.config.update("jax_enable_x64", True)
