@@ -2,7 +2,6 @@
 
 Importing nonholo enables float64 in JAX (``jax_enable_x64``) unless the environment variable
 ``JAX_ENABLE_X64`` is set, in which case the user's choice stands.
-
 """
 
 import importlib.metadata
