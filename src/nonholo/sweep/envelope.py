@@ -175,6 +175,9 @@ def compute_envelopes(plan, opts, *, progress=None):
     total = time.perf_counter() - start
     out = {k: np.concatenate(v) for k, v in results.items()}
     out["v_A_peak"] = out["v_star"] * v_peak0
+    for name in ders:  # no envelope, no derivative (the autodiff of a NaN branch reads 0)
+        key = f"d_v_star_d_{_label(name)}"
+        out[key] = np.where(np.isfinite(out["v_star"]), out[key], np.nan)
     return out, compile_s, total - compile_s
 
 
