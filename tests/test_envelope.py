@@ -194,6 +194,7 @@ lower = 0.5
 upper = 5.0
 rtol = 1e-8
 max_iterations = {iterations}
+{derivatives}
 """
 
 
@@ -211,8 +212,10 @@ def test_every_status_through_the_cli(tmp_path):
             '[[axes]]\nparam = "path.segments.1.angle"\nlabel = "angle"\n'
             f'values = [{np.pi!r}, {np.pi / 2!r}, {np.pi / 2!r}, {np.pi / 2!r}]\n'
             '[[axes]]\nparam = "robot.mu"\nlabel = "mu"\nvalues = [0.2, 0.01, 0.2, 5.0]\n')
-    (tmp_path / "a.toml").write_text(_STATUS_CONFIG.format(axes=axes, iterations=60))
-    (tmp_path / "b.toml").write_text(_STATUS_CONFIG.format(axes="", iterations=1))
+    (tmp_path / "a.toml").write_text(_STATUS_CONFIG.format(
+        axes=axes, iterations=60, derivatives='derivatives = ["robot.mu"]'))
+    (tmp_path / "b.toml").write_text(_STATUS_CONFIG.format(axes="", iterations=1,
+                                                           derivatives=""))  # fmt: skip
     got = {}
     for name in ("a", "b"):
         r = _cli("envelope", str(tmp_path / f"{name}.toml"), "--out", str(tmp_path / name),
@@ -227,4 +230,6 @@ def test_every_status_through_the_cli(tmp_path):
     v = ds.v_star.values
     assert np.isnan(v[0]) and np.isnan(v[1]) and v[3] == 5.0
     assert v[2] == pytest.approx(1.3488, rel=1e-3)  # the paper floor (docs: 1.34878)
+    d = ds.d_v_star_d_robot_mu.values  # none without an envelope; upper is fixed
+    assert np.isnan(d[0]) and np.isnan(d[1]) and d[2] > 0 and d[3] == 0.0
     assert got["b"][1] == ["not_converged"]
