@@ -146,16 +146,6 @@ def test_derivatives_match_central_differences():
     assert rel.max() < 1e-4
 
 
-@pytest.mark.slow
-def test_tip_cause():
-    """A tall C80 (centre of gravity 1.5 m up) on a grippy floor lifts its inner wheel before
-    any wheel slips (the other statuses: `test_every_status_through_the_cli`)."""
-    tall = jax.jit(lambda: _envelope("three_wheel", {"robot.mu": 0.6, "robot.h_z": 1.5}))()
-    assert int(tall.status) == FOUND and int(tall.binding_cause) == 1
-    assert 1.8 < float(tall.v_star) < 2.0  # tip margin 0.03 at 1.8, -0.2 at 2.0
-    assert abs(float(tall.run.summary.tip_margin)) < 1e-6
-
-
 def _cli(*args, cwd):
     return subprocess.run([sys.executable, "-m", "nonholo.cli", *args], cwd=cwd,
                           capture_output=True, text=True, timeout=300)  # fmt: skip
@@ -203,15 +193,17 @@ def test_every_status_through_the_cli(tmp_path):
     """Each status of `ENVELOPE_STATUS` from `nonholo envelope`: a first arc too tight for the
     C80 (infeasible), a floor too slippery for any speed (slips_at_lower: wheel 4's rolling
     resistance alone exceeds mu N), the paper's floor (found), a grippy one that never slips
-    up to 5x (no_slip_up_to_upper); and one Newton step allowed (not_converged)."""
+    up to 5x (no_slip_up_to_upper), a tall C80 that tips first (found, cause tip); and one
+    Newton step allowed (not_converged)."""
     import xarray as xr
 
     axes = ('[sweep]\nmode = "zip"\n'
             '[[axes]]\nparam = "path.segments.1.radius"\nlabel = "R1"\n'
-            'values = [0.3, 2.0, 2.0, 2.0]\n'
+            'values = [0.3, 2.0, 2.0, 2.0, 2.0]\n'
             '[[axes]]\nparam = "path.segments.1.angle"\nlabel = "angle"\n'
-            f'values = [{np.pi!r}, {np.pi / 2!r}, {np.pi / 2!r}, {np.pi / 2!r}]\n'
-            '[[axes]]\nparam = "robot.mu"\nlabel = "mu"\nvalues = [0.2, 0.01, 0.2, 5.0]\n')
+            f'values = [{np.pi!r}, {np.pi / 2!r}, {np.pi / 2!r}, {np.pi / 2!r}, {np.pi / 2!r}]\n'
+            '[[axes]]\nparam = "robot.mu"\nlabel = "mu"\nvalues = [0.2, 0.01, 0.2, 5.0, 0.6]\n'
+            '[[axes]]\nparam = "robot.h_z"\nlabel = "h_z"\nvalues = [0, 0, 0, 0, 1.5]\n')
     (tmp_path / "a.toml").write_text(_STATUS_CONFIG.format(
         axes=axes, iterations=60, derivatives='derivatives = ["robot.mu"]'))
     (tmp_path / "b.toml").write_text(_STATUS_CONFIG.format(axes="", iterations=1,
@@ -226,10 +218,15 @@ def test_every_status_through_the_cli(tmp_path):
         got[name] = (ds, [meanings[int(k)] for k in np.ravel(ds.status.values)])
     ds, statuses = got["a"]
     # a half circle of 0.3 m is too tight for the C80 (tests/test_status.py)
-    assert statuses == ["infeasible", "slips_at_lower", "found", "no_slip_up_to_upper"]
+    assert statuses == ["infeasible", "slips_at_lower", "found", "no_slip_up_to_upper", "found"]
     v = ds.v_star.values
     assert np.isnan(v[0]) and np.isnan(v[1]) and v[3] == 5.0
     assert v[2] == pytest.approx(1.3488, rel=1e-3)  # the paper floor (docs: 1.34878)
+    # a tall C80 (centre of gravity 1.5 m up) on a grippy floor lifts its inner wheel first
+    causes = ds.binding_cause.attrs["flag_meanings"].split()
+    assert causes[int(ds.binding_cause.values[4])] == "tip" and causes[
+        int(ds.binding_cause.values[2])] == "slip"  # fmt: skip
+    assert 1.8 < v[4] < 2.0 and abs(float(ds.tip_margin.values[4])) < 1e-6
     d = ds.d_v_star_d_robot_mu.values  # none without an envelope; upper is fixed
     assert np.isnan(d[0]) and np.isnan(d[1]) and d[2] > 0 and d[3] == 0.0
     assert got["b"][1] == ["not_converged"]

@@ -110,7 +110,7 @@ def test_clothoid_transitions_make_torques_continuous():
     assert swivel["clothoids", 8001] / swivel["clothoids", 4001] > 1.9, swivel
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_bloss_transitions_make_the_swivel_moment_continuous():
     """With Bloss transitions (curvature rate continuous) the swivel moment's sampled peak
     rate converges (measured 0.00148, 0.00154 N m/s at 4001, 8001 samples)."""

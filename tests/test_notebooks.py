@@ -44,8 +44,13 @@ def test_pair_in_sync_and_stripped(name):
         )
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", NAMES)
+#: Executed by the heavy checks only: 04 takes about 3 minutes here (its budget is 2).
+HEAVY = {"04_design_sensitivities"}
+
+
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=pytest.mark.heavy if n in HEAVY else pytest.mark.slow) for n in NAMES
+])  # fmt: skip
 def test_notebook_runs(name, monkeypatch):
     nbclient = pytest.importorskip("nbclient")
     src = str(REPO / "src")

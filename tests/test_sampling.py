@@ -107,7 +107,7 @@ def _two_wheel_summary(R, vc, dt=0.1):
     return run(nh.pioneer_2dx(), sc, t, nh.SolverSettings(rtol=1e-12, atol=1e-12)).summary
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_gradients_of_peaks_and_energy_match_finite_differences():
     """d/d(arc radius) and d/d(cruise speed) of the peak slip ratio of wheel 2 (it sits on
     the event where E enters the arc), the peak swivel moment, the peak drive moment and

@@ -85,7 +85,7 @@ KNOWN_BAD = {(m, p) for m in ("peak_steer_torque", "peak_steer_motor_torque")
              for p in _GEOMETRY_C80}  # fmt: skip
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 @pytest.mark.parametrize("kind", list(CASES))
 def test_gradients_match_central_differences(kind):
     make, params, metrics = CASES[kind]
@@ -133,7 +133,8 @@ def test_gradients_match_central_differences(kind):
         keep = np.array([(m, p) not in KNOWN_BAD for m in metrics])
         assert_close(el[keep], el_fd[keep], atol=RTOL, name=f"{kind} elasticity w.r.t. {p}",
                      unit="1")  # fmt: skip
-        assert_close(el, ds.gradient.sel(parameter=p).values * x0[j] / value, rtol=1e-12,
+        # (value: the reference run's, equal to the API's to ~4e-11, asserted to 1e-9 above)
+        assert_close(el, ds.gradient.sel(parameter=p).values * x0[j] / value, rtol=1e-9,
                      name=f"{kind} elasticity = theta g / J w.r.t. {p}", unit="1")  # fmt: skip
 
 
