@@ -31,7 +31,8 @@ CASES = {
         ["robot.r", "robot.l", "robot.k", "path.segments.1.radius",
          "robot.m1", "robot.i_N", "robot.I_z1", "robot.M_o"],
         ["peak_drive_motor_torque", "rms_drive_motor_torque", "peak_steer_torque",
-         "peak_steer_motor_torque", "energy", "peak_slip_ratio_2", "peak_slip_ratio_3", "peak_slip_ratio_4",
+         "peak_steer_motor_torque", "energy", "peak_slip_ratio_2", "peak_slip_ratio_3",
+         "peak_slip_ratio_4",
          "travel_time"],
     ),
     "two_wheel": (

@@ -70,5 +70,6 @@ def test_scaled_runs_equal_runs_from_scratch(kind):
         worst = max(worst, rel)
         # measured: 2e-15 (three_wheel, rsf config), rounding of t / c against c t
         assert rel < 1e-12, f"{name}: relative difference {rel:.3e}"
-    assert np.array_equal(np.asarray(solo.peak_slip_component), np.asarray(fast.peak_slip_component))
+    assert np.array_equal(np.asarray(solo.peak_slip_component),
+                          np.asarray(fast.peak_slip_component))
     print(f"{kind}: worst relative difference {worst:.2e}")
