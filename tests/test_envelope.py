@@ -1,12 +1,12 @@
-"""Slip-safe speed envelopes (`nonholo.envelope`): the bracketed Newton search against a
-plain bisection on the same model, the implicit derivatives against central finite
-differences, the statuses, the tip-over cause, and the command line's config checks."""
+"""Slip-safe speed envelopes (`nonholo.envelope`): the implicit derivatives against central
+finite differences, every status and the tip-over cause through the command line, and the
+command line's config checks (the search against the closed form and a bisection over a
+grid: tests/test_envelope_grid.py)."""
 
 import subprocess
 import sys
 from pathlib import Path
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,16 +14,9 @@ import pytest
 
 import nonholo as nh
 from nonholo.envelope import (
-    FOUND,
-    affine_loads,
-    closed_form_envelope,
-    envelope_on_family,
-    limit_margin,
-    sampled_margin,
     speed_envelope,
 )
-from nonholo.evaluate import run_scaled, speed_family
-from nonholo.geometry import SolverSettings, solve_path_geometry
+from nonholo.geometry import SolverSettings
 from nonholo.sweep.params import apply
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,74 +36,6 @@ def _case(kind, values):
 def _envelope(kind, values, lower=0.05, upper=5.0, rtol=1e-12):
     robot, sc, t = _case(kind, values)
     return speed_envelope(robot, sc, SETTINGS, t, lower, upper, rtol)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("kind", ["three_wheel", "two_wheel"])
-def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
-    """Over 20 radii x 20 friction coefficients: the bracketed Newton search against the
-    closed form on the same samples (`sampled_margin`), and against 60 halvings of a bracket
-    that is not the search's own (the default margin, peaks refined between samples). One
-    geometry per radius; the friction axis only moves the limit."""
-    radii = jnp.linspace(1.2, 6.0, 20)
-    mus = jnp.linspace(0.1, 0.6, 20)
-    lower, upper = 0.05, 5.0
-    t = jnp.linspace(0.0, nh.paper_scenario().profile.duration, 101)
-
-    def setup(radius):
-        robot, sc = apply(_robot(kind), nh.paper_scenario(), {"path.segments.1.radius": radius})
-        end = sc.profile.distance(sc.profile.duration) * (1 + 1e-12)
-        geometry = solve_path_geometry(robot, sc.path, end, SETTINGS)
-        return robot, sc, geometry, speed_family(robot, sc, geometry, t)
-
-    @jax.jit
-    def closed(radius):  # every friction coefficient on one set of coefficients
-        robot, _, _, family = setup(radius)
-        affine = affine_loads(robot, family)
-        cf = jax.vmap(lambda mu: closed_form_envelope(affine, mu, lower, upper))(mus)
-        return affine.residual, cf.v_star, cf.status
-
-    # One point per call: programs of many vmapped searches (while loops) were seen to wedge
-    # XLA:CPU on this 2-core machine (every thread idle, for good).
-    @jax.jit
-    def searched(radius, mu):
-        robot, sc, geometry, family = setup(radius)
-        r = eqx.tree_at(lambda x: x.mu, robot, mu)
-        sampled = envelope_on_family(r, sc, geometry, family, lower, upper, 1e-12,
-                                     margin_of=sampled_margin)  # fmt: skip
-        refined = envelope_on_family(r, sc, geometry, family, lower, upper, 1e-12)
-        margin = lambda c: limit_margin(run_scaled(r, sc, geometry, family, c))
-
-        def halve(_, b):
-            mid = 0.5 * (b[0] + b[1])
-            safe = margin(mid) >= 0
-            return jnp.where(safe, mid, b[0]), jnp.where(safe, b[1], mid)
-
-        top = jnp.where(jnp.isfinite(refined.v_star), 2.0 * refined.v_star, upper)
-        bisected = jax.lax.fori_loop(0, 60, halve, (jnp.asarray(lower), top))[0]
-        return sampled.v_star, sampled.status, refined.v_star, refined.status, bisected
-
-    residual, cf, cf_status = (np.stack(x) for x in zip(*(
-        [np.asarray(y) for y in closed(r)] for r in radii), strict=True))
-    rows = [[np.asarray(y) for y in searched(r, m)] for r in radii for m in mus]
-    vs, vs_status, vr, vr_status, vb = (np.array(x).reshape(radii.size, mus.size)
-                                        for x in zip(*rows, strict=True))
-    print(kind, "affinity residual", float(np.max(residual)), "statuses",
-          np.unique(vr_status, return_counts=True))  # fmt: skip
-    assert float(np.max(residual)) < 1e-12  # measured 8e-15 (C80), 5e-15 (Pioneer)
-    assert np.array_equal(cf_status, vs_status) and np.array_equal(vs_status, vr_status)
-    assert np.sum(vr_status == FOUND) >= 300  # most of the grid has a root in [lower, upper]
-    found = vr_status == FOUND
-    rel_cf = np.abs(cf[found] - vs[found]) / vs[found]
-    # the bisection's bracket ends within 2^-60 of its width of the root: compare where the
-    # root lies below the bracket top
-    rel_b = np.abs(vb[found] - vr[found]) / vr[found]
-    print(kind, "closed form vs search", rel_cf.max(), "bisection vs search", rel_b.max(),
-          "refined below sampled by at most", np.max((vs[found] - vr[found]) / vs[found]))
-    assert rel_cf.max() < 1e-8  # measured 2.3e-10 (C80), 4.0e-11 (Pioneer)
-    assert rel_b.max() < 1e-6  # measured 2.3e-10 (C80), 4.0e-11 (Pioneer)
-    # refinement only adds peaks (to the searches' accuracy: measured 2.3e-10 apart at worst)
-    assert np.all(vr[found] <= vs[found] * (1 + 1e-9))
 
 
 #: The differentiated parameters and the relative steps of their central differences.
