@@ -229,6 +229,17 @@ def make_preset(cls, name: str, params: dict, overrides: dict):
     return cls(**{**params, **overrides})
 
 
+def body_axes_acceleration(q: Array, qd: Array, qdd: Array, h) -> Array:
+    """Acceleration (forward, left) in body axes (m/s^2) of the point at ``h`` ahead of A
+    on the body axis, for coordinates that start with (x_A, y_A, gamma):
+    a_x = x_A'' cos(gamma) + y_A'' sin(gamma) - h gamma'^2,
+    a_y = -x_A'' sin(gamma) + y_A'' cos(gamma) + h gamma''."""
+    gamma, gd, gdd = q[2], qd[2], qdd[2]
+    c, s = jnp.cos(gamma), jnp.sin(gamma)
+    return jnp.stack([qdd[0] * c + qdd[1] * s - h * gd**2,
+                      -qdd[0] * s + qdd[1] * c + h * gdd])  # fmt: skip
+
+
 def e(theta):
     """Unit vector (cos theta, sin theta)."""
     return jnp.stack([jnp.cos(theta), jnp.sin(theta)])

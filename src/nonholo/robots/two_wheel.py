@@ -35,7 +35,16 @@ import numpy as np
 from .._checks import as_float, check_value, concrete
 from .._types import Array
 from ..paths import Path
-from .base import SINGULAR_COS, AbstractRobot, Actuator, Coordinate, Part, e, make_preset
+from .base import (
+    SINGULAR_COS,
+    AbstractRobot,
+    Actuator,
+    Coordinate,
+    Part,
+    body_axes_acceleration,
+    e,
+    make_preset,
+)
 
 
 def _f():
@@ -260,10 +269,7 @@ class TwoWheelRobot(AbstractRobot):
 
             a_x = x_A'' cos(gamma) + y_A'' sin(gamma) - h gamma'^2
             a_y = -x_A'' sin(gamma) + y_A'' cos(gamma) + h gamma''"""
-        gamma, gd, gdd = q[2], qd[2], qdd[2]
-        c, s = jnp.cos(gamma), jnp.sin(gamma)
-        return jnp.stack([qdd[0] * c + qdd[1] * s - self.h * gd**2,
-                          -qdd[0] * s + qdd[1] * c + self.h * gdd])  # fmt: skip
+        return body_axes_acceleration(q, qd, qdd, self.h)
 
     def dynamic_normal_loads(self, q: Array, qd: Array, qdd: Array) -> Array:
         r"""Normal loads on wheels 2, 3 and the caster 4 (N) at one sample, with load
