@@ -14,11 +14,11 @@
 # ---
 
 # %% [markdown]
-# # 04: Design sensitivities and a small design optimisation
+# # 04: Design sensitivities and small design optimisations
 #
 # **Question.** Which design parameters move the motor torques, the energy and the wheels'
-# slip ratios most, per percent of change, for both robots on the paper's scenario? And can
-# a gradient-based search shorten the Robocar C80's travel time while every wheel keeps a
+# slip ratios most, per percent of change, for both robots on the paper's scenario? And can a
+# gradient-based search shorten the Robocar C80's travel time while every wheel keeps a
 # margin to slipping and the drive motor stays within its torque and speed limits?
 #
 # **Equations.** For a metric $J$ and a parameter $\theta$, the gradient
@@ -27,20 +27,22 @@
 # $$\varepsilon = \frac{\partial \ln J}{\partial \ln \theta}
 #   = \frac{\theta}{J}\frac{\partial J}{\partial \theta},$$
 #
-# both by automatic differentiation through the whole run (the kinematic ODE solve
-# included, `nonholo.sensitivities`). The design problem, in log variables
-# $u = \ln(\theta/\theta_0)$ with a logarithmic barrier (`nonholo.design`):
+# both by automatic differentiation through the whole run, the kinematic ODE solve included
+# (`nonholo.sensitivities`; forward mode, one tangent per parameter). The design problems, in
+# log variables $u = \ln(\theta/\theta_0)$ with a logarithmic barrier (`nonholo.design`):
 #
-# $$\min_u\; \frac{T(u)}{T_0} - \mu_b \sum_i \ln\bigl(-g_i(u)\bigr),\qquad
-#   g = \Bigl(\frac{\rho_w}{0.9} - 1,\; \frac{\tau_{NS}}{\tau_{\max}} - 1,\;
-#   \frac{i_N\,\omega_{\max}}{\omega_{m,\max}} - 1\Bigr) \le 0,$$
+# $$\min_u\; \frac{1}{K}\sum_k \frac{J_k(u)}{J_k(0)} - \mu_b \sum_i \ln\bigl(-g_i(u)\bigr),
+#   \qquad g = \Bigl(\frac{\rho_w}{0.9} - 1,\; \frac{\tau_m}{\tau_{\max}} - 1,\;
+#   \frac{i_N\,\omega_{\max}}{\omega_{m,\max}} - 1,\; \dots\Bigr) \le 0,$$
 #
-# with $T$ the travel time, $\rho_w$ each wheel's peak slip ratio, $\tau_{NS}$ the peak drive
-# motor torque and $i_N \omega_{\max}$ the largest drive motor speed.
+# with $J_k$ the objective (the travel time $T$ for the C80, the two wheel motors' RMS
+# torques for the Pioneer), $\rho_w$ each wheel's peak slip ratio, $\tau_m$ each limited
+# motor's peak torque, $i_N \omega_{\max}$ the largest drive motor speed, and box bounds.
 
 # %%
 import time
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 import nonholo as nh
@@ -51,68 +53,142 @@ start = time.perf_counter()
 settings = nh.SolverSettings(rtol=1e-8, atol=1e-8)
 scenario = nh.paper_scenario()
 
+
+def elasticity_plot(ds, title):
+    """Grouped bars: one group per metric, one bar per parameter."""
+    el = ds.elasticity.values
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    width = 0.8 / el.shape[1]
+    for j, p in enumerate(ds.parameter.values):
+        ax.bar(np.arange(el.shape[0]) + (j - (el.shape[1] - 1) / 2) * width, el[:, j],
+               width, label=str(p))  # fmt: skip
+    ax.set_xticks(np.arange(el.shape[0]), ds.metric.values, rotation=20, ha="right")
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_ylabel("elasticity d ln J / d ln theta")
+    ax.set_title(title)
+    ax.legend(fontsize=7, ncol=3)
+    fig.tight_layout()
+    return fig
+
+
 # %% [markdown]
-# ## Three-wheeled robot: dynamic parameters and the speed scale (forward mode)
+# ## Three-wheeled robot (Robocar C80)
 #
-# (Kinematic parameters such as the wheel radius go through the ODE solve in reverse mode:
-# `nonholo sensitivities` or the design below, where r is a variable.)
+# The wheel radius changes the geometry (the wheels' spin), so the Jacobian goes through the
+# ODE solve; the others (mass, gear ratio, steering resistance, speed scale) do not.
 
 # %%
 c80 = nh.robocar_c80()
 ds3 = sens.sensitivities(
     c80, scenario,
-    ["peak_drive_motor_torque", "rms_drive_motor_torque", "energy", "peak_slip_ratio_2",
-     "peak_slip_ratio_4"],
-    ["robot.m1", "robot.i_N", "robot.I_z1", "robot.M_o", "profile.speed_scale"],
+    ["peak_drive_motor_torque", "rms_drive_motor_torque", "peak_steer_torque", "energy",
+     "peak_slip_ratio_2", "peak_slip_ratio_4"],
+    ["robot.m1", "robot.i_N", "robot.r", "robot.M_o", "profile.speed_scale"],
     dt=0.2, settings=settings,
 )  # fmt: skip
 print(ds3.attrs)
+elasticity_plot(ds3, "Robocar C80 on the paper's scenario")
 ds3.elasticity.to_pandas().round(4)
 
 # %% [markdown]
-# ## Two-wheeled robot: dynamic parameters and the speed scale (forward mode)
+# Which parameter moves each metric most, per percent:
+
+
+# %%
+def strongest(ds):
+    for m in ds.metric.values:
+        el = ds.elasticity.sel(metric=m)
+        p = str(el.parameter.values[int(np.nanargmax(np.abs(el.values)))])
+        print(f"{m:26s} {p:22s} elasticity {float(el.sel(parameter=p)):+.3f}")
+
+
+strongest(ds3)
+
+# %% [markdown]
+# ## Two-wheeled robot (Pioneer 2-DX)
 #
-# No parameter here changes the geometry, so the geometry is solved once and the Jacobian is
-# taken in forward mode.
+# Here no parameter changes the geometry (body mass, position of its centre of gravity along
+# the axis, gear ratio, yaw inertia, speed scale), so the geometry is solved once and only the
+# dynamics are differentiated: a quicker compile. (Its track and wheel radius go through the
+# solve like the C80's wheel radius: `nonholo.design` optimises them, see the end.)
 
 # %%
 p2dx = nh.pioneer_2dx()
 ds2 = sens.sensitivities(
     p2dx, scenario,
-    ["peak_motor_torque_2", "peak_motor_torque_3", "energy", "peak_slip_ratio_2",
-     "peak_slip_ratio_3", "peak_slip_ratio_4"],
+    ["peak_motor_torque_2", "rms_motor_torque_2", "rms_motor_torque_3", "energy",
+     "peak_slip_ratio_2", "peak_slip_ratio_4"],
     ["robot.m1", "robot.h", "robot.i_N", "robot.I_z1", "profile.speed_scale"],
     dt=0.2, settings=settings,
 )  # fmt: skip
 print(ds2.attrs)
+elasticity_plot(ds2, "Pioneer 2-DX on the paper's scenario")
+strongest(ds2)
 ds2.elasticity.to_pandas().round(4)
 
 # %% [markdown]
-# ## Design: gear ratio, wheel radius and speed scale of the C80
+# ## Design 1: gear ratio, wheel radius and speed scale of the C80, for the travel time
 #
 # Limits: peak slip ratio 0.9 on every wheel, drive motor torque 4.5 N m, drive motor speed
-# 480 rad/s (the paper's design runs at 3.97 N m and about 420 rad/s).
+# 480 rad/s (the paper's design runs at 3.97 N m and about 420 rad/s), and a wheel radius
+# between 0.10 and 0.20 m (without a bound the search grows the wheels, whose larger radius
+# lowers the motor speed, to beyond 0.35 m).
+
 
 # %%
-problem = design.DesignProblem(
+def report(problem, result):
+    names = design.constraint_names(problem)
+    print(f"{'':30s} {'start':>11s} {'optimum':>11s}")
+    for p, a, b in zip(problem.params, result.theta0, result.theta, strict=True):
+        print(f"{p:30s} {a:11.5g} {b:11.5g}")
+    for m, a, b in zip(problem.objective, result.objective0, result.objective, strict=True):
+        print(f"{m:30s} {a:11.5g} {b:11.5g}")
+    for n, a, b in zip(names, result.g0, result.g, strict=True):
+        print(f"g: {n:27s} {a:11.3g} {b:11.3g}")
+    print(result.num_steps, "BFGS steps:", result.result)
+    # A fresh run of the optimum, evaluated apart from the optimiser:
+    J, T, g, ok = design.check(problem, result.theta)
+    print(f"fresh run: objective {np.round(J, 6)}, travel time {T:.3f} s, run ok {ok}, "
+          f"constraints met: {bool(np.all(g <= 0))}")
+    fig, ax = plt.subplots(figsize=(8, 2.8))
+    x = np.arange(len(names))
+    ax.bar(x - 0.2, np.asarray(result.g0) + 1.0, 0.4, label="start")
+    ax.bar(x + 0.2, np.asarray(result.g) + 1.0, 0.4, label="optimum")
+    ax.axhline(1.0, color="r", lw=1.0, label="limit")
+    ax.set_xticks(x, names, rotation=20, ha="right", fontsize=7)
+    ax.set_ylabel("value / limit")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+problem3 = design.DesignProblem(
     c80, scenario, ("robot.i_N", "robot.r", "profile.speed_scale"),
     slip_limit=0.9, torque_limits={"drive_motor_torque": 4.5}, motor_speed_limit=480.0,
-    dt=0.2, settings=settings,
+    dt=0.2, settings=settings, bounds={"robot.r": (0.10, 0.20)},
 )  # fmt: skip
-result = design.optimise(problem, max_steps=15)
-names = design.constraint_names(problem)
-print(f"{'':24s} {'start':>10s} {'optimum':>10s}")
-for p, a, b in zip(problem.params, result.theta0, result.theta, strict=True):
-    print(f"{p:24s} {a:10.4g} {b:10.4g}")
-print(f"{'travel time [s]':24s} {result.travel_time0:10.4g} {result.travel_time:10.4g}")
-for n, a, b in zip(names, result.g0, result.g, strict=True):
-    print(f"g: {n:21s} {a:10.3g} {b:10.3g}")
-print(result.num_steps, "BFGS steps,", result.result)
+result3 = design.optimise(problem3, max_steps=15)
+report(problem3, result3)
 
 # %% [markdown]
-# A fresh run of the optimum, evaluated apart from the optimiser:
+# ## Design 2, for the Pioneer: track and wheel radius
+#
+# The same machinery optimises the two-wheeled robot's half track `robot.l2` and wheel
+# radius `robot.r` for the mean of its wheel motors' RMS torques, under slip, motor torque and
+# speed limits and bounds on the track (a smaller wheel needs less torque but spins the motor
+# faster; a wider track lowers the wheel forces that turn the robot but speeds up the outer
+# wheel on the arcs). It takes another minute to compile, so it is not run here:
+# `report(problem2, design.optimise(problem2, max_steps=15))` runs it
+# (tests/test_sensitivities.py checks its optimum with a fresh run).
 
 # %%
-T, g, ok = design.check(problem, result.theta)
-print(f"travel time {T:.3f} s, run ok {ok}, constraints met: {bool(np.all(g <= 0))}")
-print(f"\nnotebook ran in {time.perf_counter() - start:.1f} s")
+problem2 = design.DesignProblem(
+    p2dx, scenario, ("robot.l2", "robot.r"),
+    slip_limit=0.9, torque_limits={"motor_torque_2": 0.006, "motor_torque_3": 0.006},
+    motor_speed_limit=520.0, dt=0.2, settings=settings,
+    objective=("rms_motor_torque_2", "rms_motor_torque_3"), bounds={"robot.l2": (0.12, 0.25)},
+)  # fmt: skip
+print(design.constraint_names(problem2))
+
+# %%
+print(f"notebook ran in {time.perf_counter() - start:.1f} s")

@@ -44,8 +44,8 @@ def test_pair_in_sync_and_stripped(name):
         )
 
 
-#: Executed by the heavy checks only: 04 takes about 3 minutes here (its budget is 2).
-HEAVY = {"04_design_sensitivities"}
+#: Executed by the heavy checks only (none: all four run in the slow suite, so in CI).
+HEAVY: set[str] = set()
 
 
 @pytest.mark.parametrize("name", [

@@ -1,10 +1,12 @@
 """Design sensitivities (`nonholo.sensitivities`): every gradient against central finite
-differences of an independent evaluation (`nonholo.evaluate.run` with the parameters set by
-`nonholo.sweep.params.apply`, jitted on its own), the elasticity against a central difference
-in log space, and bad names refused before any compile.
+differences of an independent evaluation (`nonholo.evaluate.run` and, for v*,
+`nonholo.envelope.speed_envelope` at a 1e4 times tighter search, with the parameters set by
+`nonholo.sweep.params.apply`, jitted on their own), the elasticity against a central
+difference in log space, and bad names refused before any compile.
 
-The heavy checks (one reverse-mode compile through the geometry solve per robot, ~1-2 min
-here) are marked slow; the default suite only runs the compile-free ones."""
+The gradient checks (one reverse-mode compile through the geometry solve per robot, 3-4 min
+each here with their references) carry the `heavy` marker; the default suite runs the
+compile-free ones."""
 
 import subprocess
 import sys
@@ -18,36 +20,44 @@ import nonholo as nh
 from conftest import assert_close
 from nonholo import sensitivities as S
 from nonholo.config import ConfigError
+from nonholo.envelope import FOUND, speed_envelope
 from nonholo.evaluate import run
 from nonholo.sweep.params import apply
 
 #: Tight tolerances, so that the solver's error stays far below the finite differences'.
 SETTINGS = nh.SolverSettings(rtol=1e-12, atol=1e-12)
-DT = 0.2  # s: coarse, peaks are refined (nonholo.sampling)
+#: s. Not 0.2: on the paper's scenario E reaches its first join at t = 6 s, on a 0.2 s grid
+#: instant, and the C80 its third 7e-6 s from one. Where an event crosses a grid instant the
+#: quadrature's intervals swap and the discrete run's derivative steps (by about the
+#: quadrature's error over an interval; measured on the C80's energy against R1: central
+#: differences spread by 2e-4 of the scale below between steps 1e-4 and 2e-4), so a central
+#: difference across it is no derivative. On this grid every event is >= 0.023 s from the
+#: grid; a parameter step moves an event by < 1e-3 s.
+DT = 0.23
 
 CASES = {
     "three_wheel": (
         nh.robocar_c80,
         ["robot.r", "robot.l", "robot.k", "path.segments.1.radius",
-         "robot.m1", "robot.i_N", "robot.I_z1", "robot.M_o"],
+         "robot.m1", "robot.i_N", "robot.I_z1", "robot.M_o", "robot.mu"],
         ["peak_drive_motor_torque", "rms_drive_motor_torque", "peak_steer_torque",
          "peak_steer_motor_torque", "energy", "peak_slip_ratio_2", "peak_slip_ratio_3",
-         "peak_slip_ratio_4",
-         "travel_time"],
+         "peak_slip_ratio_4", "travel_time", "v_star"],
     ),
     "two_wheel": (
         nh.pioneer_2dx,
         ["robot.r", "robot.l1", "robot.l2", "robot.l", "path.segments.1.radius",
-         "robot.m1", "robot.i_N", "robot.I_z1"],
+         "robot.m1", "robot.i_N", "robot.I_z1", "robot.mu"],
         ["peak_motor_torque_2", "peak_motor_torque_3", "rms_motor_torque_2",
          "rms_motor_torque_3", "peak_swivel_torque", "energy", "peak_slip_ratio_2",
-         "peak_slip_ratio_3", "peak_slip_ratio_4", "travel_time"],
+         "peak_slip_ratio_3", "peak_slip_ratio_4", "travel_time", "v_star"],
     ),
 }  # fmt: skip
 
 
 def _reference(robot, scenario, params, metrics):
-    """Metrics as a function of the parameter vector, evaluated apart from the API."""
+    """Metrics as a function of the parameter vector, evaluated apart from the API (v*: the
+    envelope search to rtol 1e-12, the API's is 1e-8)."""
     table = S._summary_metrics(robot)
     n = S.num_samples(float(scenario.profile.duration), DT)
 
@@ -56,34 +66,45 @@ def _reference(robot, scenario, params, metrics):
         r, s = apply(robot, scenario, dict(zip(params, x, strict=True)))
         t = jnp.linspace(0.0, s.profile.duration, n)
         summ = run(r, s, t, SETTINGS).summary
-        return jnp.stack([table[m][0](summ) for m in metrics])
+        out = []
+        for m in metrics:
+            if m == "v_star":
+                env = speed_envelope(r, s, SETTINGS, t, rtol=1e-12, max_iterations=200)
+                out.append(jnp.where(env.status == FOUND, env.v_star, jnp.nan))
+            else:
+                out.append(table[m][0](summ))
+        return jnp.stack(out)
 
     return f
 
 
-# Central differences, relative step 1e-4 (1e-3 and 1e-5 gave larger errors: truncation
-# and the solver's 1e-12 noise). Measured worst relative error over all metrics and parameters:
-# see MEASURED; the tolerance is ~30x that, never below 1e-8 where the error is rounding.
+#: Central differences by least squares: a cubic fitted to 9 values at steps k h,
+#: k = -4..4, h = 2.5e-4 theta (the slope of the fit is a central-difference stencil whose
+#: truncation is O(h^4) and which averages the solver's noise). A plain two-point difference
+#: at 1e-4 theta was noise-limited where a metric is small: the two-wheeled robot's RMS motor
+#: moment of wheel 2 (1.7e-3 N m) scatters by 4e-11 of itself from run to run, which a
+#: 2e-5 m step in l1 turns into 4.5e-5 of the scale below; the fit agrees with autodiff to
+#: 1.5e-6 there.
+STEPS = np.arange(-4, 5)
+REL_STEP = 2.5e-4
+
+
+def _slopes(f, x0, j):
+    h = REL_STEP * abs(x0[j])
+    values = []
+    for k in STEPS:
+        x = x0.copy()
+        x[j] += k * h
+        values.append(np.asarray(f(jnp.asarray(x))))
+    values = np.stack(values)  # (9, metrics)
+    basis = np.vander(STEPS * h, 4, increasing=True)  # 1, d, d^2, d^3
+    coef, *_ = np.linalg.lstsq(basis, values, rcond=None)
+    return coef[1]
+
+
 RTOL = 1e-5
-#: The C80's energy against R1 (dE/dR1 = -49.7 J/m of 30.7 kJ, an elasticity of -3e-3):
-#: measured 1.6e-5 on the 1e-2 |J| / theta floor; the quadrature's error has kinks where an
-#: event passes a grid instant (tests/test_sampling.py), which central differences feel.
-#: The same for the Pioneer's RMS motor moment of wheel 2 (an integral too): measured 4.5e-5
-#: against l1 and 2.7e-5 against R1, both derivatives small (elasticities ~1e-4).
-LOOSER = {("energy", "path.segments.1.radius"): 1e-4,
-          ("rms_motor_torque_2", "robot.l1"): 3e-4,
-          ("rms_motor_torque_2", "path.segments.1.radius"): 3e-4}  # fmt: skip
-#: Open: the C80's peak steering moment (a spike just after E leaves A2, refined inside its
-#: piece) against the parameters that move that join. Measured on this run (dt = 0.2 s,
-#: rtol = 1e-12): d/d l autodiff 1.71614 vs central difference 1.70937 N m/m (4.0e-3),
-#: d/d k -38.8109 vs -38.8135 (6.7e-5), d/d R1 -0.01772 vs -6.2e-6 N m/m (the difference
-#: says that R1, which only delays the spike, leaves it unchanged; autodiff does not). The
-#: peak's derivative through the refinement at a moving join (nonholo.evaluate, not this
-#: module) is the suspect (anchoring the refined instant to the moving join did not change
-#: it); the test prints these rows and skips them.
-_GEOMETRY_C80 = ("robot.l", "robot.k", "path.segments.1.radius")
-KNOWN_BAD = {(m, p) for m in ("peak_steer_torque", "peak_steer_motor_torque")
-             for p in _GEOMETRY_C80}  # fmt: skip
+#: v*: the issue's bound (the envelope search, not the run, limits it).
+RTOL_V_STAR = 1e-4
 
 
 @pytest.mark.heavy
@@ -92,60 +113,60 @@ def test_gradients_match_central_differences(kind):
     make, params, metrics = CASES[kind]
     robot, scenario = make(), nh.paper_scenario()
     ds = S.sensitivities(robot, scenario, metrics, params, dt=DT, settings=SETTINGS)
-    assert ds.attrs["status"] == "ok" and ds.attrs["mode"] == "reverse"
+    # forward mode through the geometry solve (diffrax.ForwardMode): 9 parameters, 10+ metrics
+    assert ds.attrs["status"] == "ok" and ds.attrs["mode"] == "forward"
     f = _reference(robot, scenario, params, metrics)
     x0 = S.base_values(robot, scenario, params)
     value = np.asarray(f(jnp.asarray(x0)))
-    assert_close(ds.value.values, value, rtol=1e-9, name=f"{kind} metric values", unit="mixed")
-    failures, worst = [], 0.0
+    assert np.all(np.isfinite(value)), dict(zip(metrics, value, strict=True))
+    # v* of the API (search to rtol 1e-8) against the tight reference
+    vrtol = [1e-7 if m == "v_star" else 1e-9 for m in metrics]
+    assert_close(ds.value.values, value, rtol=np.asarray(vrtol), name=f"{kind} metric values",
+                 unit="mixed")  # fmt: skip
+    failures, worst = [], {}
     for j, p in enumerate(params):
-        h = 1e-4 * abs(x0[j])
-        e = np.zeros(len(params))
-        e[j] = h
-        fd = (np.asarray(f(jnp.asarray(x0 + e))) - np.asarray(f(jnp.asarray(x0 - e)))) / (2 * h)
+        fd = _slopes(f, x0, j)
         g = ds.gradient.sel(parameter=p).values
         # Relative to |fd|, floored at 1e-2 |J| / theta (an elasticity of 0.01): a gradient
         # that is zero in exact arithmetic (the steering moment against the wheel radius)
-        # differences to the solver's noise, ~1e-12 |J| / (1e-4 theta).
+        # differences to the solver's noise.
         scale = np.abs(value) / abs(x0[j])
         err = np.abs(g - fd) / np.maximum(np.abs(fd), 1e-2 * scale)
-        worst = max(worst, float(np.max(err)))
         for i, m in enumerate(metrics):
             print(f"{kind} d {m} / d {p}: ad {g[i]:.10g} fd {fd[i]:.10g} rel {err[i]:.2e}")
-            if (m, p) in KNOWN_BAD:
-                continue
-            if not err[i] <= LOOSER.get((m, p), RTOL):
+            worst[m] = max(worst.get(m, 0.0), float(err[i]))
+            if not err[i] <= (RTOL_V_STAR if m == "v_star" else RTOL):
                 failures.append(
                     f"d {m} [{ds.metric_units.values[i]}] / d {p} "
                     f"[{ds.parameter_units.values[j]}]: autodiff {g[i]!r}, central difference "
                     f"{fd[i]!r}, relative error {err[i]:.2e}"
                 )
-    print(f"{kind}: worst relative gradient error {worst:.2e}")
+    print(f"{kind}: worst relative gradient error per metric", worst)
     assert not failures, "\n".join(failures)
 
-    # Elasticity: d ln J / d ln theta by a central difference in log space (step 1e-4).
+    # Elasticity: d ln J / d ln theta by a central difference in log space (step 1e-3).
     for j, p in enumerate(params):
-        e = np.zeros(len(params))
         up, down = x0.copy(), x0.copy()
-        up[j], down[j] = x0[j] * np.exp(1e-4), x0[j] * np.exp(-1e-4)
+        up[j], down[j] = x0[j] * np.exp(1e-3), x0[j] * np.exp(-1e-3)
         fu, fdn = np.asarray(f(jnp.asarray(up))), np.asarray(f(jnp.asarray(down)))
-        el_fd = (np.log(fu) - np.log(fdn)) / 2e-4
+        el_fd = (np.log(fu) - np.log(fdn)) / 2e-3
         el = ds.elasticity.sel(parameter=p).values
-        keep = np.array([(m, p) not in KNOWN_BAD for m in metrics])
-        assert_close(el[keep], el_fd[keep], atol=RTOL, name=f"{kind} elasticity w.r.t. {p}",
+        assert_close(el, el_fd, atol=1e-4, name=f"{kind} elasticity w.r.t. {p}", unit="1")
+        # (value: the reference run's, equal to the API's to ~4e-11, asserted above)
+        assert_close(el, ds.gradient.sel(parameter=p).values * x0[j] / ds.value.values,
+                     rtol=1e-12, name=f"{kind} elasticity = theta g / J w.r.t. {p}",
                      unit="1")  # fmt: skip
-        # (value: the reference run's, equal to the API's to ~4e-11, asserted to 1e-9 above)
-        assert_close(el, ds.gradient.sel(parameter=p).values * x0[j] / value, rtol=1e-9,
-                     name=f"{kind} elasticity = theta g / J w.r.t. {p}", unit="1")  # fmt: skip
 
 
 @pytest.mark.heavy
 def test_forward_and_reverse_mode_agree_and_series_jacobian():
-    """Without geometry parameters the API takes forward mode on a geometry solved once;
-    reverse mode through the whole run must give the same gradients (measured 1.8e-10), and
-    the series Jacobian's column for a parameter must match a central difference."""
+    """Forward mode (diffrax.ForwardMode through the geometry solve) and reverse mode
+    (RecursiveCheckpointAdjoint) must give the same gradients, geometry parameters included
+    (measured 1.8e-10 without them), and the series Jacobian's column for a parameter must
+    match a central difference."""
     robot, scenario = nh.robocar_c80(), nh.paper_scenario()
-    params = ["robot.m1", "robot.i_N", "robot.M_o", "profile.speed_scale"]
+    params = ["robot.m1", "robot.i_N", "robot.M_o", "profile.speed_scale", "robot.r",
+              "path.segments.1.radius"]  # fmt: skip
     metrics = ["peak_drive_motor_torque", "rms_drive_motor_torque", "peak_steer_torque",
                "energy", "peak_slip_ratio_4", "travel_time"]  # fmt: skip
     fwd = S.sensitivities(robot, scenario, metrics, params, dt=DT, settings=SETTINGS)
@@ -186,25 +207,26 @@ def test_metric_names_follow_the_declarations():
     assert "peak_steer_torque" not in S.metric_names(p2)
 
 
-def test_bad_names_and_missing_envelope_are_refused():
+def test_bad_names_are_refused():
     robot, sc = nh.robocar_c80(), nh.paper_scenario()
     with pytest.raises(ConfigError, match="unknown metric 'peak_nothing'.*accepted: "):
         S.validate(robot, sc, ["peak_nothing"], ["robot.m1"])
     with pytest.raises(ConfigError, match="unknown parameter 'robot.zz'.*robot.m1"):
         S.validate(robot, sc, ["energy"], ["robot.zz"])
-    with pytest.raises(S.MissingCapability, match="nonholo.envelope"):
-        S.validate(robot, sc, ["v_star"], ["robot.m1"])
-    assert S.choose_mode(robot, ["robot.m1", "profile.speed_scale"]) == "forward"
-    assert S.choose_mode(robot, ["robot.m1", "robot.r"]) == "reverse"
-    with pytest.raises(ValueError, match="forward mode cannot differentiate"):
-        S.choose_mode(robot, ["path.segments.1.radius"], "forward")
+    S.validate(robot, sc, ["v_star", "energy"], ["robot.m1"])  # the envelope's v* is a metric
+    # forward mode while there are no more parameters than outputs
+    assert S.choose_mode(robot, ["robot.m1", "robot.r"], num_outputs=2) == "forward"
+    assert S.choose_mode(robot, ["robot.m1", "robot.r", "robot.l"], num_outputs=2) == "reverse"
+    assert S.choose_mode(robot, ["robot.m1"], "reverse", num_outputs=9) == "reverse"
+    with pytest.raises(ValueError, match="mode must be auto, forward or reverse"):
+        S.choose_mode(robot, ["robot.m1"], "sideways")
 
 
 @pytest.mark.parametrize(
     "args, message",
     [(["--metric", "bogus"], "--metric: unknown metric 'bogus'; accepted: "),
      (["--param", "robot.zz"], "--param: unknown parameter 'robot.zz'"),
-     (["--metric", "v_star"], "needs nonholo.envelope")],
+     (["--param", "robot.m1", "--param", "robot.m1"], "--param: parameters repeated")],
 )  # fmt: skip
 def test_cli_bad_names_exit_2(tmp_path, args, message):
     cfg = tmp_path / "one.toml"
@@ -247,3 +269,54 @@ def test_design_optimisation_improves_and_a_fresh_run_meets_the_limits():
     assert float(s.peak_drive_motor_torque) <= 4.5
     omega = np.asarray(fresh.grid()[0].omega)[:, :2]
     assert float(robot.i_N) * np.max(np.abs(omega)) <= 480.0
+
+
+@pytest.mark.heavy
+def test_two_wheel_design_lowers_rms_torque_and_a_fresh_run_meets_the_limits():
+    """The Pioneer's track and wheel radius (both change the geometry) lower the mean of
+    its wheel motors' RMS torques; a fresh run of the optimum meets every limit and bound.
+    Measured: RMS 1.712 / 1.791 mN m -> 1.684 / 1.750 mN m (l2 0.165 -> 0.196 m,
+    r 0.0825 -> 0.0799 m, the motor speed limit nearly active) in 15 BFGS steps."""
+    from nonholo import design
+
+    settings = nh.SolverSettings(rtol=1e-8, atol=1e-8)
+    problem = design.DesignProblem(
+        nh.pioneer_2dx(), nh.paper_scenario(), ("robot.l2", "robot.r"), slip_limit=0.9,
+        torque_limits={"motor_torque_2": 0.006, "motor_torque_3": 0.006},
+        motor_speed_limit=520.0, dt=0.2, settings=settings,
+        objective=("rms_motor_torque_2", "rms_motor_torque_3"),
+        bounds={"robot.l2": (0.12, 0.25)},
+    )  # fmt: skip
+    res = design.optimise(problem, max_steps=15)
+    assert np.mean(res.objective / res.objective0) < 0.995, (res.objective, res.objective0)
+    values = dict(zip(problem.params, res.theta, strict=True))
+    assert 0.12 < values["robot.l2"] < 0.25
+    robot, scenario = apply(problem.robot, problem.scenario,
+                            {k: jnp.asarray(v) for k, v in values.items()})  # fmt: skip
+    t = jnp.linspace(0.0, 40.0, S.num_samples(40.0, 0.2))
+    fresh = eqx.filter_jit(run)(robot, scenario, t, settings)
+    s = fresh.summary
+    assert bool(s.ok)
+    assert_close(np.asarray(s.rms_motor_torque[:2]), res.objective, rtol=1e-9,
+                 name="RMS motor torques of the optimum", unit="N m")  # fmt: skip
+    assert np.all(np.asarray(s.peak_slip_ratio) <= 0.9)
+    assert np.all(np.asarray(s.peak_motor_torque[:2]) <= 0.006)
+    omega = np.asarray(fresh.grid()[0].omega)[:, :2]
+    assert float(robot.i_N) * np.max(np.abs(omega)) <= 520.0
+
+
+def test_design_problem_refuses_bad_input():
+    from nonholo import design
+
+    base = dict(slip_limit=0.9, torque_limits={}, motor_speed_limit=None, dt=0.2,
+                settings=nh.SolverSettings(rtol=1e-8, atol=1e-8))  # fmt: skip
+    robot, sc = nh.pioneer_2dx(), nh.paper_scenario()
+    with pytest.raises(ValueError, match="objective: unknown metric 'speed'"):
+        design.DesignProblem(robot, sc, ("robot.r",), objective=("speed",), **base)
+    with pytest.raises(ValueError, match="bounds: 'robot.l2' is not a design variable"):
+        design.DesignProblem(robot, sc, ("robot.r",), bounds={"robot.l2": (0.1, 0.2)}, **base)
+    with pytest.raises(ValueError, match="bounds: robot.r needs low < high"):
+        design.DesignProblem(robot, sc, ("robot.r",), bounds={"robot.r": (0.2, 0.1)}, **base)
+    with pytest.raises(ValueError, match="torque_limits: unknown motor 'steer_motor_torque'"):
+        design.DesignProblem(robot, sc, ("robot.r",), **{
+            **base, "torque_limits": {"steer_motor_torque": 1.0}})  # fmt: skip

@@ -433,8 +433,6 @@ def sensitivities(
             _fail(f"--metric: unknown metric {m!r}; accepted: {', '.join(known)}")
     try:
         sens.validate(plan.robot, plan.scenario, metrics, params)
-    except sens.MissingCapability as e:
-        _fail(f"--metric: {e}")
     except ConfigError as e:
         _fail(f"--param: {e}")
     start = time.perf_counter()

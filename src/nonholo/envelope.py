@@ -195,6 +195,18 @@ def envelope_on_family(robot, scenario, geometry, family: SpeedFamily, lower, up
                     binding_cause=cause, run=run)  # fmt: skip
 
 
+
+def sensitivity_metric(robot, scenario: Scenario, t, settings: SolverSettings,
+                       geometry=None) -> Array:  # fmt: skip
+    """The envelope speed scale $c^*$ of one run, as the metric ``v_star`` of
+    `nonholo.sensitivities`: `speed_envelope` with its defaults (speeds 0.05 .. 5, rtol 1e-8,
+    the nearer of slip and tip), on ``geometry`` if given (solved for ``robot`` and
+    ``scenario``; then forward-mode autodiff works too), else solving it."""
+    if geometry is None:
+        return speed_envelope(robot, scenario, settings, t).v_star
+    family = speed_family(robot, scenario, geometry, t)
+    return envelope_on_family(robot, scenario, geometry, family, 0.05, 5.0, 1e-8).v_star
+
 # -- the closed form along the time-scaled family --------------------------------------------
 
 

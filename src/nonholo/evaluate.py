@@ -281,8 +281,12 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     hi = jnp.where(rank == RANK_LEFT, t_best, next_t)  # a left limit ends it
     lo, hi = jax.lax.stop_gradient(lo), jax.lax.stop_gradient(hi)
 
+    # The search only places the instants: it runs on stopped copies, so that a derivative
+    # of the run does not carry tangents through its loop (half the compile and work).
+    frozen = jax.lax.stop_gradient((robot, scenario, geometry))
+
     def refine(k, lo, hi):
-        return refine_max(lambda tt: _point(robot, scenario, geometry, tt)[0][k], lo, hi)
+        return refine_max(lambda tt: _point(*frozen, tt)[0][k], lo, hi)
 
     M = g.shape[1]
     t_ref = jax.vmap(refine)(jnp.arange(M), lo, hi)

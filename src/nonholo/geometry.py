@@ -24,9 +24,12 @@ from .scenario import Scenario
 
 class SolverSettings(eqx.Module):
     """ODE solver settings, all explicit: relative and absolute tolerances of the adaptive
-    step-size controller, the step budget of each diffrax solve, and the Runge-Kutta
+    step-size controller, the step budget of each diffrax solve, the Runge-Kutta
     method (default Dopri8, whose 8th-order steps keep the step count low at tight
-    tolerances).
+    tolerances) and how a solve is differentiated: `adjoint`, diffrax's
+    `RecursiveCheckpointAdjoint` by default (reverse mode; a JVP through it raises), or
+    `diffrax.ForwardMode()` for forward mode (`jax.jvp`, `jax.jacfwd`; then reverse mode
+    raises). `nonholo.sensitivities` picks one per request.
 
     `rtol` and `atol` are array leaves: a new tolerance does not retrace a compiled function
     (only `max_steps` and the solver's type are structure)."""
@@ -35,6 +38,7 @@ class SolverSettings(eqx.Module):
     atol: Array = eqx.field(converter=as_float)
     max_steps: int = eqx.field(static=True, default=16_384)
     solver: dfx.AbstractAdaptiveSolver = eqx.field(default_factory=dfx.Dopri8)
+    adjoint: dfx.AbstractAdjoint = eqx.field(default_factory=dfx.RecursiveCheckpointAdjoint)
 
     def __check_init__(self):
         for name in ("rtol", "atol"):
@@ -136,7 +140,7 @@ def join_distances(
         sol = dfx.diffeqsolve(
             term, settings.solver, t0=t0, t1=t1, dt0=None, y0=y, saveat=dfx.SaveAt(t1=True),
             stepsize_controller=controller, event=event, max_steps=settings.max_steps,
-            throw=False,
+            throw=False, adjoint=settings.adjoint,
         )  # fmt: skip
         t_stop = sol.ts[-1]
         fired = sol.result == dfx.RESULTS.event_occurred
@@ -179,7 +183,10 @@ def solve_path_geometry(
     y0 = robot.initial_state(path, 0.0)
     # A solve of zero length is ill-posed for diffrax; stretch it to a micrometre.
     sigma_end = jnp.maximum(jnp.asarray(sigma_end, dtype=float), 1e-6)
-    stops, sigma_stop, result1, steps1 = join_distances(robot, path, sigma_end, settings)
+    # The first pass only locates the joins: on stopped copies, so that a derivative does not
+    # carry tangents through its event solves (their derivatives are attached below).
+    stops, sigma_stop, result1, steps1 = join_distances(
+        *jax.lax.stop_gradient((robot, path, sigma_end)), settings)
     joins = jax.lax.stop_gradient(stops[:-1])
     sigma_stop = jax.lax.stop_gradient(sigma_stop)
     feasible = sigma_stop >= sigma_end
@@ -195,6 +202,7 @@ def solve_path_geometry(
         dfx.ODETerm(rhs), settings.solver, t0=0.0, t1=jnp.minimum(sigma_end, sigma_stop),
         dt0=None, y0=y0, saveat=dfx.SaveAt(dense=True, t1=True),
         stepsize_controller=controller, max_steps=settings.max_steps, throw=False,
+        adjoint=settings.adjoint,
     )  # fmt: skip
     result = dfx.RESULTS.where(_ok(result1), sol.result, result1)
     result = dfx.RESULTS.where(_ok(result), dfx.RESULTS.successful, result)
@@ -253,6 +261,7 @@ def solve_time_domain(
             jump_ts=profile.jump_times,
         ),
         max_steps=settings.max_steps,
+        adjoint=settings.adjoint,
         throw=False,
     )
     return GeometrySolution(

@@ -13,8 +13,12 @@ decay. A uniform grid only catches a spike if a sample lands on it. So:
 2. **Peaks.** The largest value over grid and events is refined inside its smooth piece,
    between the neighbouring samples, by golden-section search (`REFINE_STEPS` steps: the
    bracket shrinks to 0.618^steps of a sample interval, and the value's error, quadratic in
-   the location's, to ~1e-10 of the peak). Refined: the slip ratio of each contact,
-   |moment| of each actuator, the drive moment and the actuators' power. A peak on an event
+   the location's, to ~1e-10 of the peak), then polished by a parabolic step and a secant
+   step on the slope, so that the location is stationary to ~1e-13 s: the peak's derivative
+   with respect to a parameter is the value's partial derivative there, and a location off
+   by delta would add the slope times how fast the parameter moves the peak in time.
+   Refined: the slip ratio of each contact, |moment| of each actuator, the drive moment and
+   the actuators' power. A peak on an event
    is the event's one-sided value.
 3. **Integrals** (energy $\int P\,dt$, and $\int u^2\,dt$ for RMS values) use Gauss-Legendre
    quadrature on every interval between consecutive samples of grid and events: the nodes
@@ -127,7 +131,9 @@ def quadrature_nodes(samples: Samples) -> tuple[Float[Array, " m"], Float[Array,
 def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:
     r"""Maximise ``value(t)``, smooth and unimodal on ``[lo, hi]``, by golden-section search
     (values only: cheap to compile, and it never leaves the bracket). Each step shrinks the
-    bracket by 0.618; returns its midpoint with the gradient stopped (the value there is
+    bracket by 0.618; a parabolic step through the best point and its neighbours, then a
+    secant step on the slope (by `jax.jvp` in t), polish the location (each kept only
+    inside the bracket); returned with the gradient stopped (the value there is
     differentiated by the caller: at a smooth interior maximum the location does not enter
     the derivative of the peak). A bracket of zero length returns ``lo``."""
     invphi = 0.5 * (np.sqrt(5.0) - 1.0)
@@ -149,5 +155,34 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:
         fd2 = jnp.where(keep_left, fc, new)
         return a2, b2, c2, d2, fc2, fd2
 
-    a, b, *_ = jax.lax.fori_loop(0, steps, body, (a, b, c, d, fc, fd))
-    return jax.lax.stop_gradient(jnp.where(hi > lo, 0.5 * (a + b), lo))
+    a, b, c, d, fc, fd = jax.lax.fori_loop(0, steps, body, (a, b, c, d, fc, fd))
+    # One parabolic step through the best interior point and its neighbours: the location's
+    # error falls from ~0.618^steps of the interval to its square (relative to the peak's
+    # time scale). The value is insensitive to it (quadratic), but the peak's derivative is
+    # not: where the location misses the stationary point by delta, d peak / d theta is off
+    # by f_t(t*) = f_tt delta times the rate at which theta moves the peak in time (a spike
+    # 4 ms after a join, delayed by an arc's radius, measured 0.018 N m/m with the midpoint).
+    left = fc > fd  # the maximum lies in [a, d], around c
+    x1, x2, x3 = jnp.where(left, a, c), jnp.where(left, c, d), jnp.where(left, d, b)
+    f_end = value(jnp.where(left, a, b))  # the bracket's end beyond the outer point
+    f2, f3 = jnp.where(left, fc, fd), jnp.where(left, fd, f_end)
+    f1 = jnp.where(left, f_end, fc)
+    p, q = (x2 - x1) * (f2 - f3), (x2 - x3) * (f2 - f1)
+    den = p - q
+    step = 0.5 * ((x2 - x1) * p - (x2 - x3) * q) / jnp.where(den != 0, den, 1.0)
+    vertex = x2 - step
+    good = (den != 0) & jnp.isfinite(vertex) & (vertex > x1) & (vertex < x3) & (f2 >= f1) & (
+        f2 >= f3)
+    t1 = jnp.where(good, vertex, x2)
+    # Then one secant step on the slope (forward-mode derivative in t, exact to rounding)
+    # from the best golden point and the vertex: values alone cannot place a maximum closer
+    # than ~sqrt(rounding / curvature), slopes can (measured on that spike: the vertex
+    # misses by ~2e-10 s, still 1.5e-4 of the peak's derivative; the secant by ~1e-13 s).
+    slope = lambda tt: jax.jvp(value, (tt,), (jnp.ones_like(tt),))[1]
+    t0 = jnp.where(t1 != x2, x2, jnp.where(left, x1, x3))
+    s0, s1 = jax.vmap(slope)(jnp.stack([t0, t1]))  # one traced copy of the slope
+    den = s1 - s0
+    t2 = t1 - s1 * (t1 - t0) / jnp.where(den != 0, den, 1.0)
+    secant_ok = (den != 0) & jnp.isfinite(t2) & (t2 > x1) & (t2 < x3)
+    best = jnp.where(secant_ok, t2, t1)
+    return jax.lax.stop_gradient(jnp.where(hi > lo, best, lo))

@@ -18,23 +18,22 @@ Peaks are taken on the grid, the events and refined inside smooth pieces (`nonho
 so their derivatives are those of a smooth maximum (the location drops out).
 
 Which mode of automatic differentiation: forward mode (`jax.jacfwd`) costs one pass per
-parameter, reverse mode (`jax.jacrev`) one per output, so forward mode would win here (few
-parameters, many metrics). But the kinematic ODE is solved by diffrax with its default
-adjoint, `RecursiveCheckpointAdjoint` (`nonholo.geometry`), a ``custom_vjp``: a JVP through
-it raises ("can't apply forward-mode autodiff (jvp) to a custom_vjp function", checked with
-diffrax 0.7.2). So:
+parameter, reverse mode (`jax.jacrev`) one per output. ``mode="auto"`` takes forward mode
+when there are no more parameters than outputs (the usual table: a few parameters, many
+metrics; always for a time series) and reverse mode otherwise. The kinematic ODE is solved by
+diffrax, whose default adjoint (`RecursiveCheckpointAdjoint`) is reverse-only; forward mode
+solves it with `diffrax.ForwardMode` instead (`SolverSettings.adjoint`, set here per mode).
+Where no parameter changes the geometry (profile, dynamics and limit parameters only) the
+geometry is solved once, outside the differentiated function, and the Jacobian is that of
+`nonholo.evaluate.run_on_geometry`. Both modes give the same numbers (to ~1e-10, tested).
 
-- if any parameter changes the geometry (path parameters, the robot's `kinematic_fields`),
-  the Jacobian is taken in reverse mode through the whole run, ODE solve included;
-- otherwise (profile, dynamics and limit parameters only) the geometry does not depend on the
-  parameters: it is solved once outside the differentiated function and the Jacobian of
-  `nonholo.evaluate.run_on_geometry` is taken in forward mode (cheap, also for time series).
-
-``mode="auto"`` picks this way; ``"forward"`` with a geometry parameter is refused.
-
-Extension point: the metric ``v_star`` (the slip-safe speed $v^*$) comes from
-``nonholo.envelope``. Until that module provides ``sensitivity_metric(robot, scenario, t,
-settings) -> v*`` (a differentiable scalar, m/s), asking for it raises `MissingCapability`.
+The metric ``v_star`` is the slip-safe speed scale $c^*$ of `nonholo.envelope` (the largest
+``profile.speed_scale`` of the run's profile at which no wheel slips or lifts; 1). It carries
+its derivative by implicit differentiation at the root, $dc^*/d\theta = -(\partial m /
+\partial\theta) / (\partial m / \partial c)$ (the search itself is not differentiated): in
+forward mode on the geometry solved once, in reverse mode through the solve. NaN (value and
+gradient) where there is no envelope speed in [0.05, 5] (it slips at the lower end or the path
+is infeasible); where no wheel slips up to the upper end it is 5 with gradient 0.
 """
 
 from __future__ import annotations
@@ -43,6 +42,7 @@ import importlib
 import math
 from collections.abc import Callable, Sequence
 
+import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -50,20 +50,18 @@ import numpy as np
 import xarray as xr
 
 from .config import ConfigError
-from .evaluate import STATUS, Summary, run, run_on_geometry
+from .evaluate import STATUS, Summary, run_on_geometry
 from .geometry import SolverSettings, solve_path_geometry
 from .sweep import params as P
 
-#: Metrics provided by other modules: ``name -> (module, function, units, description)``.
-#: The function is called as ``fn(robot, scenario, t, settings)`` and returns a scalar.
+#: Metrics that are not in a run's `Summary`: ``name -> (module, function, units,
+#: description)``. The function is called as ``fn(robot, scenario, t, settings, geometry)``
+#: (``geometry``: the solved `Geometry`, or None to solve it) and returns a scalar.
 EXTERNAL_METRICS = {
-    "v_star": ("nonholo.envelope", "sensitivity_metric", "m/s",
-               "slip-safe speed v* (largest speed scale at which no wheel slips)"),
+    "v_star": ("nonholo.envelope", "sensitivity_metric", "1",
+               "slip-safe speed scale v* (largest profile.speed_scale at which no wheel slips "
+               "or lifts)"),
 }  # fmt: skip
-
-
-class MissingCapability(NotImplementedError):
-    """A metric whose implementation lives in a module that is not there (yet)."""
 
 
 def _summary_metrics(robot) -> dict[str, tuple[Callable[[Summary], jax.Array], str, str]]:
@@ -106,32 +104,19 @@ def metric_units(name: str, robot) -> str:
 
 
 def _external(name: str):
-    module, fn, _, what = EXTERNAL_METRICS[name]
-    try:
-        mod = importlib.import_module(module)
-    except ImportError:
-        mod = None
-    if mod is None or not hasattr(mod, fn):
-        raise MissingCapability(
-            f"metric {name!r} ({what}) needs {module}.{fn}, which this installation does not "
-            f"provide yet (the speed envelope); other metrics: see metric_names(robot)"
-        )
-    return getattr(mod, fn)
+    module, fn, _, _ = EXTERNAL_METRICS[name]
+    return getattr(importlib.import_module(module), fn)
 
 
 def validate(robot, scenario, metrics: Sequence[str], params: Sequence[str]) -> None:
     """Host side, before anything is compiled: `ConfigError` naming the first unknown metric
-    or parameter, with the accepted names; `MissingCapability` for a metric whose module is
-    missing."""
+    or parameter, with the accepted names."""
     known = metric_names(robot)
     for m in metrics:
         if m not in known:
             raise ConfigError(
                 f"unknown metric {m!r} for {robot.kind}; accepted: {', '.join(known)}"
             )
-    for m in metrics:
-        if m in EXTERNAL_METRICS:
-            _external(m)
     if not params:
         raise ConfigError("no parameters to differentiate with respect to")
     if len(set(params)) != len(params):
@@ -165,19 +150,25 @@ def _grid(scenario, n: int, duration: float | None):
     return jnp.linspace(0.0, T, n)
 
 
-def choose_mode(robot, params: Sequence[str], mode: str = "auto") -> str:
-    """``"reverse"`` if a parameter changes the geometry, else ``"forward"`` (see above)."""
-    geometric = [p for p in params if P.classify(p, robot) == "geometry"]
+def choose_mode(robot, params: Sequence[str], mode: str = "auto", num_outputs: int = 1) -> str:
+    """``"forward"`` if there are no more parameters than outputs, else ``"reverse"`` (see
+    above); ``"forward"`` or ``"reverse"`` as asked."""
+    del robot
     if mode == "auto":
-        return "reverse" if geometric else "forward"
-    if mode == "forward" and geometric:
-        raise ValueError(
-            f"forward mode cannot differentiate through the geometry solve (diffrax "
-            f"RecursiveCheckpointAdjoint is a custom_vjp); geometry parameters: {geometric}"
-        )
+        return "forward" if len(params) <= num_outputs else "reverse"
     if mode not in ("forward", "reverse"):
         raise ValueError(f"mode must be auto, forward or reverse, got {mode!r}")
     return mode
+
+
+def _settings_for(settings: SolverSettings, mode: str) -> SolverSettings:
+    """The solver settings with the adjoint that ``mode`` differentiates through."""
+    adjoint = dfx.ForwardMode() if mode == "forward" else dfx.RecursiveCheckpointAdjoint()
+    return eqx.tree_at(lambda s: s.adjoint, settings, adjoint)
+
+
+def _geometry_params(robot, params) -> bool:
+    return any(P.classify(p, robot) == "geometry" for p in params)
 
 
 class _Problem(eqx.Module):
@@ -191,12 +182,14 @@ class _Problem(eqx.Module):
     duration: float | None = eqx.field(static=True)
 
     def run(self, x, geometry=None):
+        """The parameters applied, the grid, the run, and the geometry it was run on."""
         robot, scenario = P.apply(self.robot, self.scenario, dict(zip(self.params, x,
                                                                        strict=True)))  # fmt: skip
         t = _grid(scenario, self.n, self.duration)
         if geometry is None:
-            return robot, scenario, t, run(robot, scenario, t, self.settings)
-        return robot, scenario, t, run_on_geometry(robot, scenario, geometry, t)
+            geometry = solve_path_geometry(robot, scenario.path, scenario.profile.distance(t[-1]),
+                                           self.settings)  # fmt: skip
+        return robot, scenario, t, run_on_geometry(robot, scenario, geometry, t), geometry
 
     def geometry(self, x):
         robot, scenario = P.apply(self.robot, self.scenario, dict(zip(self.params, x,
@@ -207,25 +200,43 @@ class _Problem(eqx.Module):
                                                          self.settings))  # fmt: skip
 
 
+def _jacobian(f, x, geometry, mode: str):
+    """Value, Jacobian in ``x`` and aux of ``f(x, geometry) -> (vector, aux)``, the run
+    traced once. Forward mode takes one `jax.jvp` per parameter in a `jax.lax.map`
+    (sequential), not `jax.jacfwd` (a vmap): batching the tangents batches the envelope's
+    search loops, and XLA:CPU was seen to hang on such programs (README, known problems)."""
+    fx = lambda x: f(x, geometry)
+    if mode == "reverse":
+        value, pullback, aux = jax.vjp(fx, x, has_aux=True)
+        J = jax.vmap(lambda c: pullback(c)[0])(jnp.eye(value.shape[0], dtype=value.dtype))
+        return value, J, aux
+
+    def column(e):
+        value, tangent, aux = jax.jvp(fx, (x,), (e,), has_aux=True)
+        return value, tangent, aux
+
+    values, tangents, aux = jax.lax.map(column, jnp.eye(x.shape[0], dtype=x.dtype))
+    return values[0], tangents.T, jax.tree.map(lambda a: a[0], aux)
+
+
 @eqx.filter_jit
 def _metric_jacobian(problem: _Problem, x, metrics: tuple[str, ...], mode: str):
     table = _summary_metrics(problem.robot)
 
     def f(x, geometry):
-        robot, scenario, t, result = problem.run(x, geometry)
+        robot, scenario, t, result, geo = problem.run(x, geometry)
         s = result.summary
         vals = []
         for m in metrics:
             if m in EXTERNAL_METRICS:
-                vals.append(jnp.asarray(_external(m)(robot, scenario, t, problem.settings)))
+                fn = _external(m)
+                vals.append(jnp.asarray(fn(robot, scenario, t, problem.settings, geo)))
             else:
                 vals.append(jnp.asarray(table[m][0](s), dtype=float))
         return jnp.stack(vals), (s.status, s.ok)
 
-    geometry = problem.geometry(x) if mode == "forward" else None
-    jac = jax.jacfwd if mode == "forward" else jax.jacrev
-    J, _ = jac(f, has_aux=True)(x, geometry)
-    value, (status, ok) = f(x, geometry)
+    geometry = None if _geometry_params(problem.robot, problem.params) else problem.geometry(x)
+    value, J, (status, ok) = _jacobian(f, x, geometry, mode)
     return value, J, status, ok
 
 
@@ -255,10 +266,10 @@ def sensitivities(
     A run that fails (status other than ok) gives NaN values and gradients."""
     metrics, params = tuple(metrics), tuple(params)
     validate(robot, scenario, metrics, params)
-    mode = choose_mode(robot, params, mode)
+    mode = choose_mode(robot, params, mode, len(metrics))
     x0 = base_values(robot, scenario, params)
     n = num_samples(duration if duration is not None else float(scenario.profile.duration), dt)
-    problem = _Problem(robot, scenario, settings, params, n, duration)
+    problem = _Problem(robot, scenario, _settings_for(settings, mode), params, n, duration)
     value, J, status, ok = _metric_jacobian(problem, jnp.asarray(x0), metrics, mode)
     value, J = np.asarray(value), np.asarray(J)
     ok = bool(ok)
@@ -323,15 +334,13 @@ def from_plan(plan, metrics: Sequence[str] | None = None, params: Sequence[str] 
 @eqx.filter_jit
 def _series_jacobian(problem: _Problem, x, series: str, mode: str):
     def f(x, geometry):
-        _, _, t, result = problem.run(x, geometry)
+        _, _, t, result, _ = problem.run(x, geometry)
         motion, L = result.grid()
         table = {**motion.series(), **L.series()}
         return table[series][0], (t, result.summary.ok)
 
-    geometry = problem.geometry(x) if mode == "forward" else None
-    jac = jax.jacfwd if mode == "forward" else jax.jacrev
-    J, _ = jac(f, has_aux=True)(x, geometry)
-    value, (t, ok) = f(x, geometry)
+    geometry = None if _geometry_params(problem.robot, problem.params) else problem.geometry(x)
+    value, J, (t, ok) = _jacobian(f, x, geometry, mode)
     return t, value, J, ok
 
 
@@ -365,11 +374,11 @@ def series_jacobian(
     if series not in names:
         raise ConfigError(f"unknown series {series!r} for {robot.kind}; accepted: "
                           f"{', '.join(names)}")  # fmt: skip
-    mode = choose_mode(robot, params, mode)
-    x0 = base_values(robot, scenario, params)
     base_T = float(scenario.profile.duration) if duration is None else duration
     n = num_samples(base_T, dt)
-    problem = _Problem(robot, scenario, settings, params, n, duration)
+    mode = choose_mode(robot, params, mode, n)
+    x0 = base_values(robot, scenario, params)
+    problem = _Problem(robot, scenario, _settings_for(settings, mode), params, n, duration)
     t, value, J, ok = _series_jacobian(problem, jnp.asarray(x0), series, mode)
     J = np.asarray(J)
     if not bool(ok):
@@ -406,7 +415,7 @@ def table_rows(ds: xr.Dataset) -> list[list[str]]:
 TABLE_COLUMNS = ("metric", "value", "units", "parameter", "theta", "gradient", "gradient units",
                  "elasticity")  # fmt: skip
 
-__all__ = ["EXTERNAL_METRICS", "MissingCapability", "base_values", "choose_mode",
+__all__ = ["EXTERNAL_METRICS", "base_values", "choose_mode",
            "default_metrics", "default_params", "from_plan", "metric_names", "metric_units",
            "num_samples", "sensitivities", "series_jacobian", "series_names", "table_rows",
            "validate"]  # fmt: skip
