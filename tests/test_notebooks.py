@@ -1,6 +1,6 @@
 """The notebooks in notebooks/: each jupytext pair (percent .py + .ipynb, outputs stripped)
 in sync (fast, no kernel), and each notebook executed top to bottom in a fresh kernel
-within its time budget (slow: one to two minutes each on a 2-core machine)."""
+within its time budget (slow: under two minutes each, alone on a 2-core machine)."""
 
 import os
 import time
@@ -12,8 +12,12 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((REPO / "notebooks").glob("*.ipynb"))
 NAMES = [p.stem for p in NOTEBOOKS]
-#: Seconds a notebook may take here (the budget is 2 minutes; slack for a loaded machine).
-BUDGET = 180.0
+#: Seconds a notebook may take: the budget is 2 minutes on a 2-core machine, the notebook
+#: alone (measured here with `-p no:xdist`: 04 93 s, 03 ~60 s, 01 and 02 ~40 s).
+BUDGET = 120.0
+#: Under pytest-xdist (the default: two workers) the other worker shares the two cores, which
+#: about doubles a notebook's time (04: 182 s beside the envelope checks).
+SHARED = 2.0 if os.environ.get("PYTEST_XDIST_WORKER") else 1.0
 
 
 def test_notebooks_are_there():
@@ -62,4 +66,5 @@ def test_notebook_runs(name, monkeypatch):
     client.execute()
     elapsed = time.perf_counter() - start
     print(f"{name}: {elapsed:.1f} s")
-    assert elapsed < BUDGET, f"{name} took {elapsed:.0f} s (budget {BUDGET:.0f} s)"
+    budget = BUDGET * SHARED
+    assert elapsed < budget, f"{name} took {elapsed:.0f} s (budget {budget:.0f} s)"
