@@ -31,12 +31,10 @@ from .sampling import (
     QUAD_NODES,
     RANK_LEFT,
     RANK_RIGHT,
-    Refined,
     Samples,
     event_samples,
     quadrature_nodes,
     refine_max,
-    secant_polish,
 )
 from .scenario import Scenario
 
@@ -154,33 +152,6 @@ def _point(robot, scenario, geometry: Geometry, tt):
     drive = robot.drive_torque(u)
     g = jnp.concatenate([ratio, jnp.abs(u), jnp.abs(drive)[None], jnp.abs(power)[None]])
     return g, friction, z[0]
-
-
-@eqx.filter_custom_jvp
-def _refined_peaks(args, *, located: Refined):
-    """`_point` at each metric k's refined location ``located.t[k]``: the peak of metric k
-    (M,), and the friction (M, nw, 2) and s_E (M,) there. Derivatives are those at the
-    location polished by `secant_polish`, on the stationary point to ~1e-13 s, so that the
-    envelope theorem holds (the location drops out of d peak / d theta); the polish runs only
-    when the run is differentiated (a sweep does not pay for it)."""
-    g, fr, s_E = jax.vmap(lambda tt: _point(*args, tt))(located.t)
-    return jnp.diagonal(g), fr, s_E
-
-
-@_refined_peaks.def_jvp
-def _refined_peaks_jvp(primals, tangents, *, located: Refined):
-    (args,), (t_args,) = primals, tangents
-    frozen = jax.lax.stop_gradient(args)
-    value = _refined_peaks(args, located=located)
-    polish = lambda k, r: secant_polish(lambda tt: _point(*frozen, tt)[0][k], r)
-    t_pol = jax.vmap(polish)(jnp.arange(located.t.shape[0]), located)
-
-    def at(a):
-        g, fr, s_E = jax.vmap(lambda tt: _point(*a, tt))(t_pol)
-        return jnp.diagonal(g), fr, s_E
-
-    _, tangent = eqx.filter_jvp(at, (args,), (t_args,))
-    return value, tangent
 
 
 def _metrics(L: Loads) -> Array:
@@ -318,11 +289,11 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
         return refine_max(lambda tt: _point(*frozen, tt)[0][k], lo, hi)
 
     M = g.shape[1]
-    located = jax.vmap(refine)(jnp.arange(M), lo, hi)
-    t_ref = located.t
+    t_ref = jax.vmap(refine)(jnp.arange(M), lo, hi)
     usable = hi > lo
     # The refined values, with their gradients (at a smooth maximum its location drops out).
-    g_ref, fr_ref, s_ref = _refined_peaks((robot, scenario, geometry), located=located)
+    g_ref, fr_ref, s_ref = jax.vmap(lambda tt: _point(robot, scenario, geometry, tt))(t_ref)
+    g_ref = jnp.diagonal(g_ref)
     take_ref = usable & (jax.lax.stop_gradient(g_ref) > jax.lax.stop_gradient(g_best))
     peak = jnp.where(take_ref, g_ref, g_best)
     peak_t = jnp.where(take_ref, t_ref, t_best)

@@ -48,6 +48,10 @@ class SolverSettings(eqx.Module):
             raise ValueError(f"SolverSettings.max_steps must be >= 1, got {self.max_steps}")
 
 
+#: Where E reaches a join, located to this many metres (bisection on the solve's dense output;
+#: a join off by delta changes the geometry by O(delta^2): the heading is continuous there).
+JOIN_TOL = 1e-10
+
 #: Tight settings used by the command line and the tests: errors ~1e-10 along a 40 s run.
 PRECISE = SolverSettings(rtol=1e-10, atol=1e-10)
 
@@ -122,18 +126,19 @@ def join_distances(
     # The last piece (the straight extension) has no end: its event level lies out of reach.
     ends = jnp.concatenate([path.boundaries[1:], (path.length + 1e12)[None]])
     controller = dfx.PIDController(rtol=settings.rtol, atol=settings.atol)
-    finder = optx.Newton(rtol=settings.rtol, atol=settings.atol)
+    # Bisection on one scalar event function: no linear algebra in the root find (two event
+    # functions under Newton made a 2x1 least-squares solve, a LAPACK QR custom call, which
+    # XLA:CPU runs on its thread pool; see `nonholo._linalg`). Decreasing through the root.
+    finder = optx.Bisection(rtol=JOIN_TOL, atol=JOIN_TOL, flip=True)
 
     def piece(carry, xs):
         y, t0, stop, result, num_steps = carry
         i, s_end = xs
         heading = lambda y: path.piece_heading(i, y[0])
         term = dfx.ODETerm(lambda t, y, args: robot.geometry_rhs(y, heading(y)))
-        event = dfx.Event(
-            (lambda t, y, args, **kw: y[0] - s_end,
-             lambda t, y, args, **kw: robot.kinematic_margin(y, heading(y))),
-            root_finder=finder,
-        )  # fmt: skip
+        # E reaches the piece's end, or the kinematics turns singular: whichever comes first.
+        gap = lambda y: (s_end - y[0], robot.kinematic_margin(y, heading(y)))
+        event = dfx.Event(lambda t, y, args, **kw: jnp.minimum(*gap(y)), root_finder=finder)
         # A piece that E does not reach gets t1 = t0, where diffrax takes no step (its heading
         # formula may be singular where the robot stands).
         t1 = jnp.where(stop < sigma_end, t0, jnp.maximum(sigma_end, t0))
@@ -144,8 +149,9 @@ def join_distances(
         )  # fmt: skip
         t_stop = sol.ts[-1]
         fired = sol.result == dfx.RESULTS.event_occurred
-        reached = fired & sol.event_mask[0]
-        singular = fired & sol.event_mask[1] & ~sol.event_mask[0]
+        to_end, margin = gap(sol.ys[-1])
+        reached = fired & (to_end <= margin)
+        singular = fired & ~reached
         stop = jnp.where(singular, t_stop, stop)
         result = dfx.RESULTS.where(_ok(result) & ~_ok(sol.result), sol.result, result)
         out = jnp.where(reached, t_stop, sigma_end + 1.0)

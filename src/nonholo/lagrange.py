@@ -13,7 +13,8 @@ $c = (\partial^2 T/\partial\dot q\,\partial q)\dot q - \partial T/\partial q$, a
 differentiation of $T$. The multipliers are the ground forces that enforce the constraints.
 
 - Inverse dynamics (`inverse_dynamics`): given $q, \dot q, \ddot q$ from the kinematics, solve
-  the square linear system $[B \;\; A^T] \, [u; \lambda] = M\ddot q + c - Q$ (lineax, LU).
+  the square linear system $[B \;\; A^T] \, [u; \lambda] = M\ddot q + c - Q$ (LU with
+  partial pivoting, `nonholo._linalg`).
 - Forward dynamics (`forward_dynamics`): given $u$, solve
   $\begin{bmatrix} M & -A^T \\ A & 0 \end{bmatrix}
    \begin{bmatrix} \ddot q \\ \lambda \end{bmatrix}
@@ -28,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 
+from . import _linalg
 from ._types import Array
 
 
@@ -80,17 +82,18 @@ def inverse_dynamics(
     with the linear solver's verdict (a singular system is data, never an exception).
 
     Requires nu + nc = nq (one unknown per equation), true for the robots here. The square
-    system is solved by LU with partial pivoting (`jax.numpy.linalg.solve`; lineax's LU
-    gives the same values but cost 4x as much per sample inside the vmapped runs)."""
+    system is solved by LU with partial pivoting in plain XLA operations
+    (`nonholo._linalg.solve`: no LAPACK custom call, which deadlocked XLA:CPU's thread pool
+    inside vmapped runs; lineax's LU cost 4x as much per sample)."""
     lhs = dynamics_lhs(kinetic_energy, passive_forces, q, qd, qdd)
     mat = reaction_matrix(constraints, actuation, q)
-    x = jnp.linalg.solve(mat, lhs)
+    x = _linalg.solve(mat, lhs)
     nu = actuation.shape[1]
     return x[:nu], x[nu:], _verdict(x)
 
 
 def _verdict(x: Array) -> lx.RESULTS:
-    """The solve's verdict: LU with partial pivoting (`jnp.linalg.solve`) returns non-finite
+    """The solve's verdict: LU with partial pivoting (`nonholo._linalg.solve`) returns non-finite
     values exactly where the system is singular."""
     return lx.RESULTS.where(jnp.all(jnp.isfinite(x)), lx.RESULTS.successful,
                             lx.RESULTS.singular)  # fmt: skip
@@ -113,5 +116,5 @@ def forward_dynamics(
     nq, nc = q.shape[0], A.shape[0]
     mat = jnp.block([[M, -A.T], [A, jnp.zeros((nc, nc))]])
     rhs = jnp.concatenate([passive_forces(q, qd) + actuation @ u - c, -A_dot @ qd])
-    sol = lx.linear_solve(lx.MatrixLinearOperator(mat), rhs, solver=lx.LU(), throw=False)
-    return sol.value[:nq], sol.value[nq:], sol.result
+    x = _linalg.solve(mat, rhs)
+    return x[:nq], x[nq:], _verdict(x)

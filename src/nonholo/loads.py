@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 
+from . import _linalg
 from ._types import Array, Bool, Float
 from .lagrange import dynamics_lhs, inverse_dynamics, reaction_matrix
 from .motion import Motion
@@ -143,7 +144,7 @@ def reaction_inverse(robot, q: Float[Array, "n nq"]) -> tuple[Array, lx.RESULTS]
     B = robot.actuation()
 
     def one(q):
-        inv = jnp.linalg.inv(reaction_matrix(robot.load_constraints, B, q))
+        inv = _linalg.inv(reaction_matrix(robot.load_constraints, B, q))
         ok = jnp.all(jnp.isfinite(inv))
         return inv, lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.singular)
 

@@ -13,12 +13,10 @@ decay. A uniform grid only catches a spike if a sample lands on it. So:
 2. **Peaks.** The largest value over grid and events is refined inside its smooth piece,
    between the neighbouring samples, by golden-section search (`REFINE_STEPS` steps: the
    bracket shrinks to 0.618^steps of a sample interval, and the value's error, quadratic in
-   the location's, to ~1e-10 of the peak), then polished by a parabolic step; derivatives
-   are taken after one more secant step on the slope (`secant_polish`, applied by a custom
-   JVP in `nonholo.evaluate`), where the location is stationary to ~1e-13 s: the peak's
-   derivative with respect to a parameter is the value's partial derivative there, and a
-   location off by delta would add the slope times how fast the parameter moves the peak in
-   time.
+   the location's, to ~1e-10 of the peak), then polished by a parabolic step and a secant
+   step on the slope, so that the location is stationary to ~1e-13 s: the peak's derivative
+   with respect to a parameter is the value's partial derivative there, and a location off
+   by delta would add the slope times how fast the parameter moves the peak in time.
    Refined: the slip ratio of each contact, |moment| of each actuator, the drive moment and
    the actuators' power. A peak on an event
    is the event's one-sided value.
@@ -130,22 +128,12 @@ def quadrature_nodes(samples: Samples) -> tuple[Float[Array, " m"], Float[Array,
     return nodes.reshape(-1), weights.reshape(-1)
 
 
-class Refined(eqx.Module):
-    """A refined maximum's location `t` (s), a second point `t_other` near it and the final
-    bracket [`low`, `high`] (for `secant_polish`)."""
-
-    t: Array
-    t_other: Array
-    low: Array
-    high: Array
-
-
-def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Refined:
+def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:
     r"""Maximise ``value(t)``, smooth and unimodal on ``[lo, hi]``, by golden-section search
     (values only: cheap to compile, and it never leaves the bracket). Each step shrinks the
-    bracket by 0.618; a parabolic step through the best point and its neighbours polishes the
-    location (kept only inside the bracket); returned with the gradient stopped, with what
-    `secant_polish` needs (the value there is
+    bracket by 0.618; a parabolic step through the best point and its neighbours, then a
+    secant step on the slope (by `jax.jvp` in t), polish the location (each kept only
+    inside the bracket); returned with the gradient stopped (the value there is
     differentiated by the caller: at a smooth interior maximum the location does not enter
     the derivative of the peak). A bracket of zero length returns ``lo``."""
     invphi = 0.5 * (np.sqrt(5.0) - 1.0)
@@ -186,23 +174,15 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Refined:
     good = (den != 0) & jnp.isfinite(vertex) & (vertex > x1) & (vertex < x3) & (f2 >= f1) & (
         f2 >= f3)
     t1 = jnp.where(good, vertex, x2)
-    t0 = jnp.where(t1 != x2, x2, jnp.where(left, x1, x3))
-    out = Refined(t=jnp.where(hi > lo, t1, lo), t_other=jnp.where(hi > lo, t0, lo),
-                  low=jnp.where(hi > lo, x1, lo), high=jnp.where(hi > lo, x3, lo))  # fmt: skip
-    return jax.lax.stop_gradient(out)
-
-
-def secant_polish(value, r: Refined) -> Array:
-    r"""One secant step on the slope of ``value`` (forward-mode derivative in t, exact to
-    rounding) from a `refine_max` result: values alone cannot place a maximum closer than
-    about sqrt(rounding / curvature), slopes can. Measured on the C80's steering-moment spike
-    4 ms after a join (f_tt about -1e5 N m/s^2): the parabolic vertex misses the stationary
-    point by ~2e-10 s, which is still 1.5e-4 of d peak / d R1; the secant by ~1e-13 s. Kept
-    only inside the final bracket; gradient stopped."""
+    # Then one secant step on the slope (forward-mode derivative in t, exact to rounding)
+    # from the best golden point and the vertex: values alone cannot place a maximum closer
+    # than ~sqrt(rounding / curvature), slopes can (measured on that spike: the vertex
+    # misses by ~2e-10 s, still 1.5e-4 of the peak's derivative; the secant by ~1e-13 s).
     slope = lambda tt: jax.jvp(value, (tt,), (jnp.ones_like(tt),))[1]
-    s0, s1 = jax.vmap(slope)(jnp.stack([r.t_other, r.t]))  # one traced copy of the slope
+    t0 = jnp.where(t1 != x2, x2, jnp.where(left, x1, x3))
+    s0, s1 = jax.vmap(slope)(jnp.stack([t0, t1]))  # one traced copy of the slope
     den = s1 - s0
-    t2 = r.t - s1 * (r.t - r.t_other) / jnp.where(den != 0, den, 1.0)
-    ok = (den != 0) & jnp.isfinite(t2) & (t2 > r.low) & (t2 < r.high)
-    return jax.lax.stop_gradient(jnp.where(ok, t2, r.t))
-
+    t2 = t1 - s1 * (t1 - t0) / jnp.where(den != 0, den, 1.0)
+    secant_ok = (den != 0) & jnp.isfinite(t2) & (t2 > x1) & (t2 < x3)
+    best = jnp.where(secant_ok, t2, t1)
+    return jax.lax.stop_gradient(jnp.where(hi > lo, best, lo))
