@@ -177,7 +177,7 @@ report(problem3, result3)
 # radius `robot.r` for the mean of its wheel motors' RMS torques, under slip, motor torque and
 # speed limits and bounds on the track (a smaller wheel needs less torque but spins the motor
 # faster; a wider track lowers the wheel forces that turn the robot but speeds up the outer
-# wheel on the arcs). It takes another minute to compile, so it is not run here:
+# wheel on the arcs). It takes another half-minute to compile, so it is not run here:
 # `report(problem2, design.optimise(problem2, max_steps=15))` runs it
 # (tests/test_sensitivities.py checks its optimum with a fresh run).
 

@@ -13,7 +13,7 @@ REPO = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((REPO / "notebooks").glob("*.ipynb"))
 NAMES = [p.stem for p in NOTEBOOKS]
 #: Seconds a notebook may take: the budget is 2 minutes on a 2-core machine, the notebook
-#: alone (measured here with `-p no:xdist`: 04 93 s, 03 ~60 s, 01 and 02 ~40 s).
+#: alone (measured here with `-p no:xdist`: 04 66 s, 03 ~60 s, 01 and 02 ~40 s; CI runs them so).
 BUDGET = 120.0
 #: Under pytest-xdist (the default: two workers) the other worker shares the two cores, which
 #: about doubles a notebook's time (04: 182 s beside the envelope checks).

@@ -245,7 +245,7 @@ def test_design_optimisation_improves_and_a_fresh_run_meets_the_limits():
     """The C80 design (i_N, r, speed scale; r changes the geometry) shortens the travel time,
     and a fresh `nonholo.evaluate.run` of the optimum, read through its `Summary` alone,
     meets every limit. Measured: 40 s -> 24.34 s in 15 BFGS steps (r grows to 0.39 m: no
-    bound here; notebook 04 bounds it); 126 s here, compile included."""
+    bound here; notebook 04 bounds it). This and the two-wheeled design: 85 s here together."""
     from nonholo import design
 
     settings = nh.SolverSettings(rtol=1e-8, atol=1e-8)

@@ -320,17 +320,23 @@ def test_real_kernel_dask_equals_local(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skip(
-    reason="known hang: the sharded chunk function never returns with 2 forced host devices "
-    "(every XLA thread idle; the vmapped while loops' batch-wide conditions become cross-device "
-    "reductions), see the open sweep issue; run sweeps with one device or --no-shard"
-)
 def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
+    """Chunks sharded over two host devices: the same statuses, flags and labels, and the
+    same numbers to rounding (each device compiles the chunk for half the batch, and XLA
+    vectorises another batch width differently in the last bits: measured <= 5e-16
+    relative). This hung before the runs lost their LAPACK calls (`nonholo._linalg`)."""
     local = _real_sweep(tmp_path, "local", "--no-progress", "--no-figures", "--no-cache")
     flags = "--xla_force_host_platform_device_count=2"
     two = _real_sweep(tmp_path, "two", "--no-progress", "--no-figures", "--no-cache",
                       XLA_FLAGS=flags)  # fmt: skip
-    xr.testing.assert_identical(two, local)
+    assert two.attrs == local.attrs and set(two.data_vars) == set(local.data_vars)
+    for name, var in local.data_vars.items():
+        if np.issubdtype(var.dtype, np.floating):
+            np.testing.assert_allclose(two[name].values, var.values, rtol=1e-14, atol=0,
+                                       equal_nan=True, err_msg=name)  # fmt: skip
+        else:
+            np.testing.assert_array_equal(two[name].values, var.values, err_msg=name)
+    xr.testing.assert_identical(two.coords.to_dataset(), local.coords.to_dataset())
 
 
 SMALL_CONFIG = """[robot]

@@ -11,8 +11,8 @@ elimination written in element-wise XLA operations vectorises over the batch lik
 of the run, leaves nothing to the thread pool but XLA's own kernels, and for systems this
 small costs no more.
 
-`solve` is Gaussian elimination with partial pivoting and back substitution, unrolled over
-the (static) size;
+`solve` is Gaussian elimination with partial pivoting and back substitution, loops over the
+columns;
 its derivative is the standard one, dx = A^{-1}(db - dA x), by a custom JVP (so the
 derivative program is the same elimination again, not the differentiated pivoting). A
 singular system gives non-finite values, exactly as LU does: the callers' verdicts read
@@ -29,32 +29,34 @@ from ._types import Array
 
 def _eliminate(a: Array, b: Array) -> Array:
     """Solve ``a x = b``, ``a`` (n, n), ``b`` (n, k): Gaussian elimination with partial
-    (row) pivoting, then back substitution, as LAPACK's ``getrf`` + ``getrs`` do. Every
+    (row) pivoting, then back substitution, as LAPACK's ``getrf`` + ``getrs`` do; each a
+    loop over the columns (a fori_loop, so the program stays small whatever n). Every
     operation on ``b`` is linear in ``b`` with coefficients taken from ``a`` alone, so the
     function transposes (reverse mode through the custom JVP)."""
     n = a.shape[0]
-    rows = jnp.arange(n)[:, None]
-    for j in range(n):
-        # The pivot: the largest |entry| of column j among rows j..n-1.
-        p = jnp.argmax(jnp.where(rows[:, 0] >= j, jnp.abs(a[:, j]), -1.0))
+    rows = jnp.arange(n)
 
-        def swap(m, p=p, j=j):
-            row_p = jnp.sum(jnp.where(rows == p, m, 0.0), axis=0)
-            return jnp.where(rows == j, row_p, jnp.where(rows == p, m[j], m))
+    def eliminate(j, ab):
+        a, b = ab
+        # The pivot: the largest |entry| of column j among rows j..n-1; swap it into row j.
+        p = jnp.argmax(jnp.where(rows >= j, jnp.abs(a[:, j]), -1.0))
+
+        def swap(m):
+            row_p = jnp.sum(jnp.where((rows == p)[:, None], m, 0.0), axis=0)
+            return jnp.where((rows == j)[:, None], row_p, jnp.where((rows == p)[:, None], m[j], m))
 
         a, b = swap(a), swap(b)
-        # Eliminate column j below the pivot.
-        factor = jnp.where(rows[:, 0] > j, a[:, j] / a[j, j], 0.0)[:, None]
-        a = a - factor * a[j]
-        b = b - factor * b[j]
-    # Back substitution on the upper triangle.
-    x = [None] * n
-    for j in reversed(range(n)):
-        acc = b[j]
-        for i in range(j + 1, n):
-            acc = acc - a[j, i] * x[i]
-        x[j] = acc / a[j, j]
-    return jnp.stack(x)
+        factor = jnp.where(rows > j, a[:, j] / a[j, j], 0.0)[:, None]
+        return a - factor * a[j], b - factor * b[j]
+
+    a, b = jax.lax.fori_loop(0, n, eliminate, (a, b))
+
+    def substitute(k, x):
+        # Row j of the upper triangle; x is still zero in rows <= j.
+        j = n - 1 - k
+        return x.at[j].set((b[j] - a[j] @ x) / a[j, j])
+
+    return jax.lax.fori_loop(0, n, substitute, jnp.zeros_like(b))
 
 
 @jax.custom_jvp

@@ -435,13 +435,6 @@ def sensitivities(
         sens.validate(plan.robot, plan.scenario, metrics, params)
     except ConfigError as e:
         _fail(f"--param: {e}")
-    if "v_star" in metrics:
-        n = sens.num_samples(plan.duration if plan.duration is not None
-                             else float(plan.scenario.profile.duration), plan.dt)  # fmt: skip
-        if n > 2001:
-            err.print(f"[yellow]warning: v_star on {n} samples: the derivative of the envelope "
-                      "search was seen to hang XLA:CPU on fine grids (4,001 samples); a "
-                      "coarser dt (0.05 s ran) avoids it[/]")  # fmt: skip
     start = time.perf_counter()
     with err.status(f"compiling and differentiating ({len(metrics)} metrics x {len(params)} "
                     "parameters) ..."):  # fmt: skip

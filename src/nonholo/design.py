@@ -21,14 +21,16 @@ ratio). Without the speed limit a larger gear ratio would lower the motor torque
 with it, torque and speed bound the design from both sides.
 
 It is solved with a logarithmic barrier, $\Phi(u) = J - \mu_b \sum_i \ln(-g_i)$, minimised
-by `optimistix.BFGS` (gradients by forward mode through the whole run, the geometry ODE
-solve included, by `diffrax.ForwardMode`: the wheel radius, a track or a path radius change
-the geometry; a few design variables make forward mode the cheaper one). The start
-must be feasible; the barrier is $+\infty$ (NaN) outside, so the line search refuses any step
-that would leave the feasible set, and the optimum keeps a margin of order $\mu_b$ to its
-active constraints. (optimistix's quasi-Newton solvers differentiate by `jax.linearize`;
-with ``autodiff_mode="fwd"`` the gradient is the Jacobian of that linearisation, one
-tangent per variable.)
+by `optimistix.BFGS`. The gradients come by forward mode through the whole run, the geometry
+ODE solve included, by `diffrax.ForwardMode` (the wheel radius, a track or a path radius
+change the geometry; a few design variables make forward mode the cheaper one): one
+compiled program per problem structure returns the figures and their Jacobians
+(`_figures_and_jacobian`), and the optimiser reads $\Phi$ and its gradient from it through a
+host callback, so that its own loop is a small program (the whole run inside the optimiser's
+loop compiled for a minute; this way the run compiles once, in about 25 s on 2 cores, for
+the start, every step, the optimum and `check`). The start must be feasible; the barrier is
+$+\infty$ outside, so the line search refuses any step that would leave the feasible set, and
+the optimum keeps a margin of order $\mu_b$ to its active constraints.
 
 The result is checked by a fresh `nonholo.evaluate.run` of the optimum (`check`).
 """
@@ -38,13 +40,14 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
 from .evaluate import run
 from .geometry import SolverSettings
-from .sensitivities import _settings_for, _summary_metrics, base_values, num_samples
+from .sensitivities import _jacobian, _settings_for, _summary_metrics, base_values, num_samples
 from .sweep import params as P
 
 
@@ -137,8 +140,6 @@ def _figures(problem: DesignProblem, theta, n: int):
     return J, s.travel_time, jnp.concatenate(g), s.ok
 
 
-#: One compiled evaluation per problem structure (shared by `optimise` and `check`).
-_figures_jit = eqx.filter_jit(_figures)
 
 
 def _forward(problem: DesignProblem) -> DesignProblem:
@@ -179,24 +180,86 @@ class DesignResult(eqx.Module):
 
 
 @eqx.filter_jit
-def _minimise(problem: DesignProblem, theta0, J0, n: int, max_steps: int, rtol: float,
-              atol: float):  # fmt: skip
-    """The barrier problem solved by BFGS from u = 0 (one compile per problem structure and
-    settings; new values of the robot, the scenario or the start reuse it)."""
+def _figures_and_jacobian(problem: DesignProblem, theta0, u, n: int):
+    """The figures at ``theta0 exp(u)`` and the Jacobians of the objective's metrics and of
+    the constraints with respect to ``u`` (forward mode: one tangent per design variable,
+    `nonholo.sensitivities._jacobian`). One compile per problem structure: it serves the
+    start, every BFGS step, the optimum and `check`."""
+    K = len(problem.objective)
 
-    def objective(u, args):
-        J, _, g, ok = _figures(problem, theta0 * jnp.exp(u), n)
-        feasible = ok & jnp.all(g < 0)
-        # Outside the feasible set (or for a failed run) the objective is +inf, so the line
-        # search refuses the step; the log sees a safe value there, so that no NaN leaks
-        # into the gradient of the branch that is taken.
-        safe = jnp.where(feasible, g, -1.0)
-        barrier = -problem.barrier * jnp.sum(jnp.log(-safe))
-        return jnp.where(feasible, jnp.mean(J / J0) + barrier, jnp.inf)
+    def f(u, geometry):
+        J, T, g, ok = _figures(problem, theta0 * jnp.exp(u), n)
+        return jnp.concatenate([J, g]), (T, ok)
 
+    value, jac, (T, ok) = _jacobian(f, u, None, "forward")
+    return value[:K], T, value[K:], ok, jac[:K], jac[K:]
+
+
+class _Barrier:
+    """The barrier objective Phi(u) and its gradient, evaluated on the host from one call of
+    the compiled `_figures_and_jacobian` (the last point is cached: BFGS asks for the value
+    and the gradient at the same u)."""
+
+    def __init__(self, problem: DesignProblem, theta0, n: int):
+        self.problem, self.theta0, self.n = problem, theta0, n
+        self._last: tuple[bytes, tuple] | None = None
+        # The executable itself, not the jitted function: called from inside the optimiser's
+        # callback, a jitted function was seen to trace and compile again (another 30 s).
+        u0 = jnp.zeros(len(problem.params))
+        self._compiled = _figures_and_jacobian.lower(problem, theta0, u0, n).compile()
+
+    def figures(self, u):
+        u = np.asarray(u, dtype=float)
+        if self._last is None or self._last[0] != u.tobytes():
+            out = self._compiled(self.problem, self.theta0, jnp.asarray(u), self.n)
+            self._last = (u.tobytes(), tuple(np.asarray(x) for x in out))
+        return self._last[1]
+
+    def __call__(self, u):
+        J, _, g, ok, dJ, dg = self.figures(u)
+        if not (bool(ok) and np.all(g < 0)):
+            # Outside the feasible set (or a failed run): +inf, so the line search refuses
+            # the step; the gradient there is never used.
+            return np.float64(np.inf), np.zeros_like(np.asarray(u, dtype=float))
+        mu, J0 = self.problem.barrier, self.J0
+        phi = np.mean(J / J0) - mu * np.sum(np.log(-g))
+        grad = np.mean(dJ / J0[:, None], axis=0) - mu * np.sum(dg / g[:, None], axis=0)
+        return np.float64(phi), grad
+
+
+def _objective(barrier: _Barrier):
+    """Phi as a JAX function for optimistix: its value and gradient come from the host
+    (`jax.pure_callback`), its derivative is the gradient's dot product (a custom JVP)."""
+
+    def host(u):
+        return barrier(u)
+
+    def call(u):
+        shapes = (jax.ShapeDtypeStruct((), u.dtype), jax.ShapeDtypeStruct(u.shape, u.dtype))
+        return jax.pure_callback(host, shapes, u, vmap_method="sequential")
+
+    @jax.custom_jvp
+    def phi(u):
+        return call(u)[0]
+
+    @phi.defjvp
+    def phi_jvp(primals, tangents):
+        (u,), (du,) = primals, tangents
+        value, grad = call(u)
+        return value, jnp.dot(grad, du)
+
+    return lambda u, args: phi(u)
+
+
+def _minimise(barrier: _Barrier, num: int, max_steps: int, rtol: float, atol: float):
+    """BFGS from u = 0 on the host-evaluated barrier objective: the optimiser's own program
+    is small (compiled per call in about a second); the run and its Jacobian are compiled
+    once per problem structure (`_figures_and_jacobian`)."""
     solver = optx.BFGS(rtol=rtol, atol=atol)
-    return optx.minimise(objective, solver, jnp.zeros_like(theta0), max_steps=max_steps,
-                         throw=False, options={"autodiff_mode": "fwd"})  # fmt: skip
+    fn = _objective(barrier)
+    solve = eqx.filter_jit(lambda y0: optx.minimise(fn, solver, y0, max_steps=max_steps,
+                                                    throw=False))  # fmt: skip
+    return solve(jnp.zeros(num))
 
 
 def optimise(problem: DesignProblem, *, max_steps: int = 30, rtol: float = 1e-6,
@@ -206,15 +269,17 @@ def optimise(problem: DesignProblem, *, max_steps: int = 30, rtol: float = 1e-6,
     theta0 = jnp.asarray(base_values(problem.robot, problem.scenario, problem.params))
     n = _num_samples(problem)
     problem = _forward(problem)
-    J0, T0, g0, ok0 = _figures_jit(problem, theta0, n)
+    barrier = _Barrier(problem, theta0, n)
+    J0, T0, g0, ok0, _, _ = barrier.figures(np.zeros(len(problem.params)))
+    barrier.J0 = J0  # each metric of the objective relative to its start value
     if not bool(ok0) or not bool(jnp.all(g0 < 0)):
         bad = [n for n, v in zip(constraint_names(problem), np.asarray(g0), strict=True)
                if not v < 0]  # fmt: skip
         raise ValueError(f"the start is not feasible (run ok: {bool(ok0)}); violated: {bad}")
 
-    sol = _minimise(problem, theta0, J0, n, max_steps, rtol, atol)
+    sol = _minimise(barrier, len(problem.params), max_steps, rtol, atol)
     theta = theta0 * jnp.exp(sol.value)
-    J, T, g, _ = _figures_jit(problem, theta, n)
+    J, T, g, _, _, _ = barrier.figures(np.asarray(sol.value))
     return DesignResult(
         theta0=np.asarray(theta0), theta=np.asarray(theta), objective0=np.asarray(J0),
         objective=np.asarray(J), travel_time0=float(T0),
@@ -234,7 +299,8 @@ def check(problem: DesignProblem,
     values = {p: float(v) for p, v in zip(problem.params, theta, strict=True)}
     P.check_values(problem.robot, problem.scenario, values)
     n = _num_samples(problem)
-    J, T, g, ok = _figures_jit(_forward(problem), jnp.asarray(list(values.values())), n)
+    theta = jnp.asarray(list(values.values()))
+    J, T, g, ok, _, _ = _figures_and_jacobian(_forward(problem), theta, jnp.zeros_like(theta), n)
     return np.asarray(J), float(T), np.asarray(g), bool(ok)
 
 

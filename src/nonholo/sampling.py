@@ -141,21 +141,26 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:
     a, b = lo + pad, hi - pad
     c = b - invphi * (b - a)
     d = a + invphi * (b - a)
-    fc, fd = value(c), value(d)
+    # The bracket's ends and both interior points in one traced copy of ``value`` (each copy
+    # of a run's point evaluation adds to the compile: three in all, with the loop's and
+    # the slope's); the ends' values ride along in the loop for the parabolic step.
+    fa, fb, fc, fd = jax.vmap(value)(jnp.stack([a, b, c, d]))
 
     def body(_, carry):
-        a, b, c, d, fc, fd = carry
+        a, b, c, d, fa, fb, fc, fd = carry
         keep_left = fc > fd  # the maximum lies in [a, d]
         a2 = jnp.where(keep_left, a, c)
         b2 = jnp.where(keep_left, d, b)
+        fa2 = jnp.where(keep_left, fa, fc)
+        fb2 = jnp.where(keep_left, fd, fb)
         c2 = jnp.where(keep_left, b2 - invphi * (b2 - a2), d)
         d2 = jnp.where(keep_left, c, a2 + invphi * (b2 - a2))
         new = value(jnp.where(keep_left, c2, d2))
         fc2 = jnp.where(keep_left, new, fd)
         fd2 = jnp.where(keep_left, fc, new)
-        return a2, b2, c2, d2, fc2, fd2
+        return a2, b2, c2, d2, fa2, fb2, fc2, fd2
 
-    a, b, c, d, fc, fd = jax.lax.fori_loop(0, steps, body, (a, b, c, d, fc, fd))
+    a, b, c, d, fa, fb, fc, fd = jax.lax.fori_loop(0, steps, body, (a, b, c, d, fa, fb, fc, fd))
     # One parabolic step through the best interior point and its neighbours: the location's
     # error falls from ~0.618^steps of the interval to its square (relative to the peak's
     # time scale). The value is insensitive to it (quadratic), but the peak's derivative is
@@ -164,7 +169,7 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:
     # 4 ms after a join, delayed by an arc's radius, measured 0.018 N m/m with the midpoint).
     left = fc > fd  # the maximum lies in [a, d], around c
     x1, x2, x3 = jnp.where(left, a, c), jnp.where(left, c, d), jnp.where(left, d, b)
-    f_end = value(jnp.where(left, a, b))  # the bracket's end beyond the outer point
+    f_end = jnp.where(left, fa, fb)  # the bracket's end beyond the outer point
     f2, f3 = jnp.where(left, fc, fd), jnp.where(left, fd, f_end)
     f1 = jnp.where(left, f_end, fc)
     p, q = (x2 - x1) * (f2 - f3), (x2 - x3) * (f2 - f1)
