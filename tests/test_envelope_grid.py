@@ -53,8 +53,8 @@ def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
         cf = jax.vmap(lambda mu: closed_form_envelope(affine, mu, lower, upper))(mus)
         return affine.residual, cf.v_star, cf.status
 
-    # One point per call: programs of many vmapped searches (while loops) were seen to wedge
-    # XLA:CPU on this 2-core machine (every thread idle, for good).
+    # One point per call, as `nonholo envelope` evaluates (programs of many vmapped searches
+    # once wedged XLA:CPU: a LAPACK deadlock, since removed; README, development).
     @jax.jit
     def searched(radius, mu):
         robot, sc, geometry, family = setup(radius)

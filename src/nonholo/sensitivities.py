@@ -203,8 +203,9 @@ class _Problem(eqx.Module):
 def _jacobian(f, x, geometry, mode: str):
     """Value, Jacobian in ``x`` and aux of ``f(x, geometry) -> (vector, aux)``, the run
     traced once. Forward mode takes one `jax.jvp` per parameter in a `jax.lax.map`
-    (sequential), not `jax.jacfwd` (a vmap): batching the tangents batches the envelope's
-    search loops, and XLA:CPU was seen to hang on such programs (README, known problems)."""
+    (sequential), not `jax.jacfwd` (a vmap): batching the tangents would batch the
+    envelope's search loops (such programs once hung XLA:CPU, a LAPACK deadlock since
+    removed: README, development), and the sequential map keeps the memory of one tangent."""
     fx = lambda x: f(x, geometry)
     if mode == "reverse":
         value, pullback, aux = jax.vjp(fx, x, has_aux=True)

@@ -43,9 +43,10 @@ from .params import SPEED_SCALE, apply
 
 KINDS = ("geometry", "profile", "dynamics", "limit")
 #: At most this many (geometry, variant) evaluations per compiled chunk. Larger vmapped
-#: chunks (200 evaluations of the paper run) were seen to hang inside XLA:CPU on this
-#: project's 2-core machine (every thread idle on a futex, also single-threaded); 100 ran.
-#: The cause is not found yet; 64 keeps a margin.
+#: chunks (200 evaluations of the paper run) used to hang inside XLA:CPU: batched LAPACK
+#: calls deadlocked its thread pool, and a run has none now (`nonholo._linalg`). The limit
+#: stays because larger chunks were no faster (radius_speed_friction.toml: 1.97 s compute in
+#: 3 chunks of up to 204 evaluations, 1.99 s in 9 of 64) and hold more memory.
 MAX_EVALUATIONS = 64
 
 
