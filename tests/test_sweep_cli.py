@@ -339,6 +339,32 @@ def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
     xr.testing.assert_identical(two.coords.to_dataset(), local.coords.to_dataset())
 
 
+@pytest.mark.slow
+def test_real_kernel_writes_the_series_of_evenly_spread_runs(tmp_path):
+    """`[outputs] series` through the command: OUT/series.nc with the chosen runs' series
+    (their values are checked against solo runs in test_sweep_compute.py)."""
+    cfg = tmp_path / "series.toml"
+    cfg.write_text(REAL_CONFIG + '\n[outputs]\nseries = ["v_A", "drive_motor_torque"]\n'
+                   'series_runs = 3\n')  # fmt: skip
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "nonholo.cli", "sweep", str(cfg), "--out", str(out),
+         "--no-progress", "--no-figures", "--no-cache"],
+        env=_env(tmp_path, tmp_path / "unused.log"), capture_output=True, text=True,
+        timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert str(out / "series.nc") in proc.stdout
+    ds = xr.open_dataset(out / "series.nc", engine="h5netcdf")
+    assert ds.sizes["series_run"] == 3 and list(ds.run_index.values) == [0, 6, 11]
+    assert set(ds.data_vars) == {"v_A", "drive_motor_torque", "status"}
+    assert ds.drive_motor_torque.attrs["units"] == "N m"
+    results = _load(out)
+    peak = results.peak_drive_motor_torque.values.reshape(-1)[ds.run_index.values]
+    assert np.all(np.max(np.abs(ds.drive_motor_torque.values), axis=1) <= peak * (1 + 1e-12))
+    np.testing.assert_array_equal(ds.R1.values, [1.5, 3.0, 5.0])
+
+
 SMALL_CONFIG = """[robot]
 kind = "three_wheel"
 preset = "robocar_c80"

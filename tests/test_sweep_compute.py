@@ -2,6 +2,8 @@
 friction axis is a broadcast, results do not change when the sampling step halves, and an
 infeasible member of a chunk is flagged without disturbing its chunk-mates."""
 
+import dataclasses
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -143,3 +145,34 @@ def test_an_infeasible_member_is_flagged_and_its_chunk_mates_are_unharmed():
         assert_close(res["energy"][r], s.energy, rtol=1e-6, name=f"run {r}: energy", unit="J")
         assert_close(res["peak_slip_ratio"][r], jnp.max(s.peak_slip_ratio), rtol=1e-6,
                      name=f"run {r}: peak slip ratio", unit="1")  # fmt: skip
+
+
+def test_series_of_evenly_spread_runs_equal_their_solo_runs(grid_results):
+    """`[outputs] series`: the series of the chosen runs are those of the same runs computed
+    alone on the same instants, labelled with their axis values; a series' largest |value|
+    on the grid never exceeds the sweep's refined peak of that run."""
+    from nonholo.sweep.series import series_dataset, series_indices
+
+    ev, res = grid_results
+    plan = dataclasses.replace(ev.plan, series=("v_A", "drive_torque", "slip_ratio_4"),
+                               series_runs=3)  # fmt: skip
+    ds = series_dataset(plan, ev.num_samples)
+    idx = series_indices(plan.num_runs, 3)
+    np.testing.assert_array_equal(idx, [0, plan.num_runs // 2, plan.num_runs - 1])
+    np.testing.assert_array_equal(ds.run_index.values, idx)
+    assert ds.sizes == {"series_run": 3, "sample": ev.num_samples}
+    assert ds.drive_torque.attrs["units"] == "N m" and (ds.status.values == OK).all()
+    values = plan.run_values()
+    for j, r in enumerate(idx):
+        for a in plan.axes:
+            assert ds[a.label].values[j] == values[a.param][r]
+        robot, sc = apply(plan.robot, plan.scenario,
+                          {p: jnp.asarray(v[r]) for p, v in values.items()})  # fmt: skip
+        t = jnp.linspace(0.0, sc.profile.duration, ev.num_samples)
+        motion, loads = run_jit(robot, sc, t, plan.settings).grid()
+        np.testing.assert_array_equal(ds.t.values[j], np.asarray(motion.t))
+        np.testing.assert_array_equal(ds.v_A.values[j], np.asarray(motion.v_A))
+        np.testing.assert_array_equal(ds.drive_torque.values[j], np.asarray(loads.drive))
+        peak = np.max(np.abs(ds.drive_torque.values[j]))
+        assert peak <= res["peak_drive_torque"][r] * (1 + 1e-12)
+        assert np.max(ds.slip_ratio_4.values[j]) <= res["peak_slip_ratio_4"][r] * (1 + 1e-12)

@@ -206,13 +206,6 @@ def sweep(
         evaluator = backend.evaluator(plan)
     except ConfigError as e:
         _fail(str(e))
-    if getattr(plan, "series", None):
-        err.print(
-            "[bold yellow]warning:[/] [outputs] series: sweeps store per-run summaries only in "
-            "this version; the time series are not written (use `nonholo simulate` for one "
-            "run's series)",
-            highlight=False,
-        )
 
     if dry_run:
         rows = runner.describe(plan, evaluator)
@@ -255,6 +248,12 @@ def sweep(
         )
         raise typer.Exit(code=130)
     out.print(str(store.path))
+    if getattr(plan, "series", None) and getattr(plan, "series_runs", 0):
+        from nonholo.sweep.series import write_series
+
+        with err.status(f"time series of {plan.series_runs} runs ..."):
+            path = write_series(plan, evaluator.num_samples, out_dir)
+        out.print(str(path))
     if figures:
         _draw(out_dir)
 
