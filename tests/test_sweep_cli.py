@@ -292,7 +292,14 @@ values = [0.8, 1.6]
 param = "robot.mu"
 label = "mu"
 values = [0.2, 0.5]
+[outputs]
+series = ["v_A", "drive_motor_torque"]
+series_runs = 3
 """
+
+
+def _series(out):
+    return xr.open_dataset(out / "series.nc", engine="h5netcdf").load()
 
 
 def _real_sweep(tmp_path, name, *args, **env):
@@ -307,6 +314,7 @@ def _real_sweep(tmp_path, name, *args, **env):
         timeout=600,
     )
     assert proc.returncode == 0, proc.stderr
+    assert str(out / "series.nc") in proc.stdout
     return _load(out)
 
 
@@ -324,7 +332,9 @@ def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
     """Chunks sharded over two host devices: the same statuses, flags and labels, and the
     same numbers to rounding (each device compiles the chunk for half the batch, and XLA
     vectorises another batch width differently in the last bits: measured <= 5e-16
-    relative). This hung before the runs lost their LAPACK calls (`nonholo._linalg`)."""
+    relative). This hung before the runs lost their LAPACK calls (`nonholo._linalg`).
+    Both runs also write the `[outputs] series` of three evenly spread runs (their values
+    against solo runs: test_sweep_compute.py)."""
     local = _real_sweep(tmp_path, "local", "--no-progress", "--no-figures", "--no-cache")
     flags = "--xla_force_host_platform_device_count=2"
     two = _real_sweep(tmp_path, "two", "--no-progress", "--no-figures", "--no-cache",
@@ -337,32 +347,14 @@ def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
         else:
             np.testing.assert_array_equal(two[name].values, var.values, err_msg=name)
     xr.testing.assert_identical(two.coords.to_dataset(), local.coords.to_dataset())
-
-
-@pytest.mark.slow
-def test_real_kernel_writes_the_series_of_evenly_spread_runs(tmp_path):
-    """`[outputs] series` through the command: OUT/series.nc with the chosen runs' series
-    (their values are checked against solo runs in test_sweep_compute.py)."""
-    cfg = tmp_path / "series.toml"
-    cfg.write_text(REAL_CONFIG + '\n[outputs]\nseries = ["v_A", "drive_motor_torque"]\n'
-                   'series_runs = 3\n')  # fmt: skip
-    out = tmp_path / "out"
-    proc = subprocess.run(
-        [sys.executable, "-m", "nonholo.cli", "sweep", str(cfg), "--out", str(out),
-         "--no-progress", "--no-figures", "--no-cache"],
-        env=_env(tmp_path, tmp_path / "unused.log"), capture_output=True, text=True,
-        timeout=600,
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stderr
-    assert str(out / "series.nc") in proc.stdout
-    ds = xr.open_dataset(out / "series.nc", engine="h5netcdf")
-    assert ds.sizes["series_run"] == 3 and list(ds.run_index.values) == [0, 6, 11]
-    assert set(ds.data_vars) == {"v_A", "drive_motor_torque", "status"}
-    assert ds.drive_motor_torque.attrs["units"] == "N m"
-    results = _load(out)
-    peak = results.peak_drive_motor_torque.values.reshape(-1)[ds.run_index.values]
-    assert np.all(np.max(np.abs(ds.drive_motor_torque.values), axis=1) <= peak * (1 + 1e-12))
-    np.testing.assert_array_equal(ds.R1.values, [1.5, 3.0, 5.0])
+    series = _series(tmp_path / "local")
+    assert series.sizes["series_run"] == 3 and list(series.run_index.values) == [0, 6, 11]
+    assert set(series.data_vars) == {"v_A", "drive_motor_torque", "status"}
+    assert series.drive_motor_torque.attrs["units"] == "N m"
+    np.testing.assert_array_equal(series.R1.values, [1.5, 3.0, 5.0])
+    peak = local.peak_drive_motor_torque.values.reshape(-1)[series.run_index.values]
+    assert np.all(np.max(np.abs(series.drive_motor_torque.values), axis=1) <= peak * (1 + 1e-12))
+    xr.testing.assert_identical(_series(tmp_path / "two"), series)  # one device each: same
 
 
 SMALL_CONFIG = """[robot]
