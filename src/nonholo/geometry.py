@@ -114,10 +114,10 @@ def join_distances(
     r"""Distances $\sigma$ travelled by A when E reaches the end of each piece of the path
     (each segment, then the straight extension), by chained solves: piece ``i`` uses only
     segment ``i``'s heading formula (smooth, continued past its end) and stops on the event
-    $s_E$ = end of segment ``i`` (Newton root find on the dense output). A piece that E does
-    not reach before ``sigma_end`` gets ``sigma_end + 1`` and takes no step.
+    $s_E$ = end of segment ``i`` (bisection on the dense output, to `JOIN_TOL`). A piece
+    that E does not reach before ``sigma_end`` gets ``sigma_end + 1`` and takes no step.
 
-    A second event stops the chain where the kinematics turns singular
+    The same event stops the chain where the kinematics turns singular
     (`AbstractRobot.kinematic_margin` reaches 0: a path too tight for the robot), so such a
     run ends early instead of spending the step budget. Returns the distances, the distance
     where the chain stopped (``sigma_end`` if it did not), the worst solver result and the
