@@ -67,8 +67,15 @@ def test_scaled_runs_equal_runs_from_scratch(kind):
             assert np.all(np.abs(a - b) <= 1.0 / n + 1e-12), name
             continue
         rel = np.max(np.abs(a - b) / np.maximum(np.abs(a), 1e-300))
+        # measured: 2e-15 (three_wheel, rsf config), rounding of t / c against c t. A peak's
+        # location (time, s_E) is looser: where the maximum is nearly flat (wheel 4 at scale
+        # 1.7: the times differ by 9e-8 s, 6-7e-9 relative, s_E by 1.1e-8 relative, while the
+        # peak values agree to 1e-12) it follows the values' rounding, which the XLA LU
+        # (`nonholo._linalg`) does differently from LAPACK (2e-15 before it).
+        if name.startswith("peak_") and name.endswith(("_time", "_s_E")):
+            assert rel < 2e-7, f"{name}: relative difference {rel:.3e}"
+            continue
         worst = max(worst, rel)
-        # measured: 2e-15 (three_wheel, rsf config), rounding of t / c against c t
         assert rel < 1e-12, f"{name}: relative difference {rel:.3e}"
     assert np.array_equal(np.asarray(solo.peak_slip_component),
                           np.asarray(fast.peak_slip_component))

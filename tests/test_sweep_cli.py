@@ -314,7 +314,7 @@ def _real_sweep(tmp_path, name, *args, **env):
         timeout=600,
     )
     assert proc.returncode == 0, proc.stderr
-    assert str(out / "series.nc") in proc.stdout
+    assert (out / "series.nc").is_file() and "series.nc" in proc.stdout.replace("\n", "")
     return _load(out)
 
 
