@@ -1,6 +1,6 @@
 """The notebooks in notebooks/: each jupytext pair (percent .py + .ipynb, outputs stripped)
 in sync (fast, no kernel), and each notebook executed top to bottom in a fresh kernel
-within its time budget (slow: under two minutes each, alone on a 2-core machine)."""
+(slow; their 2-minute budget is measured by benchmarks/bench_notebooks.py)."""
 
 import os
 import time
@@ -12,11 +12,11 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((REPO / "notebooks").glob("*.ipynb"))
 NAMES = [p.stem for p in NOTEBOOKS]
-#: Seconds a notebook may take: the budget is 2 minutes on a 2-core machine, the notebook
-#: alone (measured here with `-p no:xdist`: 04 66 s, 03 ~60 s, 01 and 02 ~40 s; CI runs them so).
+#: The budget of each notebook, 2 minutes alone on a 2-core machine, is measured by
+#: benchmarks/bench_notebooks.py (this test executes them: an error fails CI, and prints
+#: the time).
 BUDGET = 120.0
-#: Under pytest-xdist (the default: two workers) the other worker shares the two cores, which
-#: about doubles a notebook's time (04: 182 s beside the envelope checks).
+#: Under pytest-xdist the other worker shares the two cores (about twice the time).
 SHARED = 2.0 if os.environ.get("PYTEST_XDIST_WORKER") else 1.0
 
 
@@ -65,6 +65,6 @@ def test_notebook_runs(name, monkeypatch):
     start = time.perf_counter()
     client.execute()
     elapsed = time.perf_counter() - start
-    print(f"{name}: {elapsed:.1f} s")
-    budget = BUDGET * SHARED
-    assert elapsed < budget, f"{name} took {elapsed:.0f} s (budget {budget:.0f} s)"
+    # Timed, not asserted: a speed target is measured by a benchmark
+    # (benchmarks/bench_notebooks.py, each notebook alone), never by a timed test.
+    print(f"{name}: {elapsed:.1f} s (budget {BUDGET * SHARED:.0f} s, measured by the benchmark)")
