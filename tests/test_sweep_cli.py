@@ -218,6 +218,34 @@ def test_dask_local_cluster_equals_the_local_run(tmp_path, monkeypatch):
     xr.testing.assert_identical(_load(tmp_path / "out"), _reference(tmp_path, cfg))
 
 
+def test_dask_running_scheduler_and_a_repeated_task(tmp_path, monkeypatch):
+    """`--scheduler ADDRESS`: the chunks run on a cluster started elsewhere (here a
+    LocalCluster of this test); submitting a finished chunk's task again rewrites the same
+    values, so the dataset still equals the local run's."""
+    distributed = pytest.importorskip("distributed")
+    import logging
+
+    log = tmp_path / "log"
+    monkeypatch.setenv("FAKE_SWEEP_LOG", str(log))
+    cfg = fakes.write_config(tmp_path / "sweep.toml")
+    plan = fakes.load_plan(cfg)
+    evaluator = fakes.FakeEvaluator(plan)
+    store, _ = prepare_store(tmp_path / "out", plan, evaluator)
+    job = executors.SweepJob(cfg.resolve(), plan.config_sha256, store.path, fakes.backend())
+    env = {"EQX_ON_ERROR": "nan", "FAKE_SWEEP_LOG": str(log)}
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None, silence_logs=logging.ERROR,
+                                  env=env) as cluster:  # fmt: skip
+        dask = executors.DaskExecutor(scheduler=cluster.scheduler_address)
+        report = run_sweep(job, store, evaluator, dask, progress=False)
+        assert report.complete and report.chunks_computed == CHUNKS
+        with distributed.Client(cluster) as client:
+            again = client.submit(executors.dask_task, job, 3, "nonholo-repeat", pure=False)
+            assert again.result().index == 3
+    assert sorted(_evaluated(log)) == sorted([*range(CHUNKS), 3])
+    xr.testing.assert_identical(_load(tmp_path / "out"), _reference(tmp_path, cfg))
+
+
 def test_out_naming_an_existing_file_exits_2(tmp_path, invoke):
     cfg = fakes.write_config(tmp_path / "sweep.toml")
     (tmp_path / "taken").write_text("not a folder")
