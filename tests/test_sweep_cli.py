@@ -140,16 +140,24 @@ def test_sigkill_then_the_same_command_resumes(tmp_path, invoke):
     assert SweepStore.open(store_path(out)).done().all()
 
 
-@pytest.mark.skip(
-    reason="flaky inside the full suite: passed alone and with other files on 2 workers, but "
-    "failed in both fresh-clone runs of the whole suite (cause not found yet); the SIGKILL "
-    "resume test covers finished chunks surviving an interruption"
-)
+#: Runs a script with Python's KeyboardInterrupt handler on SIGINT, whatever it inherited.
+_WITH_SIGINT = ("import os, runpy, signal, sys; signal.signal(signal.SIGINT, "
+                "signal.default_int_handler); sys.argv = sys.argv[1:]; "
+                "sys.path.insert(0, os.path.dirname(sys.argv[0])); "
+                "runpy.run_path(sys.argv[0], run_name='__main__')")  # fmt: skip
+
+
 def test_ctrl_c_leaves_the_finished_chunks(tmp_path):
+    """SIGINT (Ctrl-C) mid-sweep: exit 130 with a word on resuming, the finished chunks
+    kept. The child installs Python's SIGINT handler itself: a process started
+    with SIGINT ignored (a background job of a non-interactive shell, as some CI runners
+    start the suite) passes the ignore on, Python then installs no KeyboardInterrupt, and
+    the sweep runs to its end (this made the test fail in fresh-clone runs only)."""
     cfg = fakes.write_config(tmp_path / "sweep.toml")
     out = tmp_path / "out"
+    command = _command(cfg, out, "--no-progress")
     proc = subprocess.Popen(
-        _command(cfg, out, "--no-progress"),
+        [command[0], "-c", _WITH_SIGINT, *command[1:]],
         env=_env(tmp_path, tmp_path / "log", FAKE_SWEEP_SLEEP="1.0"),  # room under load
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
