@@ -19,7 +19,7 @@ def _systems(n, count=300, seed=0):
     return a, rng.normal(size=(count, n))
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 6, 7])
+@pytest.mark.parametrize("n", [1, 2, 3, 6, 7, 13])
 def test_solve_matches_lapack(n):
     a, b = _systems(n)
     x = np.asarray(jax.jit(jax.vmap(_linalg.solve))(a, b))

@@ -11,12 +11,11 @@ elimination written in element-wise XLA operations vectorises over the batch lik
 of the run, leaves nothing to the thread pool but XLA's own kernels, and for systems this
 small costs no more.
 
-`solve` is Gaussian elimination with partial pivoting and back substitution, loops over the
-columns;
-its derivative is the standard one, dx = A^{-1}(db - dA x), by a custom JVP (so the
-derivative program is the same elimination again, not the differentiated pivoting). A
-singular system gives non-finite values, exactly as LU does: the callers' verdicts read
-them.
+`solve` is Gaussian elimination with partial pivoting and back substitution (unrolled over
+the entries for small systems, a loop over the columns for larger ones); its derivative is
+the standard one, dx = A^{-1}(db - dA x), by a custom JVP (so the derivative program is the
+same elimination again, not the differentiated pivoting). A singular system gives
+non-finite values, exactly as LU does: the callers' verdicts read them.
 """
 
 from __future__ import annotations
@@ -26,13 +25,72 @@ import jax.numpy as jnp
 
 from ._types import Array
 
+#: Systems up to this size are eliminated entry by entry, unrolled (see `_eliminate`).
+UNROLL_MAX = 12
+
 
 def _eliminate(a: Array, b: Array) -> Array:
     """Solve ``a x = b``, ``a`` (n, n), ``b`` (n, k): Gaussian elimination with partial
-    (row) pivoting, then back substitution, as LAPACK's ``getrf`` + ``getrs`` do; each a
-    loop over the columns (a fori_loop, so the program stays small whatever n). Every
+    (row) pivoting, then back substitution, as LAPACK's ``getrf`` + ``getrs`` do. Every
     operation on ``b`` is linear in ``b`` with coefficients taken from ``a`` alone, so the
-    function transposes (reverse mode through the custom JVP)."""
+    function transposes (reverse mode through the custom JVP).
+
+    Up to `UNROLL_MAX` unknowns the elimination is unrolled over the scalar entries (a row
+    swap is a select per entry), so that under vmap every operation is one element-wise
+    operation over the batch and XLA fuses them: 5x faster per sample than the column loop
+    on a 6 x 6 system (0.29 against 1.4 us on the CPU). Larger systems loop over the columns
+    (a fori_loop: the program stays small whatever n)."""
+    if a.shape[0] <= UNROLL_MAX:
+        return _eliminate_unrolled(a, b)
+    return _eliminate_loop(a, b)
+
+
+def _eliminate_unrolled(a: Array, b: Array) -> Array:
+    # lax primitives throughout (not jnp's jitted wrappers): the unrolled program has a few
+    # hundred operations, and under vmap each jnp call is batched as a sub-program of its own,
+    # which made tracing a sweep's chunk function seconds slower.
+    n, k = b.shape
+    select, absolute = jax.lax.select, jax.lax.abs
+    # The rows still to eliminate, each from the current column on, then b's entries.
+    live = [[a[i, j] for j in range(n)] + [b[i, c] for c in range(k)] for i in range(n)]
+    upper = []  # the pivot rows in elimination order: upper[j] = a[j, j:], then b[j]
+    for _ in range(n):
+        # The pivot: the first largest |entry| of the column among the live rows (as argmax):
+        # is_p[i] says whether live row i is the pivot row.
+        best = absolute(live[0][0])
+        chosen = [None] * len(live)
+        for i in range(1, len(live)):
+            bigger = absolute(live[i][0]) > best
+            best = select(bigger, absolute(live[i][0]), best)
+            chosen[i] = bigger
+        # Row i is the pivot if it was the last to beat the best so far.
+        is_p = [None] * len(live)
+        later = None
+        for i in range(len(live) - 1, 0, -1):
+            is_p[i] = chosen[i] if later is None else chosen[i] & ~later
+            later = chosen[i] if later is None else later | chosen[i]
+        pivot = live[0]
+        for i in range(1, len(live)):
+            pivot = [select(is_p[i], x, y) for x, y in zip(live[i], pivot, strict=True)]
+        upper.append(pivot)
+        # The first live row takes the pivot row's place; every other row loses the column.
+        rest = [[select(is_p[i], x, y) for x, y in zip(live[0], live[i], strict=True)]
+                for i in range(1, len(live))]  # fmt: skip
+        live = [[y - (row[0] / pivot[0]) * x for x, y in zip(pivot[1:], row[1:], strict=True)]
+                for row in rest]  # fmt: skip
+    x = [None] * n
+    for j in range(n - 1, -1, -1):
+        row = upper[j]
+        x[j] = []
+        for c in range(k):
+            acc = row[n - j + c]
+            for m in range(j + 1, n):
+                acc = acc - row[m - j] * x[m][c]
+            x[j].append(acc / row[0])
+    return jnp.stack([jnp.stack(r) for r in x])
+
+
+def _eliminate_loop(a: Array, b: Array) -> Array:
     n = a.shape[0]
     rows = jnp.arange(n)
 

@@ -25,7 +25,16 @@ import lineax as lx
 
 from ._types import Array, Bool, Float, Int
 from .geometry import Geometry, SolverSettings, solve_path_geometry
-from .loads import REGULARISED_WIDTHS, Loads, loads, loads_at, reaction_inverse, safe_norm
+from .lagrange import lagrangian_terms
+from .loads import (
+    REGULARISED_WIDTHS,
+    Loads,
+    loads,
+    loads_at,
+    loads_from_solution,
+    reaction_inverse,
+    safe_norm,
+)
 from .motion import Motion, check_times, kinematics_at, motion_at
 from .sampling import (
     QUAD_NODES,
@@ -233,7 +242,19 @@ def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamil
     sc = eqx.tree_at(lambda x: x.profile, scenario, TimeScaledProfile(scenario.profile, scale))
     samples = eqx.tree_at(lambda x: x.t, family.samples, family.samples.t * inv)
     motion_all = family.scaled_motion(scale)
-    L_all = loads(robot, motion_all, family.inverse)
+    # Lagrange's left side at scale c is c^2 times its value at scale 1 (T is a quadratic
+    # form in the rates: rates scale by c, accelerations by c^2) less the passive forces at
+    # the scaled rates. So the inertial part of the solution is the family's at scale 1,
+    # times c^2: computed once for every scale (vmap leaves it unbatched while the robot's
+    # dynamic parameters are the same), and each scale adds one product with the passive
+    # forces (`nonholo.loads.dynamics_lhs` is the same sum, term for term).
+    m1 = family.motion
+    A_inv, results = family.inverse
+    terms = lambda q, qd, qdd: lagrangian_terms(robot.kinetic_energy, q, qd, qdd)
+    x1 = jnp.einsum("nij,nj->ni", A_inv, jax.vmap(terms)(m1.q, m1.qd, m1.qdd))
+    passive = jax.vmap(robot.passive_forces)(motion_all.q, motion_all.qd)
+    x = scale**2 * x1 - jnp.einsum("nij,nj->ni", A_inv, passive)
+    L_all = loads_from_solution(robot, motion_all, x, results)
     return _summarise(robot, sc, geometry, family.t * inv, samples, family.weights * inv,
                       motion_all, L_all)  # fmt: skip
 

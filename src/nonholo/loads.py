@@ -157,19 +157,24 @@ def loads(robot, motion: Motion, inverse: tuple[Array, lx.RESULTS] | None = None
     ``inverse``: the `reaction_inverse` at the motion's configurations, if already known (the
     robot's kinematic parameters and the motion's ``q`` must be those it was computed for);
     then each sample costs one matrix-vector product instead of a linear solve."""
-    B = robot.actuation()
     if inverse is None:
         one = lambda q, qd, qdd: loads_at(robot, q, qd, qdd)
-        u, lam, friction, normal, results = jax.vmap(one)(motion.q, motion.qd, motion.qdd)
-    else:
-        inv, results = inverse
-        lhs_at = lambda q, qd, qdd: dynamics_lhs(robot.kinetic_energy, robot.passive_forces,
-                                                 q, qd, qdd)  # fmt: skip
-        lhs = jax.vmap(lhs_at)(motion.q, motion.qd, motion.qdd)
-        x = jnp.einsum("nij,nj->ni", inv, lhs)
-        nu = B.shape[1]
-        u, lam = x[:, :nu], x[:, nu:]
-        friction, normal = jax.vmap(robot.wheel_loads)(motion.q, motion.qd, motion.qdd, lam)
+        u, lam, _, _, results = jax.vmap(one)(motion.q, motion.qd, motion.qdd)
+        return loads_from_solution(robot, motion, jnp.concatenate([u, lam], axis=1), results)
+    inv, results = inverse
+    lhs_at = lambda q, qd, qdd: dynamics_lhs(robot.kinetic_energy, robot.passive_forces,
+                                             q, qd, qdd)  # fmt: skip
+    lhs = jax.vmap(lhs_at)(motion.q, motion.qd, motion.qdd)
+    return loads_from_solution(robot, motion, jnp.einsum("nij,nj->ni", inv, lhs), results)
+
+
+def loads_from_solution(robot, motion: Motion, x: Float[Array, "n nq"], results) -> Loads:
+    """The `Loads` along ``motion`` from each sample's solution ``x`` = (u, lambda) of the
+    reaction system and the solves' verdicts ``results`` (per sample)."""
+    B = robot.actuation()
+    nu = B.shape[1]
+    u, lam = x[:, :nu], x[:, nu:]
+    friction, normal = jax.vmap(robot.wheel_loads)(motion.q, motion.qd, motion.qdd, lam)
     failed = results != lx.RESULTS.successful
     result = jax.tree.map(lambda r: r[jnp.argmax(failed)], results)  # the first failure, if any
     power = jnp.sum(u * (motion.qd @ B), axis=-1)
