@@ -176,3 +176,49 @@ def test_series_of_evenly_spread_runs_equal_their_solo_runs(grid_results):
         peak = np.max(np.abs(ds.drive_torque.values[j]))
         assert peak <= res["peak_drive_torque"][r] * (1 + 1e-12)
         assert np.max(ds.slip_ratio_4.values[j]) <= res["peak_slip_ratio_4"][r] * (1 + 1e-12)
+
+
+def test_the_traced_program_is_kept_in_the_cache_and_read_back(grid_results):
+    """With JAX's persistent cache on (as in this test session), the traced chunk function is
+    exported next to it; a second evaluator of the same sweep reads it without tracing and
+    gives the same numbers, one whose base robot differs has another key, the key is the
+    same in another process, and a file that does not load is traced and written again."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import jax
+
+    ev, _ = grid_results
+    first = ev.evaluate(0)
+    assert ev.program_source in ("traced, exported to the cache", "read from the cache")
+    key = ev.program_key()
+    path = Path(jax.config.jax_compilation_cache_dir) / "nonholo-programs" / f"{key}.jaxexport"
+    assert path.is_file()
+
+    again = Evaluator(sweep_from_dict(_grid(0.2)))
+    assert again.program_key() == key
+    out = again.evaluate(0)
+    assert again.program_source == "read from the cache"
+    for name, values in first.items():
+        np.testing.assert_array_equal(out[name], values, err_msg=name)
+
+    changed = _grid(0.2)
+    changed["robot"]["overrides"] = {"m4": 55.0}
+    assert Evaluator(sweep_from_dict(changed)).program_key() != key
+    code = ("import json, sys; from nonholo.sweep.compute import Evaluator; "
+            "from nonholo.sweep.config import sweep_from_dict; "
+            "print(Evaluator(sweep_from_dict(json.loads(sys.argv[1]))).program_key())")  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", code, json.dumps(_grid(0.2))],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == key
+
+    path.write_bytes(b"not a program")
+    retraced = Evaluator(sweep_from_dict(_grid(0.2)))
+    out = retraced.evaluate(0)
+    assert retraced.program_source == "traced, exported to the cache"
+    for name, values in first.items():
+        np.testing.assert_array_equal(out[name], values, err_msg=name)
+    assert path.stat().st_size > 1000

@@ -19,7 +19,11 @@ variants (all K friction values broadcast), so each chunk solves ``g_c`` geometr
 runs share one geometry if no geometry axis is swept, else each run solves its own.
 
 One function is compiled per sweep (fixed chunk shapes; the last chunk is padded with
-copies of its last run and the padding dropped), so no value retraces it. Each run is
+copies of its last run and the padding dropped), so no value retraces it. Where JAX's
+persistent compilation cache is on (`nonholo.sweep.executors.configure_jax`), the traced
+function is also kept there as a serialized `jax.export` program, keyed by everything the
+trace depends on (`Evaluator.program_key`): a second invocation of the same sweep skips
+tracing (about 6 s of the paper's three-wheeled run) and its compile is a cache hit. Each run is
 sampled on ``n`` instants from 0 to its own duration (the profile's, or the config's), with
 ``n`` fixed by the base run's duration and the config's ``dt`` (a run scaled in time by a
 speed scale c is sampled at dt / c), plus the events (`nonholo.sampling`); its summary equals
@@ -28,14 +32,19 @@ a solo `nonholo.evaluate.run` on the same instants.
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import sys
 import time
+from pathlib import Path
 from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import export
 
 from ..evaluate import STATUS, run_on_geometry, run_scaled, speed_family
 from ..geometry import solve_path_geometry
@@ -186,7 +195,11 @@ class Evaluator:
         self.uses_family = plan.duration is None and profile_axes <= {SPEED_SCALE}
         self.num_samples = self._num_samples()
         self._mu0 = float(np.asarray(robot.mu))
-        self._fn = None
+        self._fn = None  # the traced chunk function (any sharding)
+        self._program = None  # the unsharded one, from the exported-program cache if on
+        #: Where the unsharded chunk function came from: "traced", "traced, exported to the
+        #: cache" or "read from the cache" (no tracing).
+        self.program_source: str | None = None
         per_run = (self.num_samples + 40) * 4 * 2_000  # samples x (1 + quad nodes) x bytes
         self.estimated_bytes = int(self.g_c * self.e_c * per_run + self.g_c * 2_000_000)
 
@@ -299,23 +312,94 @@ class Evaluator:
         ev = self._var_values(G2, E2)
         return jnp.asarray(gv), jnp.asarray(ev), jnp.asarray(self._mu_values()), len(g), len(e)
 
-    def compile(self) -> float:
+    # -- the exported-program cache -----------------------------------------------------------
+    def program_key(self) -> str:
+        """SHA-256 of everything the traced chunk function depends on: nonholo's source, the
+        versions of the libraries that trace and lower it, the backend and precision, the
+        base robot, scenario and solver settings (their structure and every value), the
+        swept parameters' names and kinds, the sampling and the chunk shapes. Axis values
+        are inputs of the function, not part of it."""
+        h = hashlib.sha256()
+        h.update(_source_digest())
+        for mod in ("jax", "jaxlib", "diffrax", "equinox", "lineax", "optimistix", "numpy"):
+            h.update(f"{mod}={getattr(sys.modules.get(mod), '__version__', '?')};".encode())
+        device = jax.devices()[0]
+        h.update(f"{jax.default_backend()};{device.device_kind};x64="
+                 f"{jax.config.jax_enable_x64};eqx={os.environ.get('EQX_ON_ERROR')};".encode())
+        plan = self.plan
+        leaves, treedef = jax.tree.flatten((plan.robot, plan.scenario, plan.settings))
+        h.update(str(treedef).encode())
+        for leaf in leaves:
+            if eqx.is_array_like(leaf):
+                arr = np.asarray(leaf)
+                h.update(f"{arr.dtype}{arr.shape}".encode() + arr.tobytes())
+            else:
+                h.update(repr(leaf).encode())
+        static = (plan.mode, plan.duration, self.num_samples, self.uses_family,
+                  [a.param for a in self._geo_axes], [a.param for a in self._var_axes],
+                  [a.param for a in self._mu_axes], self.g_c, self.e_c, self.K)  # fmt: skip
+        h.update(repr(static).encode())
+        return h.hexdigest()
+
+    def _unsharded(self):
+        """The chunk function for unsharded calls: the traced one exported into the
+        persistent cache folder, or read from it (a file that does not load is traced and
+        written again); the traced function where the cache is off."""
+        if self._program is not None:
+            return self._program
+        cache = jax.config.jax_compilation_cache_dir
+        if not cache:
+            self._fn = self._fn or self._build()
+            self._program, self.program_source = self._fn, "traced"
+            return self._program
+        path = Path(cache) / "nonholo-programs" / f"{self.program_key()}.jaxexport"
+        exported = None
+        if path.is_file():
+            try:
+                exported = export.deserialize(bytearray(path.read_bytes()))
+                self.program_source = "read from the cache"
+            except Exception:  # a truncated or foreign file: trace again
+                exported = None
+        if exported is None:
+            gv, ev, mu, _, _ = self._inputs(0)
+            self._fn = self._fn or self._build()
+            exported = export.export(jax.jit(self._fn))(gv, ev, mu)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_bytes(exported.serialize())
+            os.replace(tmp, path)  # atomic: a concurrent reader sees all of it or nothing
+            self.program_source = "traced, exported to the cache"
+        self._program = jax.jit(exported.call)
+        return self._program
+
+    def compile(self, sharding=None) -> float:
+        """Build (trace, or read from the cache) and compile the chunk function by evaluating
+        the first chunk (with ``sharding``: the sharded function that `evaluate` will call
+        with it); returns the seconds it took."""
         start = time.perf_counter()
-        if self._fn is None:
-            self._fn = self._build()
-        gv, ev, mu, _, _ = self._inputs(0)
-        jax.block_until_ready(self._fn(gv, ev, mu))
+        self.evaluate(0, sharding=sharding)
         return time.perf_counter() - start
 
     def evaluate(self, i: int, sharding=None) -> dict[str, np.ndarray]:
-        if self._fn is None:
-            self._fn = self._build()
         gv, ev, mu, ng, ne = self._inputs(i)
-        if sharding is not None:
+        if sharding is None:
+            fn = self._unsharded()
+        else:
+            self._fn = self._fn or self._build()
+            fn = self._fn
             gv, ev = jax.device_put(gv, sharding), jax.device_put(ev, sharding)
-        out = self._fn(gv, ev, mu)  # each (g_c, e_c, K, ...)
+        out = fn(gv, ev, mu)  # each (g_c, e_c, K, ...)
         out = {k: np.asarray(v)[:ng, :ne] for k, v in out.items()}
         if self.plan.mode != "grid":
             flat = {k: v.reshape((ng * ne,) + v.shape[3:]) for k, v in out.items()}
             return flat
         return {k: v.reshape((ng * ne * self.K,) + v.shape[3:]) for k, v in out.items()}
+
+
+def _source_digest() -> bytes:
+    """SHA-256 of nonholo's Python source (every module of the package, by relative path)."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
+    return h.digest()

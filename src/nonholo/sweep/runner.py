@@ -122,6 +122,7 @@ class SweepReport:
     wall_s: float = 0.0
     interrupted: bool = False
     workers: dict[str, float] = field(default_factory=dict)
+    program: str | None = None  # where this process's chunk function came from
 
     @property
     def complete(self) -> bool:
@@ -135,6 +136,8 @@ class SweepReport:
         compile_ = f"{self.compile_s:.2f} s"
         if len(self.workers) > 1:
             compile_ += f" (slowest of {len(self.workers)} workers)"
+        elif self.program:
+            compile_ += f" (program {self.program})"
         return [
             ("runs", f"{self.runs:,}"),
             (
@@ -230,6 +233,8 @@ def run_sweep(
         except KeyboardInterrupt:
             report.interrupted = True
     end = time.perf_counter()
+    if getattr(executor, "name", None) == "local":
+        report.program = getattr(evaluator, "program_source", None)
     # Locally the compile precedes the first chunk; dask workers compile as their first
     # task starts, so there this is the time after the slowest worker's compile.
     report.compute_s = max(end - run_start - report.compile_s, 0.0) if pending else 0.0
