@@ -141,26 +141,32 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:
     a, b = lo + pad, hi - pad
     c = b - invphi * (b - a)
     d = a + invphi * (b - a)
-    # The bracket's ends and both interior points in one traced copy of ``value`` (each copy
-    # of a run's point evaluation adds to the compile: three in all, with the loop's and
-    # the slope's); the ends' values ride along in the loop for the parabolic step.
-    fa, fb, fc, fd = jax.vmap(value)(jnp.stack([a, b, c, d]))
+    start = jnp.stack([a, b, c, d])
+    # One loop evaluates ``value`` once per pass: first at the bracket's ends and both
+    # interior points (passes 0-3), then at each golden step's new point. So the program holds
+    # one traced copy of ``value`` for all of them (each copy of a run's point evaluation adds
+    # seconds to the compile: two in all, with the slope's); the ends' values ride along in
+    # the loop for the parabolic step.
 
-    def body(_, carry):
+    def body(i, carry):
         a, b, c, d, fa, fb, fc, fd = carry
         keep_left = fc > fd  # the maximum lies in [a, d]
         a2 = jnp.where(keep_left, a, c)
         b2 = jnp.where(keep_left, d, b)
-        fa2 = jnp.where(keep_left, fa, fc)
-        fb2 = jnp.where(keep_left, fd, fb)
         c2 = jnp.where(keep_left, b2 - invphi * (b2 - a2), d)
         d2 = jnp.where(keep_left, c, a2 + invphi * (b2 - a2))
-        new = value(jnp.where(keep_left, c2, d2))
-        fc2 = jnp.where(keep_left, new, fd)
-        fd2 = jnp.where(keep_left, fc, new)
-        return a2, b2, c2, d2, fa2, fb2, fc2, fd2
+        filling = i < 4
+        new = value(jnp.where(filling, start[jnp.minimum(i, 3)], jnp.where(keep_left, c2, d2)))
+        filled = tuple(jnp.where(i == k, new, f) for k, f in enumerate((fa, fb, fc, fd)))
+        stepped = (jnp.where(keep_left, fa, fc), jnp.where(keep_left, fd, fb),
+                   jnp.where(keep_left, new, fd), jnp.where(keep_left, fc, new))  # fmt: skip
+        pick = lambda x, y: jnp.where(filling, x, y)
+        return (pick(a, a2), pick(b, b2), pick(c, c2), pick(d, d2),
+                *(pick(x, y) for x, y in zip(filled, stepped, strict=True)))  # fmt: skip
 
-    a, b, c, d, fa, fb, fc, fd = jax.lax.fori_loop(0, steps, body, (a, b, c, d, fa, fb, fc, fd))
+    nan = jnp.full_like(a, jnp.nan)
+    a, b, c, d, fa, fb, fc, fd = jax.lax.fori_loop(
+        0, steps + 4, body, (a, b, c, d, nan, nan, nan, nan))
     # One parabolic step through the best interior point and its neighbours: the location's
     # error falls from ~0.618^steps of the interval to its square (relative to the peak's
     # time scale). The value is insensitive to it (quadratic), but the peak's derivative is
