@@ -29,7 +29,6 @@ from .lagrange import lagrangian_terms
 from .loads import (
     REGULARISED_WIDTHS,
     Loads,
-    loads,
     loads_at,
     loads_from_solution,
     reaction_inverse,
@@ -187,8 +186,14 @@ def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Arra
     path (and the robot's kinematic parameters), sampled on the grid ``t`` plus events.
     Pure; vmap it over profiles and dynamic parameters that share a geometry."""
     samples, nodes, weights, motion_all = _sampled(robot, scenario, geometry, t)
-    L_all = loads(robot, motion_all)
-    return _summarise(robot, scenario, geometry, t, samples, weights, motion_all, L_all)
+    one = lambda q, qd, qdd: loads_at(robot, q, qd, qdd)
+    u, lam, _, _, results = jax.vmap(one)(motion_all.q, motion_all.qd, motion_all.qdd)
+    ns = samples.t.shape[0]
+    head = lambda tree: jax.tree.map(lambda r: r[:ns], tree)
+    tail = lambda tree: jax.tree.map(lambda r: r[ns:], tree)
+    x = jnp.concatenate([u[:ns], lam[:ns]], axis=1)
+    return _summarise(robot, scenario, geometry, t, samples, weights, motion_all,
+                      (x, head(results)), (u[ns:], tail(results)))  # fmt: skip
 
 
 class SpeedFamily(eqx.Module):
@@ -248,39 +253,50 @@ def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamil
     # times c^2: computed once for every scale (vmap leaves it unbatched while the robot's
     # dynamic parameters are the same), and each scale adds one product with the passive
     # forces (`nonholo.loads.dynamics_lhs` is the same sum, term for term).
+    # At the quadrature nodes only the actuator moments are needed (the integrals), so only
+    # their rows of the solution are formed there.
     m1 = family.motion
     A_inv, results = family.inverse
+    ns, nu = samples.t.shape[0], len(robot.actuator_names)
     terms = lambda q, qd, qdd: lagrangian_terms(robot.kinetic_energy, q, qd, qdd)
     x1 = jnp.einsum("nij,nj->ni", A_inv, jax.vmap(terms)(m1.q, m1.qd, m1.qdd))
     passive = jax.vmap(robot.passive_forces)(motion_all.q, motion_all.qd)
-    x = scale**2 * x1 - jnp.einsum("nij,nj->ni", A_inv, passive)
-    L_all = loads_from_solution(robot, motion_all, x, results)
+    x = scale**2 * x1[:ns] - jnp.einsum("nij,nj->ni", A_inv[:ns], passive[:ns])
+    u_nodes = scale**2 * x1[ns:, :nu] - jnp.einsum("nij,nj->ni", A_inv[ns:, :nu], passive[ns:])
+    head = lambda tree: jax.tree.map(lambda r: r[:ns], tree)
+    tail = lambda tree: jax.tree.map(lambda r: r[ns:], tree)
     return _summarise(robot, sc, geometry, family.t * inv, samples, family.weights * inv,
-                      motion_all, L_all)  # fmt: skip
+                      motion_all, (x, head(results)), (u_nodes, tail(results)))  # fmt: skip
 
 
 def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Samples, weights,
-               motion_all: Motion, L_all: Loads) -> Run:  # fmt: skip
-    """Integrals, refined peaks and status of a run from its loads at samples and nodes."""
+               motion_all: Motion, at_samples, at_nodes) -> Run:  # fmt: skip
+    """Integrals, refined peaks and status of a run from the solution of its reaction
+    systems: ``at_samples`` = (x = (u, lambda) per sample, the solves' verdicts) and
+    ``at_nodes`` = (u per quadrature node, verdicts). The loads (friction, normal loads) are
+    formed at the samples only; the nodes serve the integrals, which need u alone."""
     profile = scenario.profile
     ns = samples.t.shape[0]
     nq = motion_all.t.shape[0] - ns
     split = lambda tree, sl: jax.tree.map(
         lambda x: x[sl] if eqx.is_array(x) and x.ndim >= 1 and x.shape[0] == ns + nq else x, tree
     )
-    motion, L = split(motion_all, slice(0, ns)), split(L_all, slice(0, ns))
-    Lq = split(L_all, slice(ns, ns + nq))
+    motion, motion_q = split(motion_all, slice(0, ns)), split(motion_all, slice(ns, ns + nq))
+    u_q, results_q = at_nodes
+    nodes_solved = jnp.all(results_q == lx.RESULTS.successful)
+    nodes_ok = nodes_solved & jnp.all(jnp.isfinite(u_q))
+    L = loads_from_solution(robot, motion, *at_samples, also_ok=nodes_ok)
     nw, nu = len(robot.wheel_contacts), len(robot.actuator_names)
     ratios = robot.gear_ratios()
     valid = samples.valid
 
     # -- integrals: Gauss-Legendre on every interval between consecutive samples ----------
-    power_q = Lq.power
+    power_q = jnp.sum(u_q * (motion_q.qd @ robot.actuation()), axis=-1)
     energy = jnp.sum(weights * power_q)
     duration = t[-1] - t[0]
     rms = lambda x: jnp.sqrt(jnp.sum(weights * x**2) / jnp.where(duration > 0, duration, 1.0))
-    rms_motor = jax.vmap(rms, in_axes=1)(Lq.u_motor)
-    rms_drive_motor = rms(Lq.drive_motor)
+    rms_motor = jax.vmap(rms, in_axes=1)(u_q / ratios)
+    rms_drive_motor = rms(jax.vmap(robot.drive_torque)(u_q) / ratios[0])
     # Energy since t[0] at each sample: cumulative over the time-ordered intervals.
     per_interval = jnp.sum((weights * power_q).reshape(-1, QUAD_NODES), axis=1)
     order = samples.order()
@@ -327,7 +343,7 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     moving = (motion.v_A > 0) & valid
     frac = jnp.sum(L.regularised & moving) / jnp.maximum(jnp.sum(moving), 1)
     geo_ok = geometry.result == dfx.RESULTS.successful
-    lin_ok = L.result == lx.RESULTS.successful
+    lin_ok = (L.result == lx.RESULTS.successful) & nodes_solved
     status = jnp.where(
         ~geometry.feasible, INFEASIBLE,
         jnp.where(~(geo_ok & lin_ok), SOLVER_FAILED, jnp.where(L.ok & motion.ok, OK, NON_FINITE)),

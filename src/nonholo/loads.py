@@ -168,9 +168,11 @@ def loads(robot, motion: Motion, inverse: tuple[Array, lx.RESULTS] | None = None
     return loads_from_solution(robot, motion, jnp.einsum("nij,nj->ni", inv, lhs), results)
 
 
-def loads_from_solution(robot, motion: Motion, x: Float[Array, "n nq"], results) -> Loads:
+def loads_from_solution(robot, motion: Motion, x: Float[Array, "n nq"], results,
+                        also_ok=True) -> Loads:  # fmt: skip
     """The `Loads` along ``motion`` from each sample's solution ``x`` = (u, lambda) of the
-    reaction system and the solves' verdicts ``results`` (per sample)."""
+    reaction system and the solves' verdicts ``results`` (per sample); ``also_ok``: a further
+    condition for `Loads.ok` (where false, every float output is NaN)."""
     B = robot.actuation()
     nu = B.shape[1]
     u, lam = x[:, :nu], x[:, nu:]
@@ -190,7 +192,7 @@ def loads_from_solution(robot, motion: Motion, x: Float[Array, "n nq"], results)
         normal_load=normal, friction_limit=robot.mu * normal, power=power, energy=energy,
     )  # fmt: skip
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in floats.values()]))
-    ok = motion.ok & ~jnp.any(failed) & finite
+    ok = motion.ok & ~jnp.any(failed) & finite & also_ok
     floats = {k: jnp.where(ok, x, jnp.nan) for k, x in floats.items()}
     return Loads(t=motion.t, **floats, regularised=regularised, result=result, ok=ok,
                  robot_type=type(robot))  # fmt: skip
