@@ -7,6 +7,10 @@ of scipy.integrate.solve_ivp over a few of the config's runs.
   (each returns numpy arrays, so the device work is finished); median of ``--repeats``.
 - runner (``--store``): `nonholo.sweep.runner.run_sweep` with the local executor into a
   fresh temporary store, the writes included, its compile time kept apart.
+- command (``--command``): the whole ``nonholo sweep CONFIG --out TMP --no-progress`` in a
+  fresh process, twice, with an empty cache folder (``NONHOLO_CACHE_DIR``): cold (traces and
+  compiles, exports the program), then warm (reads the program, compile-cache hit); wall
+  time of each process, imports, store writes and figures included.
 - peak RSS: ``ru_maxrss`` of this process (imports, compile and compute included; run one
   config per process to compare configs).
 - scipy: ``bench_kinematics.scipy_run`` (DOP853 at the config's rtol/atol, the kinematics of
@@ -57,12 +61,35 @@ def _scipy_loop(plan, n: int) -> tuple[float, int] | None:
     return (time.perf_counter() - start) / n, n
 
 
+def _time_command(config: Path) -> None:
+    import subprocess
+
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, NONHOLO_CACHE_DIR=str(Path(tmp) / "cache"))
+        for label in ("cold", "warm"):
+            out = Path(tmp) / label
+            start = time.perf_counter()
+            proc = subprocess.run(
+                [sys.executable, "-m", "nonholo.cli", "sweep", str(config), "--out", str(out),
+                 "--no-progress"], env=env, capture_output=True, text=True)  # fmt: skip
+            wall = time.perf_counter() - start
+            if proc.returncode != 0:
+                print(f"command : {label} run failed (exit {proc.returncode}):\n{proc.stderr}")
+                return
+            lines = (proc.stdout + proc.stderr).splitlines()
+            compile_line = next((ln.split("compile time", 1)[1].strip() for ln in lines
+                                 if "compile time" in ln), "?")  # fmt: skip
+            print(f"command : {label} {wall:.1f} s wall (compile {compile_line})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("config", type=Path, help="a sweep config, e.g. sweeps/million.toml")
     ap.add_argument("--repeats", type=int, default=1, help="timed passes over all chunks")
     ap.add_argument("--store", action="store_true", help="also time the runner with writes")
     ap.add_argument("--scipy-runs", type=int, default=5, help="runs of the scipy loop (5)")
+    ap.add_argument("--command", action="store_true",
+                    help="also time the whole command, cold and warm, in fresh processes")
     args = ap.parse_args()
 
     os.environ.setdefault("EQX_ON_ERROR", "nan")  # as `nonholo sweep` (before equinox)
@@ -117,6 +144,8 @@ def main() -> None:
                 f"({plan.num_runs / max(report.compute_s, 1e-9):,.0f} runs/s)"
             )
     print(f"peak RSS: {_peak_rss_gib():.2f} GiB")
+    if args.command:
+        _time_command(args.config)
     scipy = _scipy_loop(plan, args.scipy_runs)
     if scipy is None:
         print("scipy   : no reference for this robot / scenario (TODO)")

@@ -213,6 +213,7 @@ class SpeedFamily(eqx.Module):
     weights: Float[Array, " m"]
     motion: Motion
     inverse: tuple
+    order: Int[Array, " n"]  # the samples in time order (`Samples.order`: the same at any scale)
 
     def scaled_motion(self, scale) -> Motion:
         """The motion at samples and nodes of the variant at speed scale ``scale``."""
@@ -230,7 +231,8 @@ def speed_family(robot, scenario: Scenario, geometry: Geometry,
     events, on a solved `Geometry`. Only the robot's kinematic parameters matter here."""
     samples, _, weights, motion_all = _sampled(robot, scenario, geometry, t)
     return SpeedFamily(t=t, samples=samples, weights=weights, motion=motion_all,
-                       inverse=reaction_inverse(robot, motion_all.q))  # fmt: skip
+                       inverse=reaction_inverse(robot, motion_all.q),
+                       order=samples.order())  # fmt: skip
 
 
 def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamily,
@@ -266,15 +268,17 @@ def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamil
     head = lambda tree: jax.tree.map(lambda r: r[:ns], tree)
     tail = lambda tree: jax.tree.map(lambda r: r[ns:], tree)
     return _summarise(robot, sc, geometry, family.t * inv, samples, family.weights * inv,
-                      motion_all, (x, head(results)), (u_nodes, tail(results)))  # fmt: skip
+                      motion_all, (x, head(results)), (u_nodes, tail(results)),
+                      order=family.order)  # fmt: skip
 
 
 def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Samples, weights,
-               motion_all: Motion, at_samples, at_nodes) -> Run:  # fmt: skip
+               motion_all: Motion, at_samples, at_nodes, order=None) -> Run:  # fmt: skip
     """Integrals, refined peaks and status of a run from the solution of its reaction
     systems: ``at_samples`` = (x = (u, lambda) per sample, the solves' verdicts) and
     ``at_nodes`` = (u per quadrature node, verdicts). The loads (friction, normal loads) are
-    formed at the samples only; the nodes serve the integrals, which need u alone."""
+    formed at the samples only; the nodes serve the integrals, which need u alone.
+    ``order``: `Samples.order` where already known (a sort per run saved)."""
     profile = scenario.profile
     ns = samples.t.shape[0]
     nq = motion_all.t.shape[0] - ns
@@ -299,7 +303,7 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     rms_drive_motor = rms(jax.vmap(robot.drive_torque)(u_q) / ratios[0])
     # Energy since t[0] at each sample: cumulative over the time-ordered intervals.
     per_interval = jnp.sum((weights * power_q).reshape(-1, QUAD_NODES), axis=1)
-    order = samples.order()
+    order = samples.order() if order is None else order
     cum = jnp.concatenate([jnp.zeros(1), jnp.cumsum(per_interval)])
     position = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0]))
     L = eqx.tree_at(lambda x: x.energy, L, jnp.where(L.ok, cum[position], jnp.nan))

@@ -183,8 +183,8 @@ class Evaluator:
         per_chunk = max(1, min(plan.chunk // self.K, MAX_EVALUATIONS))
         if self.E <= per_chunk:
             self.g_c, self.e_c = min(self.G, max(1, per_chunk // self.E)), self.E
-        else:
-            self.g_c, self.e_c = 1, per_chunk
+        else:  # blocks of a geometry's variants, as even as they come (the last one padded)
+            self.g_c, self.e_c = 1, math.ceil(self.E / math.ceil(self.E / per_chunk))
         self._e_blocks = math.ceil(self.E / self.e_c)
         self.num_chunks = math.ceil(self.G / self.g_c) * self._e_blocks
         self.num_geometries = self.G
@@ -192,7 +192,9 @@ class Evaluator:
         # distances as the base run (each sampled over its own duration): they share one
         # `SpeedFamily` per geometry (`nonholo.evaluate.run_scaled`).
         profile_axes = {a.param for a in self._axes if a.kind == "profile"}
-        self.uses_family = plan.duration is None and profile_axes <= {SPEED_SCALE}
+        # (With one variant per geometry the family's inverse would serve a single run: a
+        # direct solve per sample is cheaper.)
+        self.uses_family = plan.duration is None and profile_axes <= {SPEED_SCALE} and self.E > 1
         self.num_samples = self._num_samples()
         self._mu0 = float(np.asarray(robot.mu))
         self._fn = None  # the traced chunk function (any sharding)
