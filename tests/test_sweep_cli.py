@@ -354,8 +354,12 @@ def _real_sweep(tmp_path, name, *args, **env):
     return _load(out)
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_real_kernel_dask_equals_local(tmp_path):
+    """The real kernel in two dask workers (each traces or reads the program, compiles and
+    writes its chunks) against the local run. Heavy, not slow: CI's 30 minutes leave no room
+    for its ~70 s; `test_dask_local_cluster_equals_the_local_run` (fake kernel, default
+    suite) checks the executor itself."""
     pytest.importorskip("distributed")
     local = _real_sweep(tmp_path, "local", "--no-progress")
     assert (local.status.values == 0).all()
