@@ -216,6 +216,15 @@ def test_the_traced_program_is_kept_in_the_cache_and_read_back(grid_results):
     assert proc.stdout.strip() == key
 
     path.write_bytes(b"not a program")
+    with pytest.MonkeyPatch.context() as mp:  # a read-only cache folder: computed all the same
+        def refuse(self, data):
+            raise OSError("read-only file system")
+
+        mp.setattr(Path, "write_bytes", refuse)
+        unwritable = Evaluator(sweep_from_dict(_grid(0.2)))
+        out = unwritable.evaluate(0)
+    assert unwritable.program_source == "traced (the cache folder is not writable)"
+    np.testing.assert_array_equal(out["energy"], first["energy"])
     retraced = Evaluator(sweep_from_dict(_grid(0.2)))
     out = retraced.evaluate(0)
     assert retraced.program_source == "traced, exported to the cache"

@@ -366,11 +366,14 @@ class Evaluator:
             gv, ev, mu, _, _ = self._inputs(0)
             self._fn = self._fn or self._build()
             exported = export.export(jax.jit(self._fn))(gv, ev, mu)
-            path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".{os.getpid()}.tmp")
-            tmp.write_bytes(exported.serialize())
-            os.replace(tmp, path)  # atomic: a concurrent reader sees all of it or nothing
-            self.program_source = "traced, exported to the cache"
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp.write_bytes(exported.serialize())
+                os.replace(tmp, path)  # atomic: a concurrent reader sees all of it or nothing
+                self.program_source = "traced, exported to the cache"
+            except OSError:  # a read-only or full cache folder: go on without keeping it
+                self.program_source = "traced (the cache folder is not writable)"
         self._program = jax.jit(exported.call)
         return self._program
 
