@@ -367,9 +367,11 @@ def test_real_kernel_dask_equals_local(tmp_path):
     xr.testing.assert_identical(dask, local)
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
-    """Chunks sharded over two host devices: the same statuses, flags and labels, and the
+    """(Heavy: two real-kernel sweeps, 1.5-3 min, beyond CI's 30 minutes; the fake-kernel
+    two-device test runs in the default suite.)
+    Chunks sharded over two host devices: the same statuses, flags and labels, and the
     same numbers to rounding (each device compiles the chunk for half the batch, and XLA
     vectorises another batch width differently in the last bits: measured <= 5e-16
     relative). This hung before the runs lost their LAPACK calls (`nonholo._linalg`).
