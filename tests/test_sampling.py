@@ -1,5 +1,5 @@
 """Peaks and energies that do not depend on the sampling (events at joins and knots, peaks
-refined inside smooth pieces, Gauss-Legendre quadrature per interval), and their gradients.
+refined inside smooth pieces, Gauss-Lobatto quadrature per interval), and their gradients.
 
 The references are the same quantities at a fine grid (dt = 2.5 ms) plus events; the
 uniform-grid maxima of the landed core, which missed spikes by up to 7 %, are checked to
@@ -62,7 +62,7 @@ def reference(request):
 
 def test_coarse_grid_gives_the_fine_answer(reference):
     """At dt = 100 ms peaks and energy agree with the dt = 2.5 ms reference to 1e-6 relative
-    (measured: peaks to 1e-12, energy to 3e-7 (two-wheeled) and 3e-8 (three-wheeled))."""
+    (measured: peaks to 1e-12, energy to 4.4e-7 (two-wheeled) and 4.3e-8 (three-wheeled))."""
     case, ref = reference
     coarse = _summary(case, 0.1)
     assert int(coarse.status) == 0 and int(ref.status) == 0
@@ -116,7 +116,10 @@ def test_gradients_of_peaks_and_energy_match_finite_differences():
     J/m of 17.2 J), so a central difference drowns in the solves' error (1e-12 relative);
     that one gets a 5-point stencil with a larger step (measured: 2e-6 from the gradient);
     everything else central differences, relative step 1e-4 (larger steps cross the points
-    where an event passes a grid instant, where the quadrature's error has a kink)."""
+    where an event passes a grid instant, where the quadrature's error has a kink). The
+    energy's speed derivative is as weak (-1.06e-3 J s/m): the central difference's noise,
+    1e-12 of 17.2 J over a step of 3e-4 m/s, is 6e-8, 5e-5 of it; that pair is held to 1e-4
+    (measured: 1.5e-5)."""
 
     def figures(p):
         s = _two_wheel_summary(p[0], p[1])
@@ -135,4 +138,5 @@ def test_gradients_of_peaks_and_energy_match_finite_differences():
                 + f(p0 - 2 * H * e)) / (12 * H)  # fmt: skip
         for i, name in enumerate(names):
             fd = five[i] if (name, what) == ("energy", "arc radius") else central[i]
-            assert_close(jac[i, j], fd, rtol=1e-5, name=f"d {name} / d {what}", unit="per unit")
+            rtol = 1e-4 if (name, what) == ("energy", "cruise speed") else 1e-5
+            assert_close(jac[i, j], fd, rtol=rtol, name=f"d {name} / d {what}", unit="per unit")

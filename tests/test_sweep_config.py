@@ -70,7 +70,8 @@ def test_shipped_configs_load(name, kind, shape, dims, kinds):
     assert tuple(a.kind for a in plan.axes) == kinds
     assert plan.mode == "grid"
     assert plan.duration == (40.0 if name == "paper" else None)  # None: each run's profile
-    assert plan.chunk == min(4096, plan.num_runs)
+    # The default chunk; million.toml sets one geometry's 100 x 100 runs.
+    assert plan.chunk == (10_000 if name == "million" else min(4096, plan.num_runs))
     text = (SWEEPS / f"{name}.toml").read_text()
     assert plan.config_text == text
     runs = plan.run_values()

@@ -36,11 +36,11 @@ from .loads import (
 )
 from .motion import Motion, check_times, kinematics_at, motion_at
 from .sampling import (
-    QUAD_NODES,
     RANK_LEFT,
     RANK_RIGHT,
     Samples,
     event_samples,
+    integrate,
     quadrature_nodes,
     refine_max,
 )
@@ -168,31 +168,32 @@ def _metrics(L: Loads) -> Array:
 
 
 def _sampled(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]):
-    """The run's samples (grid + events), quadrature nodes and weights, and the motion at
-    samples and nodes together (nodes lie inside pieces: right limits)."""
+    """The run's samples (grid + events), the quadrature (interior node weights, end
+    weights, time order: `nonholo.sampling.quadrature_nodes`), and the motion at samples and
+    interior nodes together (nodes lie inside pieces: right limits)."""
     samples = event_samples(scenario, geometry, t)
-    nodes, weights = quadrature_nodes(samples)
+    nodes, node_w, end_w, order = quadrature_nodes(samples)
     nq = nodes.shape[0]
     motion_all = motion_at(
         robot, scenario, geometry, jnp.concatenate([samples.t, nodes]),
         jnp.concatenate([samples.left, jnp.zeros(nq, bool)]),
         jnp.concatenate([samples.piece, -jnp.ones(nq, int)]),
     )  # fmt: skip
-    return samples, nodes, weights, motion_all
+    return samples, (node_w, end_w, order), motion_all
 
 
 def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]) -> Run:
     """Evaluate ``robot`` on ``scenario``'s profile over a `Geometry` already solved for its
     path (and the robot's kinematic parameters), sampled on the grid ``t`` plus events.
     Pure; vmap it over profiles and dynamic parameters that share a geometry."""
-    samples, nodes, weights, motion_all = _sampled(robot, scenario, geometry, t)
+    samples, quad, motion_all = _sampled(robot, scenario, geometry, t)
     one = lambda q, qd, qdd: loads_at(robot, q, qd, qdd)
     u, lam, _, _, results = jax.vmap(one)(motion_all.q, motion_all.qd, motion_all.qdd)
     ns = samples.t.shape[0]
     head = lambda tree: jax.tree.map(lambda r: r[:ns], tree)
     tail = lambda tree: jax.tree.map(lambda r: r[ns:], tree)
     x = jnp.concatenate([u[:ns], lam[:ns]], axis=1)
-    return _summarise(robot, scenario, geometry, t, samples, weights, motion_all,
+    return _summarise(robot, scenario, geometry, t, samples, quad, motion_all,
                       (x, head(results)), (u[ns:], tail(results)))  # fmt: skip
 
 
@@ -210,7 +211,8 @@ class SpeedFamily(eqx.Module):
 
     t: Float[Array, " n"]
     samples: Samples
-    weights: Float[Array, " m"]
+    node_weights: Float[Array, " m"]  # the quadrature at scale 1 (`quadrature_nodes`)
+    end_weights: Float[Array, " k"]
     motion: Motion
     inverse: tuple
     order: Int[Array, " n"]  # the samples in time order (`Samples.order`: the same at any scale)
@@ -229,10 +231,10 @@ def speed_family(robot, scenario: Scenario, geometry: Geometry,
                  t: Float[Array, " n"]) -> SpeedFamily:  # fmt: skip
     """The `SpeedFamily` of ``scenario``'s profile (scale 1) sampled on the grid ``t`` plus
     events, on a solved `Geometry`. Only the robot's kinematic parameters matter here."""
-    samples, _, weights, motion_all = _sampled(robot, scenario, geometry, t)
-    return SpeedFamily(t=t, samples=samples, weights=weights, motion=motion_all,
-                       inverse=reaction_inverse(robot, motion_all.q),
-                       order=samples.order())  # fmt: skip
+    samples, (node_w, end_w, order), motion_all = _sampled(robot, scenario, geometry, t)
+    return SpeedFamily(t=t, samples=samples, node_weights=node_w, end_weights=end_w,
+                       motion=motion_all, inverse=reaction_inverse(robot, motion_all.q),
+                       order=order)  # fmt: skip
 
 
 def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamily,
@@ -267,18 +269,19 @@ def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamil
     u_nodes = scale**2 * x1[ns:, :nu] - jnp.einsum("nij,nj->ni", A_inv[ns:, :nu], passive[ns:])
     head = lambda tree: jax.tree.map(lambda r: r[:ns], tree)
     tail = lambda tree: jax.tree.map(lambda r: r[ns:], tree)
-    return _summarise(robot, sc, geometry, family.t * inv, samples, family.weights * inv,
-                      motion_all, (x, head(results)), (u_nodes, tail(results)),
-                      order=family.order)  # fmt: skip
+    quad = (family.node_weights * inv, family.end_weights * inv, family.order)
+    return _summarise(robot, sc, geometry, family.t * inv, samples, quad, motion_all,
+                      (x, head(results)), (u_nodes, tail(results)))  # fmt: skip
 
 
-def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Samples, weights,
-               motion_all: Motion, at_samples, at_nodes, order=None) -> Run:  # fmt: skip
+def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Samples, quad,
+               motion_all: Motion, at_samples, at_nodes) -> Run:  # fmt: skip
     """Integrals, refined peaks and status of a run from the solution of its reaction
     systems: ``at_samples`` = (x = (u, lambda) per sample, the solves' verdicts) and
-    ``at_nodes`` = (u per quadrature node, verdicts). The loads (friction, normal loads) are
-    formed at the samples only; the nodes serve the integrals, which need u alone.
-    ``order``: `Samples.order` where already known (a sort per run saved)."""
+    ``at_nodes`` = (u per interior quadrature node, verdicts); ``quad`` = (interior node
+    weights, end weights, time order of the samples), `nonholo.sampling.quadrature_nodes`.
+    The loads (friction, normal loads) are formed at the samples only; the interior nodes
+    serve the integrals, which need u alone."""
     profile = scenario.profile
     ns = samples.t.shape[0]
     nq = motion_all.t.shape[0] - ns
@@ -294,16 +297,22 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     ratios = robot.gear_ratios()
     valid = samples.valid
 
-    # -- integrals: Gauss-Legendre on every interval between consecutive samples ----------
-    power_q = jnp.sum(u_q * (motion_q.qd @ robot.actuation()), axis=-1)
-    energy = jnp.sum(weights * power_q)
+    # -- integrals: Gauss-Lobatto on every interval between consecutive samples -----------
+    node_w, end_w, order = quad
+    integral = lambda fs, fq: integrate(fs, fq, node_w, end_w, order)
+    B = robot.actuation()
+    u_s = at_samples[0][:, :nu]  # unmasked (a failed run's summary is NaN anyway)
+    power_s = jnp.sum(u_s * (motion.qd @ B), axis=-1)
+    power_q = jnp.sum(u_q * (motion_q.qd @ B), axis=-1)
+    per_interval = integral(power_s, power_q)
+    energy = jnp.sum(per_interval)
     duration = t[-1] - t[0]
-    rms = lambda x: jnp.sqrt(jnp.sum(weights * x**2) / jnp.where(duration > 0, duration, 1.0))
-    rms_motor = jax.vmap(rms, in_axes=1)(u_q / ratios)
-    rms_drive_motor = rms(jax.vmap(robot.drive_torque)(u_q) / ratios[0])
+    rms = lambda xs, xq: jnp.sqrt(jnp.sum(integral(xs**2, xq**2))
+                                  / jnp.where(duration > 0, duration, 1.0))  # fmt: skip
+    rms_motor = jax.vmap(rms, in_axes=1)(u_s / ratios, u_q / ratios)
+    drive = lambda u: jax.vmap(robot.drive_torque)(u) / ratios[0]
+    rms_drive_motor = rms(drive(u_s), drive(u_q))
     # Energy since t[0] at each sample: cumulative over the time-ordered intervals.
-    per_interval = jnp.sum((weights * power_q).reshape(-1, QUAD_NODES), axis=1)
-    order = samples.order() if order is None else order
     cum = jnp.concatenate([jnp.zeros(1), jnp.cumsum(per_interval)])
     position = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0]))
     L = eqx.tree_at(lambda x: x.energy, L, jnp.where(L.ok, cum[position], jnp.nan))

@@ -20,9 +20,10 @@ decay. A uniform grid only catches a spike if a sample lands on it. So:
    Refined: the slip ratio of each contact, |moment| of each actuator, the drive moment and
    the actuators' power. A peak on an event
    is the event's one-sided value.
-3. **Integrals** (energy $\int P\,dt$, and $\int u^2\,dt$ for RMS values) use Gauss-Legendre
-   quadrature on every interval between consecutive samples of grid and events: the nodes
-   lie strictly inside smooth pieces, the rule is of order $2 n_q$ ($n_q$ = `QUAD_NODES`).
+3. **Integrals** (energy $\int P\,dt$, and $\int u^2\,dt$ for RMS values) use Gauss-Lobatto
+   quadrature on every interval between consecutive samples of grid and events: the two
+   samples are the interval's end nodes (their one-sided values), the `QUAD_NODES` interior
+   nodes lie strictly inside its smooth piece; the rule is of order $2 n_q + 2$.
 
 Derivatives with respect to any parameter follow the events: a join time moves with the
 path, so the quadrature intervals and a peak sitting on an event move with it.
@@ -39,8 +40,9 @@ from ._types import Array, Bool, Float, Int
 from .geometry import Geometry
 from .scenario import Scenario
 
-#: Gauss-Legendre nodes per interval between consecutive samples (order 2 * QUAD_NODES).
-QUAD_NODES = 3
+#: Interior Gauss-Lobatto nodes per interval between consecutive samples (the interval's
+#: two samples are the end nodes); the rule is of order 2 * QUAD_NODES + 2.
+QUAD_NODES = 2
 #: Golden-section steps refining each peak inside its smooth piece.
 REFINE_STEPS = 24
 
@@ -113,19 +115,42 @@ def event_samples(scenario: Scenario, geometry: Geometry, t_grid: Float[Array, "
     )
 
 
-def quadrature_nodes(samples: Samples) -> tuple[Float[Array, " m"], Float[Array, " m"]]:
-    """Gauss-Legendre nodes and weights on every interval between consecutive samples (in
-    time order); zero-length intervals (the two sides of an event) get weight 0. Nodes lie
-    strictly inside the intervals, so each belongs to one smooth piece."""
-    xi, w = np.polynomial.legendre.leggauss(QUAD_NODES)
-    xi, w = 0.5 * (jnp.asarray(xi) + 1.0), 0.5 * jnp.asarray(w)
+def lobatto_rule(interior: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Gauss-Lobatto rule on [0, 1] with ``interior`` nodes besides the two ends: the
+    interior nodes, their weights, and the weight of each end. Exact for polynomials of
+    degree 2 * interior + 1 (1: Simpson's rule; 2: order 6)."""
+    n = interior + 2
+    p = np.polynomial.legendre.Legendre.basis(n - 1)
+    x = np.sort(p.deriv().roots().real)  # on [-1, 1]
+    w = 2.0 / (n * (n - 1) * p(x) ** 2)
+    return 0.5 * (x + 1.0), 0.5 * w, 1.0 / (n * (n - 1))
+
+
+def quadrature_nodes(samples: Samples) -> tuple[Float[Array, " m"], Float[Array, " m"],
+                                               Float[Array, " k"], Int[Array, " n"]]:  # fmt: skip
+    """Gauss-Lobatto quadrature on every interval between consecutive samples in time order:
+    the interval's two samples are its end nodes (their one-sided values: an event's left
+    limit closes the piece before it, its right limit opens the next), and `QUAD_NODES`
+    interior nodes lie strictly inside it, so each belongs to one smooth piece. Returns the
+    interior nodes and their weights (``QUAD_NODES`` per interval), the end weight of each
+    interval (``k`` = n - 1, applied to both of its ends) and the time order of the samples
+    (`Samples.order`). Zero-length intervals (the two sides of an event) weigh 0."""
+    xi, w, w_end = lobatto_rule(QUAD_NODES)
     order = samples.order()
     ts = jnp.where(samples.valid, samples.t, samples.t[samples.num_grid - 1])[order]
     a, b = ts[:-1], ts[1:]
     h = b - a
-    nodes = a[:, None] + h[:, None] * xi[None, :]
-    weights = h[:, None] * w[None, :]
-    return nodes.reshape(-1), weights.reshape(-1)
+    nodes = a[:, None] + h[:, None] * jnp.asarray(xi)[None, :]
+    weights = h[:, None] * jnp.asarray(w)[None, :]
+    return nodes.reshape(-1), weights.reshape(-1), h * w_end, order
+
+
+def integrate(f_samples, f_nodes, node_weights, end_weights, order) -> Array:
+    """Per-interval integrals (k,) of a quantity given at the samples (n, in their own
+    order) and at the interior nodes of `quadrature_nodes`."""
+    fs = f_samples[order]
+    ends = end_weights * (fs[:-1] + fs[1:])
+    return ends + jnp.sum((node_weights * f_nodes).reshape(-1, QUAD_NODES), axis=1)
 
 
 def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:

@@ -54,9 +54,12 @@ KINDS = ("geometry", "profile", "dynamics", "limit")
 #: At most this many (geometry, variant) evaluations per compiled chunk. Larger vmapped
 #: chunks (200 evaluations of the paper run) used to hang inside XLA:CPU: batched LAPACK
 #: calls deadlocked its thread pool, and a run has none now (`nonholo._linalg`). The limit
-#: stays because larger chunks were no faster (radius_speed_friction.toml: 1.97 s compute in
-#: 3 chunks of up to 204 evaluations, 1.99 s in 9 of 64) and hold more memory.
-MAX_EVALUATIONS = 64
+#: stays because still larger chunks were no faster (radius_speed_friction.toml: 1.97 s
+#: compute in 3 chunks of up to 204 evaluations, 1.99 s in 9 of 64, on an earlier kernel) and
+#: hold more memory. It was 64 until 100 let radius_speed_friction.toml's 25 geometries of 20
+#: speeds fill 5 chunks with none padded (0.73 -> 0.55-0.62 s), and million.toml (chunk =
+#: 10,000) solve each geometry's speed family once instead of three times.
+MAX_EVALUATIONS = 100
 
 
 class VariableInfo(NamedTuple):
