@@ -28,8 +28,10 @@ def _robot(kind):
     return nh.robocar_c80() if kind == "three_wheel" else nh.pioneer_2dx()
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("kind", ["three_wheel", "two_wheel"])
+# The two-wheeled grid (~140 s) is heavy: CI's fresh-clone run took 31 min with it on a
+# slower VM; the three-wheeled grid checks the same path in the slow suite.
+@pytest.mark.parametrize("kind", [pytest.param("three_wheel", marks=pytest.mark.slow),
+                                  pytest.param("two_wheel", marks=pytest.mark.heavy)])
 def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
     """Over 20 radii x 20 friction coefficients: the bracketed Newton search against the
     closed form on the same samples (`sampled_margin`), and against 60 halvings of a bracket
