@@ -140,3 +140,18 @@ def test_gradients_of_peaks_and_energy_match_finite_differences():
             fd = five[i] if (name, what) == ("energy", "arc radius") else central[i]
             rtol = 1e-4 if (name, what) == ("energy", "cruise speed") else 1e-5
             assert_close(jac[i, j], fd, rtol=rtol, name=f"d {name} / d {what}", unit="per unit")
+
+
+@pytest.mark.parametrize("interior", [1, 2, 3])
+def test_lobatto_rule_is_exact_up_to_its_degree(interior):
+    """The Gauss-Lobatto rule with ``interior`` nodes besides the ends integrates x^k on
+    [0, 1] to 1 / (k + 1) up to k = 2 interior + 1 (1: Simpson's rule), and not beyond."""
+    from nonholo.sampling import lobatto_rule
+
+    x, w, w_end = lobatto_rule(interior)
+    assert np.all((x > 0) & (x < 1)) and len(x) == interior
+    rule = lambda k: w_end * (0.0**k + 1.0) + np.sum(w * x**k)
+    for k in range(2 * interior + 2):
+        assert_close(rule(k), 1.0 / (k + 1), rtol=1e-14, name=f"integral of x^{k}", unit="1")
+    k = 2 * interior + 2
+    assert abs(rule(k) - 1.0 / (k + 1)) > 1e-6
