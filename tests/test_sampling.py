@@ -155,3 +155,36 @@ def test_lobatto_rule_is_exact_up_to_its_degree(interior):
         assert_close(rule(k), 1.0 / (k + 1), rtol=1e-14, name=f"integral of x^{k}", unit="1")
     k = 2 * interior + 2
     assert abs(rule(k) - 1.0 / (k + 1)) > 1e-6
+
+
+@pytest.mark.parametrize(
+    "name, f, lo, hi, t_star",
+    [
+        ("parabola", lambda t: 2.0 - (t - 0.3) ** 2, 0.0, 1.0, 0.3),
+        ("sine", jnp.sin, 0.0, 3.0, np.pi / 2),
+        # a 4 ms spike near the start of a 100 ms bracket, as the C80's steering moment after
+        # a join: t exp(-t / tau) peaks at tau
+        ("spike", lambda t: t * jnp.exp(-t / 0.004), 0.0, 0.1, 0.004),
+        ("narrow Gaussian", lambda t: jnp.exp(-(((t - 0.0731) / 0.002) ** 2)), 0.05, 0.1, 0.0731),
+    ],
+)
+def test_refine_max_finds_the_stationary_point(name, f, lo, hi, t_star):
+    """Brent's search plus the secant polish puts the maximum of a smooth unimodal function
+    on its analytic location to 1e-12 of the bracket (measured 0 to 6e-14), with the
+    default step count; a vmapped batch gives the same as each alone."""
+    from nonholo.sampling import refine_max
+
+    t = float(refine_max(f, jnp.asarray(lo), jnp.asarray(hi)))
+    assert abs(t - t_star) <= 1e-12 * (hi - lo), (name, t - t_star)
+    batch = jax.vmap(lambda a, b: refine_max(f, a, b))(jnp.array([lo, lo]), jnp.array([hi, hi]))
+    assert np.all(np.asarray(batch) == t)
+
+
+def test_refine_max_on_a_monotone_bracket_stays_inside_it():
+    """A value that rises through the whole bracket: the search ends near its upper end and
+    never leaves it (the caller then keeps the end sample, which is larger)."""
+    from nonholo.sampling import refine_max
+
+    t = float(refine_max(lambda t: t, jnp.asarray(0.0), jnp.asarray(1.0)))
+    assert 0.99 < t < 1.0
+    assert float(refine_max(lambda t: t, jnp.asarray(2.0), jnp.asarray(2.0))) == 2.0

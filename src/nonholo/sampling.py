@@ -11,12 +11,12 @@ decay. A uniform grid only catches a spike if a sample lands on it. So:
    event is sampled twice, with the limits from the left and from the right (the profile's
    interval and the path piece that end there, and those that start there).
 2. **Peaks.** The largest value over grid and events is refined inside its smooth piece,
-   between the neighbouring samples, by golden-section search (`REFINE_STEPS` steps: the
-   bracket shrinks to 0.618^steps of a sample interval, and the value's error, quadratic in
-   the location's, to ~1e-10 of the peak), then polished by a parabolic step and a secant
-   step on the slope, so that the location is stationary to ~1e-13 s: the peak's derivative
-   with respect to a parameter is the value's partial derivative there, and a location off
-   by delta would add the slope times how fast the parameter moves the peak in time.
+   between the neighbouring samples, by Brent's method (`refine_max`: `REFINE_STEPS`
+   parabolic or golden-section steps to `REFINE_XTOL` of the bracket), then polished by a
+   secant step on the slope, so that the location is stationary to ~1e-13 s: the peak's
+   derivative with respect to a parameter is the value's partial derivative there, and a
+   location off by delta would add the slope times how fast the parameter moves the peak in
+   time.
    Refined: the slip ratio of each contact, |moment| of each actuator, the drive moment and
    the actuators' power. A peak on an event
    is the event's one-sided value.
@@ -43,8 +43,10 @@ from .scenario import Scenario
 #: Interior Gauss-Lobatto nodes per interval between consecutive samples (the interval's
 #: two samples are the end nodes); the rule is of order 2 * QUAD_NODES + 2.
 QUAD_NODES = 2
-#: Golden-section steps refining each peak inside its smooth piece.
-REFINE_STEPS = 24
+#: Steps of Brent's search refining each peak inside its smooth piece (`refine_max`), and
+#: the location tolerance at which it stops, as a fraction of the bracket.
+REFINE_STEPS = 16
+REFINE_XTOL = 1e-7
 
 #: Sample ranks: the order of samples that share a time (a left limit comes first).
 RANK_LEFT, RANK_GRID, RANK_RIGHT, RANK_UNUSED = 0, 1, 2, 3
@@ -154,71 +156,82 @@ def integrate(f_samples, f_nodes, node_weights, end_weights, order) -> Array:
 
 
 def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:
-    r"""Maximise ``value(t)``, smooth and unimodal on ``[lo, hi]``, by golden-section search
-    (values only: cheap to compile, and it never leaves the bracket). Each step shrinks the
-    bracket by 0.618; a parabolic step through the best point and its neighbours, then a
-    secant step on the slope (by `jax.jvp` in t), polish the location (each kept only
-    inside the bracket); returned with the gradient stopped (the value there is
-    differentiated by the caller: at a smooth interior maximum the location does not enter
-    the derivative of the peak). A bracket of zero length returns ``lo``."""
-    invphi = 0.5 * (np.sqrt(5.0) - 1.0)
-    pad = 1e-9 * (hi - lo)
-    a, b = lo + pad, hi - pad
-    c = b - invphi * (b - a)
-    d = a + invphi * (b - a)
-    start = jnp.stack([a, b, c, d])
-    # One loop evaluates ``value`` once per pass: first at the bracket's ends and both
-    # interior points (passes 0-3), then at each golden step's new point. So the program holds
-    # one traced copy of ``value`` for all of them (each copy of a run's point evaluation adds
-    # seconds to the compile: two in all, with the slope's); the ends' values ride along in
-    # the loop for the parabolic step.
+    r"""Maximise ``value(t)``, smooth and unimodal on ``[lo, hi]``, by Brent's method
+    (R. P. Brent, *Algorithms for Minimization without Derivatives*, 1973, ch. 5): parabolic
+    steps through the three best points where they are safe, golden-section steps where
+    not, inside a bracket that always holds the maximum; values only, ``steps`` of them after
+    the first (a fixed count: vmapped runs share one loop; a search that has converged to
+    `REFINE_XTOL` of the bracket stops moving). Then one secant step on the slope (by
+    `jax.jvp` in t) from the two best points polishes the location (kept only inside the
+    bracket). Returned with the gradient stopped: the value there is differentiated by the
+    caller (at a smooth interior maximum the location drops out of the peak's derivative).
+    A bracket of zero length returns ``lo``."""
+    golden = 0.5 * (3.0 - np.sqrt(5.0))
+    width = hi - lo
+    a0, b0 = lo + 1e-9 * width, hi - 1e-9 * width
+    tol1 = REFINE_XTOL * width
+    tol2 = 2.0 * tol1
+    x0 = a0 + golden * (b0 - a0)
+    signed = lambda mag, s: jnp.where(s >= 0, jnp.abs(mag), -jnp.abs(mag))
 
+    # Minimises f = -value. State: bracket (a, b); x the best point, w the second best, v
+    # the previous w, their values; d the last step, e the one before (Brent's notation).
+    # The loop evaluates ``value`` once per pass (pass 0 at the first golden point), so the
+    # program holds one traced copy of it (each copy of a run's point evaluation adds
+    # seconds to the compile: two in all, with the slope's).
     def body(i, carry):
-        a, b, c, d, fa, fb, fc, fd = carry
-        keep_left = fc > fd  # the maximum lies in [a, d]
-        a2 = jnp.where(keep_left, a, c)
-        b2 = jnp.where(keep_left, d, b)
-        c2 = jnp.where(keep_left, b2 - invphi * (b2 - a2), d)
-        d2 = jnp.where(keep_left, c, a2 + invphi * (b2 - a2))
-        filling = i < 4
-        new = value(jnp.where(filling, start[jnp.minimum(i, 3)], jnp.where(keep_left, c2, d2)))
-        filled = tuple(jnp.where(i == k, new, f) for k, f in enumerate((fa, fb, fc, fd)))
-        stepped = (jnp.where(keep_left, fa, fc), jnp.where(keep_left, fd, fb),
-                   jnp.where(keep_left, new, fd), jnp.where(keep_left, fc, new))  # fmt: skip
-        pick = lambda x, y: jnp.where(filling, x, y)
-        return (pick(a, a2), pick(b, b2), pick(c, c2), pick(d, d2),
-                *(pick(x, y) for x, y in zip(filled, stepped, strict=True)))  # fmt: skip
+        a, b, x, w, v, fx, fw, fv, d, e = carry
+        xm = 0.5 * (a + b)
+        done = jnp.abs(x - xm) <= tol2 - 0.5 * (b - a)
+        # The parabola through x, w, v: accepted if it falls inside the bracket and moves
+        # less than half the step before last (else the search might stall).
+        r = (x - w) * (fx - fv)
+        q = (x - v) * (fx - fw)
+        p = (x - v) * q - (x - w) * r
+        q = 2.0 * (q - r)
+        p = jnp.where(q > 0, -p, p)
+        q = jnp.abs(q)
+        para = ((jnp.abs(e) > tol1) & (jnp.abs(p) < jnp.abs(0.5 * q * e)) & (p > q * (a - x))
+                & (p < q * (b - x)))  # fmt: skip
+        d_para = p / jnp.where(para, q, 1.0)
+        near_end = (x + d_para - a < tol2) | (b - x - d_para < tol2)
+        d_para = jnp.where(near_end, signed(tol1, xm - x), d_para)
+        e_gold = jnp.where(x >= xm, a - x, b - x)
+        d_new = jnp.where(para, d_para, golden * e_gold)
+        e_new = jnp.where(para, d, e_gold)
+        u = jnp.where(jnp.abs(d_new) >= tol1, x + d_new, x + signed(tol1, d_new))
+        first = i == 0
+        fu = -value(jnp.where(first, x0, u))
+        better = fu <= fx
+        a2 = jnp.where(better, jnp.where(u >= x, x, a), jnp.where(u < x, u, a))
+        b2 = jnp.where(better, jnp.where(u >= x, b, x), jnp.where(u < x, b, u))
+        to_w = ~better & ((fu <= fw) | (w == x))
+        to_v = ~better & ~to_w & ((fu <= fv) | (v == x) | (v == w))
+        pick = lambda yes, no, cond: jnp.where(cond, yes, no)
+        stepped = (
+            a2, b2, pick(u, x, better), pick(x, pick(u, w, to_w), better),
+            pick(w, pick(u, v, to_v), better | to_w), pick(fu, fx, better),
+            pick(fx, pick(fu, fw, to_w), better), pick(fw, pick(fu, fv, to_v), better | to_w),
+            d_new, e_new,
+        )  # fmt: skip
+        filled = (a, b, x0, x0, x0, fu, fu, fu, jnp.zeros_like(d), jnp.zeros_like(e))
+        return tuple(jnp.where(first, f, jnp.where(done, c, s))
+                     for f, c, s in zip(filled, carry, stepped, strict=True))  # fmt: skip
 
-    nan = jnp.full_like(a, jnp.nan)
-    a, b, c, d, fa, fb, fc, fd = jax.lax.fori_loop(
-        0, steps + 4, body, (a, b, c, d, nan, nan, nan, nan))
-    # One parabolic step through the best interior point and its neighbours: the location's
-    # error falls from ~0.618^steps of the interval to its square (relative to the peak's
-    # time scale). The value is insensitive to it (quadratic), but the peak's derivative is
-    # not: where the location misses the stationary point by delta, d peak / d theta is off
-    # by f_t(t*) = f_tt delta times the rate at which theta moves the peak in time (a spike
-    # 4 ms after a join, delayed by an arc's radius, measured 0.018 N m/m with the midpoint).
-    left = fc > fd  # the maximum lies in [a, d], around c
-    x1, x2, x3 = jnp.where(left, a, c), jnp.where(left, c, d), jnp.where(left, d, b)
-    f_end = jnp.where(left, fa, fb)  # the bracket's end beyond the outer point
-    f2, f3 = jnp.where(left, fc, fd), jnp.where(left, fd, f_end)
-    f1 = jnp.where(left, f_end, fc)
-    p, q = (x2 - x1) * (f2 - f3), (x2 - x3) * (f2 - f1)
-    den = p - q
-    step = 0.5 * ((x2 - x1) * p - (x2 - x3) * q) / jnp.where(den != 0, den, 1.0)
-    vertex = x2 - step
-    good = (den != 0) & jnp.isfinite(vertex) & (vertex > x1) & (vertex < x3) & (f2 >= f1) & (
-        f2 >= f3)
-    t1 = jnp.where(good, vertex, x2)
-    # Then one secant step on the slope (forward-mode derivative in t, exact to rounding)
-    # from the best golden point and the vertex: values alone cannot place a maximum closer
-    # than ~sqrt(rounding / curvature), slopes can (measured on that spike: the vertex
-    # misses by ~2e-10 s, still 1.5e-4 of the peak's derivative; the secant by ~1e-13 s).
+    z = jnp.zeros_like(a0)
+    a, b, x, w, _, _, _, _, _, _ = jax.lax.fori_loop(
+        0, steps + 1, body, (a0, b0, x0, x0, x0, z, z, z, z, z))
+    # One secant step on the slope (forward-mode derivative in t, exact to rounding) from
+    # the two best points: values alone cannot place a maximum closer than
+    # ~sqrt(rounding / curvature), slopes can. Where the location misses the stationary
+    # point by delta, d peak / d theta is off by f_tt delta times the rate at which theta
+    # moves the peak in time (a spike 4 ms after a join, delayed by an arc's radius).
     slope = lambda tt: jax.jvp(value, (tt,), (jnp.ones_like(tt),))[1]
-    t0 = jnp.where(t1 != x2, x2, jnp.where(left, x1, x3))
-    s0, s1 = jax.vmap(slope)(jnp.stack([t0, t1]))  # one traced copy of the slope
+    t0 = jnp.where(w != x, w, jnp.where(x + tol1 < b, x + tol1, x - tol1))
+    s0, s1 = jax.vmap(slope)(jnp.stack([t0, x]))  # one traced copy of the slope
     den = s1 - s0
-    t2 = t1 - s1 * (t1 - t0) / jnp.where(den != 0, den, 1.0)
-    secant_ok = (den != 0) & jnp.isfinite(t2) & (t2 > x1) & (t2 < x3)
-    best = jnp.where(secant_ok, t2, t1)
+    t2 = x - s1 * (x - t0) / jnp.where(den != 0, den, 1.0)
+    secant_ok = (den != 0) & jnp.isfinite(t2) & (t2 >= a - tol2) & (t2 <= b + tol2) & (
+        t2 > lo) & (t2 < hi)
+    best = jnp.where(secant_ok, t2, x)
     return jax.lax.stop_gradient(jnp.where(hi > lo, best, lo))
