@@ -5,6 +5,8 @@ The references are the same quantities at a fine grid (dt = 2.5 ms) plus events;
 uniform-grid maxima of the landed core, which missed spikes by up to 7 %, are checked to
 differ, so the tests can tell the two apart."""
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -188,3 +190,26 @@ def test_refine_max_on_a_monotone_bracket_stays_inside_it():
     t = float(refine_max(lambda t: t, jnp.asarray(0.0), jnp.asarray(1.0)))
     assert 0.99 < t < 1.0
     assert float(refine_max(lambda t: t, jnp.asarray(2.0), jnp.asarray(2.0))) == 2.0
+
+
+def test_drive_moment_peak_equals_its_own_search():
+    """The C80's drive moment is its drive actuator's moment (`drive_actuator` = 0), so its
+    peak is taken from that actuator's search: the same value, to rounding, as a robot that
+    declares no such actuator and searches the drive moment on its own (the paper run, and
+    one 1.7x as fast)."""
+    from nonholo.robots.three_wheel import ThreeWheelRobot
+
+    class Searched(ThreeWheelRobot):
+        drive_actuator = None
+
+    base = nh.robocar_c80()
+    other = Searched(**{f.name: getattr(base, f.name) for f in dataclasses.fields(base)})
+    sc = nh.paper_scenario()
+    for c in (1.0, 1.7):
+        scaled = eqx.tree_at(lambda s: s.profile, sc, nh.TimeScaledProfile(sc.profile, c))
+        t = jnp.linspace(0.0, 40.0 / c, 401)
+        a = run_jit(base, scaled, t, SETTINGS).summary
+        b = run_jit(other, scaled, t, SETTINGS).summary
+        assert_close(a.peak_drive_torque, b.peak_drive_torque, rtol=1e-12,
+                     name=f"peak drive moment at speed scale {c}", unit="N m")  # fmt: skip
+        assert_close(a.peak_torque, b.peak_torque, rtol=1e-12, name="peak moments", unit="N m")

@@ -22,6 +22,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
+import numpy as np
 
 from ._types import Array, Bool, Float, Int
 from .geometry import Geometry, SolverSettings, solve_path_geometry
@@ -338,8 +339,15 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     def refine(k, lo, hi):
         return refine_max(lambda tt: _point(*frozen, tt)[0][k], lo, hi)
 
+    # Each metric is searched, except the drive moment where it is one actuator's moment
+    # (`AbstractRobot.drive_actuator`): the same values, so the same peak at the same instant.
     M = g.shape[1]
-    t_ref = jax.vmap(refine)(jnp.arange(M), lo, hi)
+    drive_k = nw + nu
+    alias = {drive_k: nw + robot.drive_actuator} if robot.drive_actuator is not None else {}
+    searched = [k for k in range(M) if k not in alias]
+    where = np.array([searched.index(alias.get(k, k)) for k in range(M)])
+    idx = np.array(searched)
+    t_ref = jax.vmap(refine)(jnp.asarray(idx), lo[idx], hi[idx])[where]
     usable = hi > lo
     # The refined values, with their gradients (at a smooth maximum its location drops out).
     g_ref, fr_ref, s_ref = jax.vmap(lambda tt: _point(robot, scenario, geometry, tt))(t_ref)

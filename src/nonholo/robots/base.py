@@ -75,6 +75,9 @@ class AbstractRobot(eqx.Module):
       solved geometry.
     - `kinematics_panels`: the kinematics figure, panel by panel: (series names, axis label).
     - `paper_figure`: the number of the paper's kinematics figure this robot reproduces.
+    - `drive_actuator`: the index of the actuator whose moment `drive_torque` is, where it is
+      one actuator's (then the drive moment's peak is that actuator's, not searched again);
+      None where the drive moment combines several.
 
     Derived from these for convenience: `coordinate_names`, `wheel_names`, `point_names`,
     `actuator_names`, `wheel_contacts` (tuples of the parts' names).
@@ -91,6 +94,7 @@ class AbstractRobot(eqx.Module):
     kinematic_fields: ClassVar[tuple[str, ...]] = ()
     kinematics_panels: ClassVar[tuple[tuple[tuple[str, ...], str], ...]] = ()
     paper_figure: ClassVar[int | None] = None
+    drive_actuator: ClassVar[int | None] = None
     positive_fields: ClassVar[tuple[str, ...]] = ()
 
     coordinate_names: ClassVar[tuple[str, ...]]

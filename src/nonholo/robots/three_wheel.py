@@ -128,6 +128,7 @@ class ThreeWheelRobot(AbstractRobot):
     )
     kinematic_fields: ClassVar[tuple[str, ...]] = ("l", "k", "r")
     paper_figure: ClassVar[int | None] = 6
+    drive_actuator: ClassVar[int | None] = 0  # the drive moment M_n (`drive_torque`)
     positive_fields: ClassVar[tuple[str, ...]] = (
         "l", "l2", "k", "r", "m1", "m2", "m4", "I_x2", "I_x4", "I_z1", "I_z2",
         "mu", "i_N", "i_s", "g", "sign_width",
