@@ -77,6 +77,7 @@ def test_simulate_writes_timeseries_with_units(paper_out, paper_three):
         assert (paper_out / fig).stat().st_size > 10_000, f"{fig} missing or empty"
 
 
+@pytest.mark.heavy  # a second robot through a subprocess: the paper run above checks the CLI
 def test_two_wheel_from_scenario_file(tmp_path):
     scenario = tmp_path / "s.toml"
     scenario.write_text(

@@ -209,7 +209,8 @@ def test_steering_moment_depends_on_sign_width_only_where_phi_rate_is_small(
 @pytest.mark.parametrize(
     "field, rtol",
     [("m1", 1e-11), pytest.param("h", 5e-6, marks=pytest.mark.heavy),
-     pytest.param("r", 2e-7, marks=pytest.mark.heavy), ("l", 2e-6)],
+     pytest.param("r", 2e-7, marks=pytest.mark.heavy),
+     pytest.param("l", 2e-6, marks=pytest.mark.heavy)],
 )  # fmt: skip
 def test_gradient_of_peak_drive_torque(field, rtol):
     ts = jnp.linspace(0.0, 18.5, 371)

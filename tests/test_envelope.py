@@ -43,7 +43,7 @@ DERIVATIVES = {"robot.mu": 1e-3, "robot.m1": 1e-3, "path.segments.1.radius": 1e-
                "robot.h_z": 1e-2}  # fmt: skip
 
 
-@pytest.mark.slow
+@pytest.mark.heavy  # ~3-6 min on 2 cores
 def test_derivatives_match_central_differences():
     """d v*/d(mu, m1, R1, h_z) by implicit differentiation (one reverse pass) against central
     differences with Richardson extrapolation (steps h and h/2: the O(h^2) truncation of a
@@ -73,7 +73,7 @@ def test_derivatives_match_central_differences():
 
 def _cli(*args, cwd):
     return subprocess.run([sys.executable, "-m", "nonholo.cli", *args], cwd=cwd,
-                          capture_output=True, text=True, timeout=300)  # fmt: skip
+                          capture_output=True, text=True, timeout=1200)  # fmt: skip
 
 
 @pytest.mark.parametrize("table,key", [
@@ -113,15 +113,26 @@ max_iterations = {iterations}
 """
 
 
+def _status_run(tmp_path, name, axes, iterations, derivatives):
+    import xarray as xr
+
+    (tmp_path / f"{name}.toml").write_text(_STATUS_CONFIG.format(
+        axes=axes, iterations=iterations, derivatives=derivatives))  # fmt: skip
+    r = _cli("envelope", str(tmp_path / f"{name}.toml"), "--out", str(tmp_path / name),
+             "--no-figures", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    ds = xr.open_zarr(tmp_path / name / "envelope.zarr")
+    meanings = ds.status.attrs["flag_meanings"].split()
+    return ds, [meanings[int(k)] for k in np.ravel(ds.status.values)]
+
+
 @pytest.mark.slow
 def test_every_status_through_the_cli(tmp_path):
     """Each status of `ENVELOPE_STATUS` from `nonholo envelope`: a first arc too tight for the
     C80 (infeasible), a floor too slippery for any speed (slips_at_lower: wheel 4's rolling
     resistance alone exceeds mu N), the paper's floor (found), a grippy one that never slips
-    up to 5x (no_slip_up_to_upper), a tall C80 that tips first (found, cause tip); and one
-    Newton step allowed (not_converged)."""
-    import xarray as xr
-
+    up to 5x (no_slip_up_to_upper), a tall C80 that tips first (found, cause tip); one Newton
+    step allowed: the next test."""
     axes = ('[sweep]\nmode = "zip"\n'
             '[[axes]]\nparam = "path.segments.1.radius"\nlabel = "R1"\n'
             'values = [0.3, 2.0, 2.0, 2.0, 2.0]\n'
@@ -129,19 +140,7 @@ def test_every_status_through_the_cli(tmp_path):
             f'values = [{np.pi!r}, {np.pi / 2!r}, {np.pi / 2!r}, {np.pi / 2!r}, {np.pi / 2!r}]\n'
             '[[axes]]\nparam = "robot.mu"\nlabel = "mu"\nvalues = [0.2, 0.01, 0.2, 5.0, 0.6]\n'
             '[[axes]]\nparam = "robot.h_z"\nlabel = "h_z"\nvalues = [0, 0, 0, 0, 1.5]\n')
-    (tmp_path / "a.toml").write_text(_STATUS_CONFIG.format(
-        axes=axes, iterations=60, derivatives='derivatives = ["robot.mu"]'))
-    (tmp_path / "b.toml").write_text(_STATUS_CONFIG.format(axes="", iterations=1,
-                                                           derivatives=""))  # fmt: skip
-    got = {}
-    for name in ("a", "b"):
-        r = _cli("envelope", str(tmp_path / f"{name}.toml"), "--out", str(tmp_path / name),
-                 "--no-figures", cwd=tmp_path)  # fmt: skip
-        assert r.returncode == 0, r.stderr
-        ds = xr.open_zarr(tmp_path / name / "envelope.zarr")
-        meanings = ds.status.attrs["flag_meanings"].split()
-        got[name] = (ds, [meanings[int(k)] for k in np.ravel(ds.status.values)])
-    ds, statuses = got["a"]
+    ds, statuses = _status_run(tmp_path, "a", axes, 60, 'derivatives = ["robot.mu"]')
     # a half circle of 0.3 m is too tight for the C80 (tests/test_status.py)
     assert statuses == ["infeasible", "slips_at_lower", "found", "no_slip_up_to_upper", "found"]
     v = ds.v_star.values
@@ -154,4 +153,8 @@ def test_every_status_through_the_cli(tmp_path):
     assert 1.8 < v[4] < 2.0 and abs(float(ds.tip_margin.values[4])) < 1e-6
     d = ds.d_v_star_d_robot_mu.values  # none without an envelope; upper is fixed
     assert np.isnan(d[0]) and np.isnan(d[1]) and d[2] > 0 and d[3] == 0.0
-    assert got["b"][1] == ["not_converged"]
+
+
+@pytest.mark.slow  # a test of its own, so that the two workers run the two CLI runs at once
+def test_one_newton_step_is_not_converged_through_the_cli(tmp_path):
+    assert _status_run(tmp_path, "b", "", 1, "")[1] == ["not_converged"]

@@ -28,9 +28,10 @@ def _robot(kind):
     return nh.robocar_c80() if kind == "three_wheel" else nh.pioneer_2dx()
 
 
-# The two-wheeled grid (~140 s) is heavy: CI's fresh-clone run took 31 min with it on a
-# slower VM; the three-wheeled grid checks the same path in the slow suite.
-@pytest.mark.parametrize("kind", [pytest.param("three_wheel", marks=pytest.mark.slow),
+# Both grids are heavy (~140 s and ~280 s on 2 cores): CI stays within its time budget.
+# tests/test_envelope.py checks the search's statuses through the command line (slow), and
+# the default suite checks the closed form and the search on single cases.
+@pytest.mark.parametrize("kind", [pytest.param("three_wheel", marks=pytest.mark.heavy),
                                   pytest.param("two_wheel", marks=pytest.mark.heavy)])
 def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
     """Over 20 radii x 20 friction coefficients: the bracketed Newton search against the

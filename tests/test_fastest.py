@@ -148,7 +148,7 @@ def _cli(*args, cwd):
                           capture_output=True, text=True, timeout=900)  # fmt: skip
 
 
-@pytest.mark.slow
+@pytest.mark.heavy  # ~2-4 min on 2 cores
 def test_envelope_verb_writes_fastest_profiles(tmp_path):
     import xarray as xr
 

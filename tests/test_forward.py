@@ -19,6 +19,11 @@ SETTINGS = nh.SolverSettings(rtol=1e-8, atol=1e-8, max_steps=100_000)
 TS = jnp.linspace(0.0, 40.0, 401)
 
 
+# Each forward run compiles an implicit solver over the whole chain (~2 min on 2 cores):
+# the integrated checks are slow or heavy; tests/test_dynamics.py checks pointwise, on every
+# default run, that the forward dynamics of the inverse-dynamics torques gives the kinematic
+# accelerations.
+@pytest.mark.slow
 def test_three_wheel_open_loop_forward_dynamics_stays_on_path():
     """Measured over the paper run: drift 4.3e-6 m, no-slip residual 3.1e-7 m/s."""
     run = eqx.filter_jit(simulate_forward)(nh.robocar_c80(), nh.paper_scenario(), TS, SETTINGS)
@@ -30,6 +35,7 @@ def test_three_wheel_open_loop_forward_dynamics_stays_on_path():
                  unit="m/s")  # fmt: skip
 
 
+@pytest.mark.heavy
 def test_failed_forward_run_says_so_and_is_nan():
     """A run that exhausts its step budget is not ok, keeps the solver's verdict, and every
     float output is NaN (diffrax alone leaves inf after the failure, which reads as a drift)."""
@@ -61,8 +67,9 @@ def test_two_wheel_forward_dynamics_with_pd_on_the_actuated_coordinates(transiti
     assert_close(run.drift, 0.0, atol=bound, name="drift of E with PD (two-wheeled)", unit="m")
 
 
+@pytest.mark.heavy
 def test_two_wheel_forward_dynamics_with_pd_over_the_first_clothoids():
-    """The default suite's share of the slow check above: the clothoid path from rest through
+    """A shorter share of the check above: the clothoid path from rest through
     S1, A1 and both its clothoids (0 .. 15 s, sigma to 6.25 m), the same gains and sampling.
     Measured: drift 1.6e-9 m (at E's entry into the first clothoid), no-slip residual
     1.3e-7 m/s."""
@@ -80,17 +87,21 @@ def test_two_wheel_forward_dynamics_with_pd_over_the_first_clothoids():
 
 def _transition_rates(paths, sizes=(4001, 8001)):
     """Sampled peak rates of the differential torque (tau_3 - tau_2) / 2 and of the swivel
-    moment tau_beta of the two-wheeled robot on the paper's run, per path and sample count."""
+    moment tau_beta of the two-wheeled robot on the paper's run, per path and sample count.
+    One run per path on the finest grid; a coarser grid of ``n`` samples is every k-th of its
+    samples ((finest - 1) / (n - 1) = k)."""
     robot = nh.pioneer_2dx()
     f = eqx.filter_jit(lambda sc, ts: loads(robot, nh.simulate(robot, sc, ts, nh.PRECISE)))
+    finest = max(sizes)
+    ts = jnp.linspace(0.0, 40.0, finest)
     rates, swivel = {}, {}
     for name, path in paths.items():
-        sc = nh.Scenario(path, nh.paper_profile())
+        u = f(nh.Scenario(path, nh.paper_profile()), ts).u
         for n in sizes:
-            ts = jnp.linspace(0.0, 40.0, n)
-            L = f(sc, ts)
-            rates[name, n] = float(peak_rate(0.5 * (L.u[:, 1] - L.u[:, 0]), ts))
-            swivel[name, n] = float(peak_rate(L.u[:, 2], ts))
+            k, rest = divmod(finest - 1, n - 1)
+            assert rest == 0, (finest, n)
+            rates[name, n] = float(peak_rate(0.5 * (u[::k, 1] - u[::k, 0]), ts[::k]))
+            swivel[name, n] = float(peak_rate(u[::k, 2], ts[::k]))
     return rates, swivel
 
 

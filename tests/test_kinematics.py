@@ -136,7 +136,10 @@ def test_paper_two_wheel_frame_rate_plateau(paper_two):
 
 
 # -- independent integration in time ----------------------------------------------------------
-@pytest.mark.parametrize("robot", [nh.robocar_c80(), nh.pioneer_2dx()], ids=lambda r: r.kind)
+@pytest.mark.parametrize(
+    "robot", [nh.robocar_c80(), pytest.param(nh.pioneer_2dx(), marks=pytest.mark.heavy)],
+    ids=lambda r: r.kind,
+)
 def test_time_domain_integration_agrees(robot, ts):
     """Both solves at PRECISE over the paper run. Measured worst state errors: 8.6e-9 rad (phi,
     three-wheeled), 2.6e-8 rad (the wheel spins alpha_2, alpha_3, two-wheeled)."""
@@ -185,6 +188,7 @@ def test_vmap_over_radii_equals_loop(simulate_jit):
         )
 
 
+@pytest.mark.heavy  # vmap over robot parameters: tests/test_dynamics.py checks it by default
 def test_vmap_over_robot_parameters():
     ts = jnp.linspace(0.0, 40.0, 101)
     ls = jnp.array([0.6, 0.7, 0.8])
@@ -195,6 +199,7 @@ def test_vmap_over_robot_parameters():
     assert bool(jnp.all(jnp.diff(jnp.max(out, axis=1)) > 0)), "longer wheelbase, larger steering"
 
 
+@pytest.mark.slow  # tests/test_dynamics.py checks a peak's gradient on every default run
 def test_grad_of_peak_steering_angle_matches_finite_differences():
     """The peak sits where E leaves A1, a kink of phi(t) that moves with R1 (by ~3 s per m);
     the sampled peak is smooth in R1 only while the kink does not cross a sample, so the

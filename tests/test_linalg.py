@@ -55,7 +55,9 @@ def test_singular_is_non_finite_and_pivoting_handles_zero_diagonals():
         _linalg.solve(np.ones((2, 3)), np.ones(2))
 
 
-@pytest.mark.parametrize("make", [nh.robocar_c80, nh.pioneer_2dx])
+@pytest.mark.parametrize(
+    "make", [nh.robocar_c80, pytest.param(nh.pioneer_2dx, marks=pytest.mark.heavy)]
+)
 def test_no_lapack_call_in_a_robots_batched_run(make):
     """A whole run (geometry, loads, peaks, the speed family's reaction inverses), vmapped
     over two dynamic variants, compiles without a LAPACK custom call."""

@@ -34,7 +34,9 @@ CASES = {
     "two_wheel-arcs": (nh.pioneer_2dx, two_wheel_case, 11.375),  # the trapezoid's duration
     "two_wheel-paper": (nh.pioneer_2dx, nh.paper_scenario, 40.0),
 }
-SLOW_CASES = ("two_wheel-paper",)
+# The two-wheeled references are heavy: test_a_uniform_grid_alone_misses_the_spikes checks the
+# two-wheeled peaks on every default run.
+HEAVY_CASES = ("two_wheel-arcs", "two_wheel-paper")
 
 run_jit = eqx.filter_jit(run)
 
@@ -56,7 +58,7 @@ def _figures(s):
 
 @pytest.fixture(
     scope="module",
-    params=[pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES else c for c in CASES],
+    params=[pytest.param(c, marks=pytest.mark.heavy) if c in HEAVY_CASES else c for c in CASES],
 )
 def reference(request):
     return request.param, _summary(request.param, 0.0025)
@@ -192,6 +194,7 @@ def test_refine_max_on_a_monotone_bracket_stays_inside_it():
     assert float(refine_max(lambda t: t, jnp.asarray(2.0), jnp.asarray(2.0))) == 2.0
 
 
+@pytest.mark.heavy  # a robot of its own: ~2 min of compilation
 def test_drive_moment_peak_equals_its_own_search():
     """The C80's drive moment is its drive actuator's moment (`drive_actuator` = 0), so its
     peak is taken from that actuator's search: the same value, to rounding, as a robot that

@@ -23,7 +23,7 @@ def _robot(kind):
     return nh.robocar_c80() if kind == "three_wheel" else nh.pioneer_2dx()
 
 
-@pytest.mark.slow  # ~90 s; the sweep tests check the same path on every default run
+@pytest.mark.heavy  # ~90 s; the sweep tests check the same path on every default run
 @pytest.mark.parametrize("kind", ["three_wheel", "two_wheel"])
 def test_scaled_runs_equal_runs_from_scratch(kind):
     robot, scenario = _robot(kind), nh.paper_scenario()

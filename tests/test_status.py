@@ -12,6 +12,7 @@ from nonholo.loads import loads
 
 SETTINGS = nh.SolverSettings(rtol=1e-8, atol=1e-8)
 T = jnp.linspace(0.0, 20.0, 201)
+_run = eqx.filter_jit(run)
 
 
 def _tight():
@@ -23,7 +24,7 @@ def _tight():
 
 def test_infeasible_path_stops_early_and_says_where():
     robot = nh.robocar_c80()
-    r = eqx.filter_jit(run)(robot, _tight(), T, SETTINGS)
+    r = _run(robot, _tight(), T, SETTINGS)
     s = r.summary
     assert int(s.status) == INFEASIBLE and not bool(s.ok)
     # It stops on the arc, a little after E enters it at s_E = 2 m, in a few hundred steps
@@ -39,8 +40,10 @@ def test_infeasible_path_stops_early_and_says_where():
 
 def test_feasible_run_is_ok_with_finite_outputs():
     robot = nh.robocar_c80()
-    sc = nh.Scenario(nh.paper_path(), nh.KnotProfile([0.0, 2.0, 20.0], [0.0, 0.5, 0.5]))
-    r = eqx.filter_jit(run)(robot, sc, T, SETTINGS)
+    # the tight case's path with a 2 m radius: the same program as the infeasible run's
+    path = nh.Path([nh.Line(2.0), nh.Arc(2.0, np.pi, "left"), nh.Line(5.0)])
+    sc = nh.Scenario(path, nh.KnotProfile([0.0, 2.0, 20.0], [0.0, 0.5, 0.5]))
+    r = _run(robot, sc, T, SETTINGS)
     assert int(r.summary.status) == OK and bool(r.loads.ok) and bool(r.motion.ok)
     assert np.isnan(float(r.summary.stop_s_E))
     assert np.all(np.isfinite(np.asarray(r.summary.peak_slip_ratio)))

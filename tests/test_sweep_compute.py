@@ -95,6 +95,8 @@ def test_friction_axis_is_a_broadcast(grid_results):
     assert_close(energy, energy[..., :1], rtol=0.0, name="energy over mu", unit="J")
 
 
+@pytest.mark.slow  # a second program (another sample count); tests/test_sampling.py checks
+# the same invariance of single runs on every default run
 def test_results_do_not_change_when_dt_halves(grid_results):
     ev, res = grid_results
     fine = _all(Evaluator(sweep_from_dict(_grid(0.1))))
@@ -104,6 +106,7 @@ def test_results_do_not_change_when_dt_halves(grid_results):
                      unit="SI")  # fmt: skip
 
 
+@pytest.mark.slow  # a sweep of its own (~2 min); tests/test_status.py checks single runs
 def test_an_infeasible_member_is_flagged_and_its_chunk_mates_are_unharmed():
     """zip mode over the radius of a half circle: R = 0.25 m is too tight for the C80 (its
     steady steering would need sin(phi) > 1) and stops early as infeasible; the other runs of
