@@ -126,8 +126,11 @@ def _status_run(tmp_path, name, axes, iterations, derivatives):
     return ds, [meanings[int(k)] for k in np.ravel(ds.status.values)]
 
 
-@pytest.mark.slow
-def test_every_status_through_the_cli(tmp_path):
+# With a derivative column the command compiles the reverse pass too (about twice the time):
+# heavy; the statuses alone are slow.
+@pytest.mark.parametrize("with_derivative", [pytest.param(False, marks=pytest.mark.slow),
+                                             pytest.param(True, marks=pytest.mark.heavy)])
+def test_every_status_through_the_cli(tmp_path, with_derivative):
     """Each status of `ENVELOPE_STATUS` from `nonholo envelope`: a first arc too tight for the
     C80 (infeasible), a floor too slippery for any speed (slips_at_lower: wheel 4's rolling
     resistance alone exceeds mu N), the paper's floor (found), a grippy one that never slips
@@ -140,7 +143,8 @@ def test_every_status_through_the_cli(tmp_path):
             f'values = [{np.pi!r}, {np.pi / 2!r}, {np.pi / 2!r}, {np.pi / 2!r}, {np.pi / 2!r}]\n'
             '[[axes]]\nparam = "robot.mu"\nlabel = "mu"\nvalues = [0.2, 0.01, 0.2, 5.0, 0.6]\n'
             '[[axes]]\nparam = "robot.h_z"\nlabel = "h_z"\nvalues = [0, 0, 0, 0, 1.5]\n')
-    ds, statuses = _status_run(tmp_path, "a", axes, 60, 'derivatives = ["robot.mu"]')
+    derivatives = 'derivatives = ["robot.mu"]' if with_derivative else ""
+    ds, statuses = _status_run(tmp_path, "a", axes, 60, derivatives)
     # a half circle of 0.3 m is too tight for the C80 (tests/test_status.py)
     assert statuses == ["infeasible", "slips_at_lower", "found", "no_slip_up_to_upper", "found"]
     v = ds.v_star.values
@@ -151,8 +155,11 @@ def test_every_status_through_the_cli(tmp_path):
     assert causes[int(ds.binding_cause.values[4])] == "tip" and causes[
         int(ds.binding_cause.values[2])] == "slip"  # fmt: skip
     assert 1.8 < v[4] < 2.0 and abs(float(ds.tip_margin.values[4])) < 1e-6
-    d = ds.d_v_star_d_robot_mu.values  # none without an envelope; upper is fixed
-    assert np.isnan(d[0]) and np.isnan(d[1]) and d[2] > 0 and d[3] == 0.0
+    if with_derivative:
+        d = ds.d_v_star_d_robot_mu.values  # none without an envelope; upper is fixed
+        assert np.isnan(d[0]) and np.isnan(d[1]) and d[2] > 0 and d[3] == 0.0
+    else:
+        assert "d_v_star_d_robot_mu" not in ds
 
 
 @pytest.mark.slow  # a test of its own, so that the two workers run the two CLI runs at once
