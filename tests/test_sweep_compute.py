@@ -95,8 +95,8 @@ def test_friction_axis_is_a_broadcast(grid_results):
     assert_close(energy, energy[..., :1], rtol=0.0, name="energy over mu", unit="J")
 
 
-@pytest.mark.slow  # a second program (another sample count); tests/test_sampling.py checks
-# the same invariance of single runs on every default run
+@pytest.mark.heavy  # a second program (another sample count) and, dealt apart, the grid's
+# own (~3 min); tests/test_sampling.py checks the same invariance of single runs by default
 def test_results_do_not_change_when_dt_halves(grid_results):
     ev, res = grid_results
     fine = _all(Evaluator(sweep_from_dict(_grid(0.1))))
