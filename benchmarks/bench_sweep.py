@@ -4,7 +4,10 @@ compile), the whole runner with its store writes, peak RSS, and side by side a P
 of scipy.integrate.solve_ivp over a few of the config's runs.
 
 - compute: `Evaluator(plan).compile()` (timed apart), then `evaluate(i)` for every chunk
-  (each returns numpy arrays, so the device work is finished); median of ``--repeats``.
+  (each returns numpy arrays, so the device work is finished); median of ``--repeats``,
+  with the process's user and system CPU seconds over the same passes (system time is
+  mostly page faults: the benchmark keeps freed memory as the command does,
+  `nonholo._malloc`; ``NONHOLO_MALLOC=default`` measures glibc's defaults).
 - runner (``--store``): `nonholo.sweep.runner.run_sweep` with the local executor into a
   fresh temporary store, the writes included, its compile time kept apart.
 - command (``--command``): the whole ``nonholo sweep CONFIG --out TMP --no-progress`` in a
@@ -93,6 +96,9 @@ def main() -> None:
     args = ap.parse_args()
 
     os.environ.setdefault("EQX_ON_ERROR", "nan")  # as `nonholo sweep` (before equinox)
+    from nonholo._malloc import keep_freed_memory
+
+    malloc_tuned = keep_freed_memory()  # as the `nonholo` command does on start
     import jax
 
     from nonholo.sweep import executors
@@ -115,6 +121,7 @@ def main() -> None:
         f"machine : {cpu}, {len(os.sched_getaffinity(0))} cores, {jax.device_count()} "
         f"device(s) {jax.default_backend()} ({jax.devices()[0].device_kind}); jax {jax.__version__}"
     )
+    print(f"malloc  : {'freed memory kept (nonholo._malloc)' if malloc_tuned else 'defaults'}")
     print(
         f"workload: {plan.num_runs:,} runs ({plan.mode} {plan.shape}), "
         f"{evaluator.num_geometries:,} geometries, {evaluator.num_chunks} chunks of "
@@ -122,16 +129,20 @@ def main() -> None:
     )
     compile_s = evaluator.compile()
     print(f"compile : {compile_s:.2f} s")
-    times = []
+    times, cpu = [], []
     for _ in range(max(args.repeats, 1)):
+        r0 = resource.getrusage(resource.RUSAGE_SELF)
         start = time.perf_counter()
         for i in range(evaluator.num_chunks):
             evaluator.evaluate(i)
         times.append(time.perf_counter() - start)
+        r1 = resource.getrusage(resource.RUSAGE_SELF)
+        cpu.append((r1.ru_utime - r0.ru_utime, r1.ru_stime - r0.ru_stime))
     run = statistics.median(times)
+    user, system = (statistics.median(c[j] for c in cpu) for j in (0, 1))
     print(
         f"compute : {run:.3f} s ({plan.num_runs / run:,.0f} runs/s; "
-        f"{' '.join(f'{t:.3f}' for t in times)})"
+        f"{' '.join(f'{t:.3f}' for t in times)}); CPU user {user:.3f} s, system {system:.3f} s"
     )
     if args.store:
         with tempfile.TemporaryDirectory() as tmp:

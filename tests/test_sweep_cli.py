@@ -338,9 +338,9 @@ def _series(out):
     return xr.open_dataset(out / "series.nc", engine="h5netcdf").load()
 
 
-def _real_sweep(tmp_path, name, *args, **env):
-    cfg = tmp_path / "real.toml"
-    cfg.write_text(REAL_CONFIG)
+def _real_sweep(tmp_path, name, *args, config=REAL_CONFIG, **env):
+    cfg = tmp_path / "real.toml"  # one path (the datasets' config_source): runs in turn
+    cfg.write_text(config)
     out = tmp_path / name
     proc = subprocess.run(
         [sys.executable, "-m", "nonholo.cli", "sweep", str(cfg), "--out", str(out), *args],
@@ -375,20 +375,32 @@ def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
     same numbers to rounding (each device compiles the chunk for half the batch, and XLA
     vectorises another batch width differently in the last bits: measured <= 5e-16
     relative). This hung before the runs lost their LAPACK calls (`nonholo._linalg`).
+    The sharded run's chunks hold one geometry each (``chunk = 6``: 3 evaluations of 2
+    friction values), which two devices cannot split evenly: the run axis is padded.
     Both runs also write the `[outputs] series` of three evenly spread runs (their values
     against solo runs: test_sweep_compute.py)."""
     local = _real_sweep(tmp_path, "local", "--no-progress", "--no-figures", "--no-cache")
     flags = "--xla_force_host_platform_device_count=2"
+    odd = REAL_CONFIG.replace("chunk = 8", "chunk = 6")
     two = _real_sweep(tmp_path, "two", "--no-progress", "--no-figures", "--no-cache",
-                      XLA_FLAGS=flags)  # fmt: skip
-    assert two.attrs == local.attrs and set(two.data_vars) == set(local.data_vars)
+                      config=odd, XLA_FLAGS=flags)  # fmt: skip
+    config = ("config", "config_sha256", "chunk", "num_chunks", "chunks_total", "chunks_done")
+    drop = lambda attrs: {k: v for k, v in attrs.items() if k not in config}
+
+    def strip(ds):
+        ds = ds.copy()
+        ds.attrs = drop(ds.attrs)
+        return ds
+
+    assert "chunk = 6" in two.attrs["config"] and two.attrs["chunks_total"] == 3
+    assert drop(two.attrs) == drop(local.attrs) and set(two.data_vars) == set(local.data_vars)
     for name, var in local.data_vars.items():
         if np.issubdtype(var.dtype, np.floating):
             np.testing.assert_allclose(two[name].values, var.values, rtol=1e-14, atol=0,
                                        equal_nan=True, err_msg=name)  # fmt: skip
         else:
             np.testing.assert_array_equal(two[name].values, var.values, err_msg=name)
-    xr.testing.assert_identical(two.coords.to_dataset(), local.coords.to_dataset())
+    xr.testing.assert_identical(strip(two.coords.to_dataset()), strip(local.coords.to_dataset()))
     series = _series(tmp_path / "local")
     assert series.sizes["series_run"] == 3 and list(series.run_index.values) == [0, 6, 11]
     assert set(series.data_vars) == {"v_A", "drive_motor_torque", "status"}
@@ -396,7 +408,7 @@ def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
     np.testing.assert_array_equal(series.R1.values, [1.5, 3.0, 5.0])
     peak = local.peak_drive_motor_torque.values.reshape(-1)[series.run_index.values]
     assert np.all(np.max(np.abs(series.drive_motor_torque.values), axis=1) <= peak * (1 + 1e-12))
-    xr.testing.assert_identical(_series(tmp_path / "two"), series)  # one device each: same
+    xr.testing.assert_identical(strip(_series(tmp_path / "two")), strip(series))  # one device
 
 
 SMALL_CONFIG = """[robot]

@@ -12,6 +12,7 @@ import jax
 if "JAX_ENABLE_X64" not in os.environ:
     jax.config.update("jax_enable_x64", True)
 
+from ._malloc import keep_freed_memory as keep_freed_memory  # noqa: E402
 from .geometry import PRECISE as PRECISE  # noqa: E402
 from .geometry import GeometrySolution as GeometrySolution  # noqa: E402
 from .geometry import SolverSettings as SolverSettings  # noqa: E402

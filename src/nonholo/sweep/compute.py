@@ -395,6 +395,12 @@ class Evaluator:
         else:
             self._fn = self._fn or self._build()
             fn = self._fn
+            # The run axis is split evenly over the devices: pad it to a multiple of their
+            # number with copies of the last geometry (dropped below, as the chunk's padding).
+            extra = -gv.shape[0] % sharding.num_devices
+            if extra:
+                pad = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)])
+                gv, ev = pad(gv), pad(ev)
             gv, ev = jax.device_put(gv, sharding), jax.device_put(ev, sharding)
         out = fn(gv, ev, mu)  # each (g_c, e_c, K, ...)
         out = {k: np.asarray(v)[:ng, :ne] for k, v in out.items()}

@@ -1,0 +1,53 @@
+"""Keep freed host memory in the process (glibc's malloc), so XLA's CPU buffers are reused.
+
+XLA's CPU runtime allocates each program's temporaries with ``malloc`` and frees them when
+the call returns. With glibc's defaults a large block is mapped on allocation and unmapped
+on free (or trimmed off the top of the heap), so every call of a compiled sweep chunk pays
+the kernel to map and zero its working set again: measured on a 2-core VM, a third to a half
+of a sweep's compute time went to page faults (system time 0.3 s of 0.6 s for the shipped
+``radius_speed_friction`` sweep; 0.005 s with the settings below, 0.40 s wall).
+
+`keep_freed_memory` sets, through ``mallopt(3)``: one arena (threads share the main heap,
+whose freed blocks every thread can reuse), no trimming of the heap's top, blocks up to 1 GiB
+from the heap rather than mapped one by one, and 256 MiB of padding on each heap growth. The
+process's resident size then stays near its peak instead of falling between calls; the peak
+itself is unchanged. It is a no-op where the C library is not glibc, and the environment
+variable ``NONHOLO_MALLOC=default`` turns it off. The ``nonholo`` command calls it on start;
+library users may call it (``nonholo.keep_freed_memory``) before their first JAX
+computation.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import sys
+
+# mallopt(3) parameter numbers (glibc's malloc.h).
+_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD, _M_ARENA_MAX = -1, -2, -3, -8
+_SETTINGS = (
+    (_M_ARENA_MAX, 1),
+    (_M_TRIM_THRESHOLD, 2**31 - 1),
+    (_M_MMAP_THRESHOLD, 2**30),
+    (_M_TOP_PAD, 2**28),
+)
+_applied: bool | None = None
+
+
+def keep_freed_memory() -> bool:
+    """Apply the settings above once per process; True where glibc accepted all of them."""
+    global _applied
+    if _applied is not None:
+        return _applied
+    _applied = False
+    if not sys.platform.startswith("linux") or os.environ.get("NONHOLO_MALLOC") == "default":
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc (e.g. musl has no mallopt)
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    _applied = all(mallopt(param, value) == 1 for param, value in _SETTINGS)
+    return _applied
