@@ -6,8 +6,8 @@ of scipy.integrate.solve_ivp over a few of the config's runs.
 - compute: `Evaluator(plan).compile()` (timed apart), then `evaluate(i)` for every chunk
   (each returns numpy arrays, so the device work is finished); median of ``--repeats``,
   with the process's user and system CPU seconds over the same passes (system time is
-  mostly page faults: the benchmark keeps freed memory as the command does,
-  `nonholo._malloc`; ``NONHOLO_MALLOC=default`` measures glibc's defaults).
+  mostly page faults: nonholo keeps freed memory, `nonholo.keep_freed_memory`;
+  ``NONHOLO_MALLOC=default`` measures glibc's defaults).
 - runner (``--store``): `nonholo.sweep.runner.run_sweep` with the local executor into a
   fresh temporary store, the writes included, its compile time kept apart.
 - command (``--command``): the whole ``nonholo sweep CONFIG --out TMP --no-progress`` in a
@@ -36,7 +36,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("EQX_ON_ERROR", "nan")  # as `nonholo sweep` (before equinox loads)
+# nonholo before numpy: its host-memory settings (`nonholo.keep_freed_memory`) must precede
+# the threads numpy starts, as they do in the `nonholo` command.
+import nonholo  # noqa: E402, I001
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -95,11 +100,9 @@ def main() -> None:
                     help="also time the whole command, cold and warm, in fresh processes")
     args = ap.parse_args()
 
-    os.environ.setdefault("EQX_ON_ERROR", "nan")  # as `nonholo sweep` (before equinox)
-    from nonholo._malloc import keep_freed_memory
-
-    malloc_tuned = keep_freed_memory()  # as the `nonholo` command does on start
     import jax
+
+    malloc_tuned = nonholo.keep_freed_memory()  # applied when nonholo was imported
 
     from nonholo.sweep import executors
     from nonholo.sweep.config import load_sweep

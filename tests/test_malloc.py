@@ -32,3 +32,42 @@ def test_glibc_accepts_every_setting_once_per_process():
 
 def test_the_environment_turns_it_off():
     assert _probe(NONHOLO_MALLOC="default") == ["False", "False"]
+
+
+HEAP = """
+import ctypes
+import nonholo  # noqa: F401 (first, as the command imports it)
+import numpy as np
+
+class Info(ctypes.Structure):  # glibc's struct mallinfo2 (size_t fields)
+    _fields_ = [(name, ctypes.c_size_t) for name in (
+        "arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks",
+        "fordblks", "keepcost")]
+
+info = ctypes.CDLL("libc.so.6").mallinfo2
+info.restype = Info
+block = np.ones(2**23)  # 64 MiB
+mapped = info().hblkhd  # bytes in blocks mapped on their own
+del block
+print(mapped, info().fordblks)  # and the free bytes the heap keeps
+"""
+
+
+def _heap(**env) -> tuple[int, int]:
+    proc = subprocess.run([sys.executable, "-c", HEAP], env={**os.environ, **env},
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    mapped, free = proc.stdout.split()
+    return int(mapped), int(free)
+
+
+@glibc
+def test_a_large_block_comes_from_the_heap_and_stays_there_when_freed():
+    """glibc's defaults map a 64 MiB block on its own and unmap it on free (the next one is
+    mapped and zeroed again, page by page); kept, it comes from the heap, and the heap keeps
+    it when freed, for the next call's temporaries."""
+    mib = 2**20
+    mapped, free = _heap(NONHOLO_MALLOC="default")
+    assert mapped >= 64 * mib and free < 64 * mib, (mapped, free)
+    mapped, free = _heap()
+    assert mapped < 64 * mib and free >= 64 * mib, (mapped, free)

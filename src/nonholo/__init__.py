@@ -1,18 +1,24 @@
 """nonholo: a JAX differentiable, vectorised simulator of nonholonomic wheeled mobile robots.
 
 Importing nonholo enables float64 in JAX (``jax_enable_x64``) unless the environment variable
-``JAX_ENABLE_X64`` is set, in which case the user's choice stands.
+``JAX_ENABLE_X64`` is set, in which case the user's choice stands. On Linux with glibc it also
+keeps freed host memory in the process for XLA's next call (`keep_freed_memory`; the
+environment variable ``NONHOLO_MALLOC=default`` keeps glibc's defaults).
 """
 
 import importlib.metadata
 import os
 
-import jax
+from ._malloc import keep_freed_memory as keep_freed_memory
+
+# Before jax and numpy load: their threads take the allocator's settings when they start.
+keep_freed_memory()
+
+import jax  # noqa: E402
 
 if "JAX_ENABLE_X64" not in os.environ:
     jax.config.update("jax_enable_x64", True)
 
-from ._malloc import keep_freed_memory as keep_freed_memory  # noqa: E402
 from .geometry import PRECISE as PRECISE  # noqa: E402
 from .geometry import GeometrySolution as GeometrySolution  # noqa: E402
 from .geometry import SolverSettings as SolverSettings  # noqa: E402

@@ -5,16 +5,19 @@ the call returns. With glibc's defaults a large block is mapped on allocation an
 on free (or trimmed off the top of the heap), so every call of a compiled sweep chunk pays
 the kernel to map and zero its working set again: measured on a 2-core VM, a third to a half
 of a sweep's compute time went to page faults (system time 0.3 s of 0.6 s for the shipped
-``radius_speed_friction`` sweep; 0.005 s with the settings below, 0.40 s wall).
+``radius_speed_friction`` sweep, 0.005 s with the settings below; 2.2 of 3.5 s for five
+chunks of ``two_wheel_design``, 0.01 s).
 
 `keep_freed_memory` sets, through ``mallopt(3)``: one arena (threads share the main heap,
-whose freed blocks every thread can reuse), no trimming of the heap's top, blocks up to 1 GiB
-from the heap rather than mapped one by one, and 256 MiB of padding on each heap growth. The
+whose freed blocks every thread can reuse), no trimming of the heap's top, no block mapped on
+its own however large (XLA packs a call's temporaries into one allocation, hundreds of MB for
+a chunk of 100 two-wheeled geometries), and 256 MiB of padding on each heap growth. The
 process's resident size then stays near its peak instead of falling between calls; the peak
-itself is unchanged. It is a no-op where the C library is not glibc, and the environment
-variable ``NONHOLO_MALLOC=default`` turns it off. The ``nonholo`` command calls it on start;
-library users may call it (``nonholo.keep_freed_memory``) before their first JAX
-computation.
+itself is unchanged. Importing nonholo calls it, before jax and numpy load: a thread that
+allocated before it keeps an arena of its own, whose large blocks glibc still maps one by
+one (measured: two_wheel_design's chunks still faulted 580 MB each when the settings came
+after numpy's import). It is a no-op where the C library is not glibc, and the environment
+variable ``NONHOLO_MALLOC=default`` turns it off.
 """
 
 from __future__ import annotations
@@ -25,11 +28,11 @@ import os
 import sys
 
 # mallopt(3) parameter numbers (glibc's malloc.h).
-_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD, _M_ARENA_MAX = -1, -2, -3, -8
+_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_MAX, _M_ARENA_MAX = -1, -2, -4, -8
 _SETTINGS = (
     (_M_ARENA_MAX, 1),
-    (_M_TRIM_THRESHOLD, 2**31 - 1),
-    (_M_MMAP_THRESHOLD, 2**30),
+    (_M_TRIM_THRESHOLD, -1),  # -1: never trim (mallopt(3))
+    (_M_MMAP_MAX, 0),  # no block mapped on its own, however large
     (_M_TOP_PAD, 2**28),
 )
 _applied: bool | None = None

@@ -462,9 +462,6 @@ def sensitivities(
 
 
 def main() -> None:
-    from nonholo._malloc import keep_freed_memory
-
-    keep_freed_memory()  # XLA's buffers reused, not mapped again per call (nonholo._malloc)
     try:
         app()
     except KeyboardInterrupt:  # pragma: no cover

@@ -193,9 +193,6 @@ def _worker_state(job: SweepJob):
     key = (str(job.config), job.config_sha256)
     if key in _WORKER:
         return (*_WORKER[key], 0.0)
-    from nonholo._malloc import keep_freed_memory
-
-    keep_freed_memory()  # as the local command does (nonholo._malloc)
     configure_jax(job.cache_dir)
     plan = job.backend.load(job.config)
     if plan.config_sha256 != job.config_sha256:
