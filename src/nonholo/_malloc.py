@@ -5,19 +5,22 @@ the call returns. With glibc's defaults a large block is mapped on allocation an
 on free (or trimmed off the top of the heap), so every call of a compiled sweep chunk pays
 the kernel to map and zero its working set again: measured on a 2-core VM, a third to a half
 of a sweep's compute time went to page faults (system time 0.3 s of 0.6 s for the shipped
-``radius_speed_friction`` sweep, 0.005 s with the settings below; 2.2 of 3.5 s for five
-chunks of ``two_wheel_design``, 0.01 s).
+``radius_speed_friction`` sweep, 0.005 s with the settings below).
 
-`keep_freed_memory` sets, through ``mallopt(3)``: one arena (threads share the main heap,
-whose freed blocks every thread can reuse), no trimming of the heap's top, no block mapped on
-its own however large (XLA packs a call's temporaries into one allocation, hundreds of MB for
-a chunk of 100 two-wheeled geometries), and 256 MiB of padding on each heap growth. The
+`keep_freed_memory` sets, through ``mallopt(3)``: no trimming of a heap's top, no block
+mapped on its own however large, and 256 MiB of padding on each growth of the main heap. The
 process's resident size then stays near its peak instead of falling between calls; the peak
-itself is unchanged. Importing nonholo calls it, before jax and numpy load: a thread that
-allocated before it keeps an arena of its own, whose large blocks glibc still maps one by
-one (measured: two_wheel_design's chunks still faulted 580 MB each when the settings came
-after numpy's import). It is a no-op where the C library is not glibc, and the environment
-variable ``NONHOLO_MALLOC=default`` turns it off.
+itself is unchanged. Importing nonholo calls it, before jax and numpy load.
+
+What it cannot do: a thread's own arena (glibc gives threads arenas of their own) grows in
+heaps of at most 64 MiB, so a block larger than that, there, is still mapped and unmapped on
+every call. XLA packs a call's temporaries into one such block: a chunk whose temporaries
+stay under 64 MiB (``radius_speed_friction``'s 54 MiB) gains, a larger one does not
+(``two_wheel_design``'s chunks of 100 geometries: 5.6 MiB per geometry, measured
+at 10 and 16 per chunk). One arena for all threads
+(``M_ARENA_MAX = 1``) would cover those too, but was measured to slow XLA's compile by ~20%,
+which outweighs it for most sweeps. It is a no-op where the C library is not glibc, and the
+environment variable ``NONHOLO_MALLOC=default`` turns it off.
 """
 
 from __future__ import annotations
@@ -28,9 +31,8 @@ import os
 import sys
 
 # mallopt(3) parameter numbers (glibc's malloc.h).
-_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_MAX, _M_ARENA_MAX = -1, -2, -4, -8
+_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_MAX = -1, -2, -4
 _SETTINGS = (
-    (_M_ARENA_MAX, 1),
     (_M_TRIM_THRESHOLD, -1),  # -1: never trim (mallopt(3))
     (_M_MMAP_MAX, 0),  # no block mapped on its own, however large
     (_M_TOP_PAD, 2**28),
