@@ -9,18 +9,19 @@ of a sweep's compute time went to page faults (system time 0.3 s of 0.6 s for th
 
 `keep_freed_memory` sets, through ``mallopt(3)``: no trimming of a heap's top, no block
 mapped on its own however large, and 256 MiB of padding on each growth of the main heap. The
-process's resident size then stays near its peak instead of falling between calls; the peak
-itself is unchanged. Importing nonholo calls it, before jax and numpy load.
+process's resident size then stays near its peak instead of falling between calls (in the
+sweeps measured, the peak itself did not grow). Importing nonholo calls it, before jax and
+numpy load.
 
 What it cannot do: a thread's own arena (glibc gives threads arenas of their own) grows in
 heaps of at most 64 MiB, so a block larger than that, there, is still mapped and unmapped on
 every call. XLA packs a call's temporaries into one such block: a chunk whose temporaries
 stay under 64 MiB (``radius_speed_friction``'s 54 MiB) gains, a larger one does not
-(``two_wheel_design``'s chunks of 100 geometries: 5.6 MiB per geometry, measured
-at 10 and 16 per chunk). One arena for all threads
-(``M_ARENA_MAX = 1``) would cover those too, but was measured to slow XLA's compile by ~20%,
-which outweighs it for most sweeps. It is a no-op where the C library is not glibc, and the
-environment variable ``NONHOLO_MALLOC=default`` turns it off.
+(``two_wheel_design``'s chunks of 100 geometries, at 5.6 MiB per geometry as measured with
+10 and 16 per chunk). One arena for all threads (``M_ARENA_MAX = 1``) would cover those too,
+but was measured to slow XLA's compile by ~20%, which outweighs it for most sweeps. It is a
+no-op where the C library is not glibc, and the environment variable
+``NONHOLO_MALLOC=default`` turns it off.
 """
 
 from __future__ import annotations
