@@ -4,6 +4,7 @@
 import json
 import pickle
 import shutil
+import time
 
 import numpy as np
 import pytest
@@ -178,6 +179,29 @@ def test_writer_batches_marks_after_data_and_reraises(tmp_path):
     with pytest.raises(ValueError, match="missing"):
         bad.close()
     assert not store2.done().any()
+
+
+def test_writer_gathers_the_chunks_of_one_interval(tmp_path, monkeypatch):
+    plan = fakes.load_plan(fakes.write_config(tmp_path / "c.toml"))
+    evaluator = fakes.FakeEvaluator(plan)
+    store, _ = prepare_store(tmp_path / "out", plan, evaluator)
+    writes = []
+    write = store.write_chunk
+    monkeypatch.setattr(store, "write_chunk", lambda runs, r: (writes.append(len(runs)),
+                                                               write(runs, r)))  # fmt: skip
+    writer = ChunkWriter(store, runs_per_chunk=4, interval=60.0)
+    writer.put(0, evaluator.chunk_runs(0), evaluator.evaluate(0))
+    deadline = time.monotonic() + 30
+    while not store.done()[0]:  # the first chunk goes at once
+        assert time.monotonic() < deadline, "the first chunk was not written"
+        time.sleep(0.01)
+    for i in range(1, evaluator.num_chunks):
+        writer.put(i, evaluator.chunk_runs(i), evaluator.evaluate(i))
+    time.sleep(0.3)
+    assert store.done().sum() == 1  # the others wait for the interval (or for close)
+    writer.close()
+    assert store.done().all() and len(writes) == 2
+    assert sum(writes) == sum(len(evaluator.chunk_runs(i)) for i in range(evaluator.num_chunks))
 
 
 def test_repeating_a_chunk_is_safe(tmp_path):

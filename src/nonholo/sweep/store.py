@@ -35,6 +35,7 @@ import json
 import queue
 import shutil
 import threading
+import time
 import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -52,6 +53,12 @@ UNKNOWN_LABEL = "unknown"
 #: object, so few large writes beat many small ones (1e6 runs x 20 variables on this
 #: machine: 2.8 s in writes of 65,536 runs, 20 s in writes of 4,096).
 BLOCK_RUNS = 65536
+#: Seconds a writer gathers finished chunks before it writes them (`ChunkWriter`): a write
+#: costs ~50 ms whatever its size (every variable's zarr chunk is rewritten), so writing
+#: two_wheel_design.toml's 410 small chunks one by one took 7-9 s of CPU from the compute
+#: next to it (21-23 s against 14.5 s without writes, this 2-core machine). A kill loses at
+#: most this much computed work; the resumed sweep recomputes it.
+WRITE_INTERVAL = 1.0
 
 #: Metadata `check_store_safe` accepts: numeric and boolean arrays, plain codecs.
 SAFE_DATA_TYPES = frozenset(
@@ -395,10 +402,11 @@ class SweepStore:
 
 class ChunkWriter:
     """Writes finished chunks into a store from a background thread, so the next chunk
-    computes meanwhile. Chunks that queue up while a write runs are written together (one
-    zarr write per variable, up to ``max_runs`` runs), then marked done, then reported to
-    ``on_written(index, runs)``. `close` writes whatever is queued (computed chunks are kept
-    on Ctrl-C) and re-raises a failed write; `put` blocks while ``max_runs`` runs wait."""
+    computes meanwhile. The chunks that finish within ``interval`` seconds of the last write
+    are written together (one zarr write per variable, up to ``max_runs`` runs; the first
+    chunk goes at once), then marked done, then reported to ``on_written(index, runs)``.
+    `close` writes whatever is queued (computed chunks are kept on Ctrl-C) and re-raises a
+    failed write; `put` blocks while ``max_runs`` runs wait."""
 
     def __init__(
         self,
@@ -407,8 +415,10 @@ class ChunkWriter:
         runs_per_chunk: int,
         on_written: Callable[[int, int], None] | None = None,
         max_runs: int = BLOCK_RUNS,
+        interval: float = WRITE_INTERVAL,
     ):
         self._store = store
+        self._interval = float(interval)
         self._on_written = on_written or (lambda i, n: None)
         self._max_runs = max(max_runs, runs_per_chunk, 1)
         self._queue: queue.Queue = queue.Queue(
@@ -431,14 +441,17 @@ class ChunkWriter:
 
     def _loop(self) -> None:
         stop = False
+        last_write = -float("inf")
         while not stop:
             batch = [self._queue.get()]
             if batch[0] is None:
                 return
             n = len(batch[0][1])
+            due = last_write + self._interval
             while n < self._max_runs:
+                wait = due - time.monotonic()
                 try:
-                    item = self._queue.get_nowait()
+                    item = self._queue.get(timeout=wait) if wait > 0 else self._queue.get_nowait()
                 except queue.Empty:
                     break
                 if item is None:
@@ -451,6 +464,7 @@ class ChunkWriter:
                     self._write(batch)
                 except BaseException as e:  # reported by put / close
                     self._error = e
+            last_write = time.monotonic()
 
     def _write(self, batch) -> None:
         runs = np.concatenate([b[1] for b in batch])
