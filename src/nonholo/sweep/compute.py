@@ -60,6 +60,14 @@ KINDS = ("geometry", "profile", "dynamics", "limit")
 #: speeds fill 5 chunks with none padded (0.73 -> 0.55-0.62 s), and million.toml (chunk =
 #: 10,000) solve each geometry's speed family once instead of three times.
 MAX_EVALUATIONS = 100
+#: At most this many geometry solves per chunk. A distinct-geometry run holds ~5.6 MiB of
+#: XLA temporaries (the dense solution and its ~2,400 sampled states; two-wheeled paper
+#: run, `compiled.memory_analysis()`): 10 of them fit a malloc thread arena's 64 MiB heap,
+#: which `nonholo._malloc` keeps, and the cache, where 100 do not (two_wheel_design.toml,
+#: 500 geometries on this 2-core machine: 1.75 s in chunks of 10 against 2.65 s in chunks
+#: of 100; 16: 2.9-3.3 s, 5: 2.1 s). Speed-family chunks (5 geometries x 20 speeds in
+#: radius_speed_friction.toml) stay under it.
+MAX_GEOMETRIES = 10
 
 
 class VariableInfo(NamedTuple):
@@ -185,7 +193,8 @@ class Evaluator:
             self.G, self.E, self.K = (R, 1, 1) if self._geo_axes else (1, R, 1)
         per_chunk = max(1, min(plan.chunk // self.K, MAX_EVALUATIONS))
         if self.E <= per_chunk:
-            self.g_c, self.e_c = min(self.G, max(1, per_chunk // self.E)), self.E
+            self.g_c = min(self.G, max(1, per_chunk // self.E), MAX_GEOMETRIES)
+            self.e_c = self.E
         else:  # blocks of a geometry's variants, as even as they come (the last one padded)
             self.g_c, self.e_c = 1, math.ceil(self.E / math.ceil(self.E / per_chunk))
         self._e_blocks = math.ceil(self.E / self.e_c)
