@@ -53,20 +53,60 @@ def _peak_rss_gib() -> float:
 def _scipy_loop(plan, n: int) -> tuple[float, int] | None:
     """Seconds per run of the scipy reference over the plan's first ``n`` runs (None where
     the reference does not apply)."""
-    if plan.robot_kind != "three_wheel" or plan.scenario_name != "paper":
+    if plan.scenario_name != "paper" or plan.robot_kind not in ("three_wheel", "two_wheel"):
         return None
     from bench_kinematics import scipy_run
 
     values = plan.run_values()
     R1 = values.get("path.segments.1.radius", np.full(plan.num_runs, 2.0))
     R2 = values.get("path.segments.3.radius", np.full(plan.num_runs, 3.0))
-    robot_p = {k: float(np.asarray(getattr(plan.robot, k))) for k in ("l", "k", "r", "l2")}
+    fields = ("l", "k", "r", "l2") if plan.robot_kind == "three_wheel" else (
+        "l1", "l2", "l", "r", "r2")  # fmt: skip
+    # a swept robot parameter takes the run's value
+    per_run = {f: values.get(f"robot.{f}") for f in fields}
+    base = {f: float(np.asarray(getattr(plan.robot, f))) for f in fields}
+    one = scipy_run if plan.robot_kind == "three_wheel" else _scipy_two_wheel_run
     rtol, atol = float(plan.settings.rtol), float(plan.settings.atol)
     n = min(n, plan.num_runs)
     start = time.perf_counter()
     for j in range(n):
-        scipy_run(robot_p, float(R1[j]), float(R2[j]), 1.0, rtol, atol)
+        robot_p = {f: base[f] if per_run[f] is None else float(per_run[f][j]) for f in fields}
+        if plan.robot_kind == "three_wheel":
+            one(robot_p, float(R1[j]), float(R2[j]), 1.0, rtol, atol)
+        else:
+            one(robot_p, float(R1[j]), float(R2[j]), rtol, atol)
     return (time.perf_counter() - start) / n, n
+
+
+def _scipy_two_wheel_run(robot_p: dict, R1: float, R2: float, rtol: float, atol: float):
+    """The two-wheeled robot's kinematics on the paper path with numpy/scipy: DOP853 in the
+    distance of A on y = [s_E, x_A, y_A, gamma, phi_2, phi_3, phi_4] (E ahead of A by l1
+    tracks the path: ds_E = dsigma / cos(theta), dgamma = tan(theta) / l1 dsigma with
+    theta the path heading less gamma), sampled at the profile's instants with the rates.
+    Kinematics only, like the three-wheeled reference."""
+    from scipy.integrate import solve_ivp
+
+    from bench_kinematics import T_KNOTS, TS, V_KNOTS, PaperPathHeading, pwl_profile
+
+    l1, l2, l, r, r2 = (robot_p[k] for k in ("l1", "l2", "l", "r", "r2"))
+    path = PaperPathHeading(R1, R2)
+
+    def rhs(sigma, y):
+        theta = path.heading(y[0]) - y[3]
+        g = np.tan(theta) / l1
+        return [1.0 / np.cos(theta), np.cos(y[3]), np.sin(y[3]), g, (1.0 - l2 * g) / r,
+                (1.0 + l2 * g) / r, np.sqrt(1.0 + (l * g) ** 2) / r2]  # fmt: skip
+
+    v, a, sigma = pwl_profile(T_KNOTS, V_KNOTS, TS)
+    sig_u, inverse = np.unique(sigma, return_inverse=True)
+    y0 = np.array([0.0, -l1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    sol = solve_ivp(rhs, (0.0, max(sig_u[-1], 1e-6)), y0, method="DOP853", t_eval=sig_u,
+                    rtol=rtol, atol=atol)  # fmt: skip
+    if not sol.success:
+        raise RuntimeError(f"solve_ivp failed: {sol.message}")
+    y = sol.y.T[inverse]
+    rates = np.array([rhs(0.0, yi) for yi in y]) * v[:, None]
+    return y, rates
 
 
 def _time_command(config: Path) -> None:
@@ -162,7 +202,7 @@ def main() -> None:
         _time_command(args.config)
     scipy = _scipy_loop(plan, args.scipy_runs)
     if scipy is None:
-        print("scipy   : no reference for this robot / scenario (TODO)")
+        print("scipy   : no reference for this robot / scenario")
     else:
         per_run, n = scipy
         print(
