@@ -190,18 +190,22 @@ def test_writer_gathers_the_chunks_of_one_interval(tmp_path, monkeypatch):
     monkeypatch.setattr(store, "write_chunk", lambda runs, r: (writes.append(len(runs)),
                                                                write(runs, r)))  # fmt: skip
     writer = ChunkWriter(store, runs_per_chunk=4, interval=60.0)
-    writer.put(0, evaluator.chunk_runs(0), evaluator.evaluate(0))
-    deadline = time.monotonic() + 30
-    while not store.done()[0]:  # the first chunk goes at once
-        assert time.monotonic() < deadline, "the first chunk was not written"
-        time.sleep(0.01)
-    for i in range(1, evaluator.num_chunks):
+    for i in range(evaluator.num_chunks):
         writer.put(i, evaluator.chunk_runs(i), evaluator.evaluate(i))
     time.sleep(0.3)
-    assert store.done().sum() == 1  # the others wait for the interval (or for close)
+    assert not store.done().any()  # they wait for the interval (or for close)
     writer.close()
-    assert store.done().all() and len(writes) == 2
-    assert sum(writes) == sum(len(evaluator.chunk_runs(i)) for i in range(evaluator.num_chunks))
+    assert store.done().all() and len(writes) == 1
+    assert writes[0] == sum(len(evaluator.chunk_runs(i)) for i in range(evaluator.num_chunks))
+
+    store2, _ = prepare_store(tmp_path / "out2", plan, evaluator)
+    writer = ChunkWriter(store2, runs_per_chunk=4, interval=0.05)
+    writer.put(0, evaluator.chunk_runs(0), evaluator.evaluate(0))
+    deadline = time.monotonic() + 30
+    while not store2.done()[0]:  # written once the interval is over, without close
+        assert time.monotonic() < deadline, "the chunk was not written"
+        time.sleep(0.01)
+    writer.close()
 
 
 def test_repeating_a_chunk_is_safe(tmp_path):

@@ -53,11 +53,11 @@ UNKNOWN_LABEL = "unknown"
 #: object, so few large writes beat many small ones (1e6 runs x 20 variables on this
 #: machine: 2.8 s in writes of 65,536 runs, 20 s in writes of 4,096).
 BLOCK_RUNS = 65536
-#: Seconds a writer gathers finished chunks before it writes them (`ChunkWriter`): a write
-#: costs ~50 ms whatever its size (every variable's zarr chunk is rewritten), so writing
-#: two_wheel_design.toml's 410 small chunks one by one took 7-9 s of CPU from the compute
-#: next to it (21-23 s against 14.5 s without writes, this 2-core machine). A kill loses at
-#: most this much computed work; the resumed sweep recomputes it.
+#: Seconds a writer gathers finished chunks before it writes them together (`ChunkWriter`):
+#: a write costs ~50 ms whatever its size (every variable's zarr chunk is rewritten), so
+#: writing two_wheel_design.toml's 410 small chunks one by one took 7-9 s of CPU from the
+#: compute next to it (21-23 s against 14.5 s without writes, this 2-core machine). A kill
+#: loses at most this much computed work; the resumed sweep recomputes it.
 WRITE_INTERVAL = 1.0
 
 #: Metadata `check_store_safe` accepts: numeric and boolean arrays, plain codecs.
@@ -403,8 +403,8 @@ class SweepStore:
 class ChunkWriter:
     """Writes finished chunks into a store from a background thread, so the next chunk
     computes meanwhile. The chunks that finish within ``interval`` seconds of the last write
-    are written together (one zarr write per variable, up to ``max_runs`` runs; the first
-    chunk goes at once), then marked done, then reported to ``on_written(index, runs)``.
+    (or of the writer's start) are written together (one zarr write per variable, up to
+    ``max_runs`` runs), then marked done, then reported to ``on_written(index, runs)``.
     `close` writes whatever is queued (computed chunks are kept on Ctrl-C) and re-raises a
     failed write; `put` blocks while ``max_runs`` runs wait."""
 
@@ -441,7 +441,7 @@ class ChunkWriter:
 
     def _loop(self) -> None:
         stop = False
-        last_write = -float("inf")
+        last_write = time.monotonic()
         while not stop:
             batch = [self._queue.get()]
             if batch[0] is None:
