@@ -234,3 +234,14 @@ def test_the_traced_program_is_kept_in_the_cache_and_read_back(grid_results):
     for name, values in first.items():
         np.testing.assert_array_equal(out[name], values, err_msg=name)
     assert path.stat().st_size > 1000
+
+
+def test_the_estimated_memory_is_xlas_own_figure_within_a_third(grid_results):
+    # The dry run's memory figure, a fitted model (`Evaluator.estimated_bytes`), against
+    # XLA's account of the compiled chunk function's temporaries on a config it was not
+    # fitted to (the fit: the shipped sweeps/ configs, within 15%).
+    ev, _ = grid_results
+    gv, evv, mu, _, _ = ev._inputs(0)
+    temp = ev._unsharded().lower(gv, evv, mu).compile().memory_analysis().temp_size_in_bytes
+    print(f"estimated {ev.estimated_bytes / 2**20:.1f} MiB, XLA {temp / 2**20:.1f} MiB")
+    assert abs(ev.estimated_bytes / temp - 1) < 1 / 3

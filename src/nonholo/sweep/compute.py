@@ -167,7 +167,7 @@ class Evaluator:
     - `num_chunks`, `chunk_runs(i)` (flat run indices, C order of ``plan.shape``),
       `evaluate(i)` (result arrays for those runs), `compile()` (seconds), `variables`
       (`result_variables`), `num_geometries` (distinct geometry solves of the whole sweep),
-      `num_samples` (grid instants per run), `estimated_bytes` (one chunk's working set).
+      `num_samples` (grid instants per run), `estimated_bytes` (one chunk's temporaries).
     """
 
     def __init__(self, plan):
@@ -214,8 +214,23 @@ class Evaluator:
         #: Where the unsharded chunk function came from: "traced", "traced, exported to the
         #: cache" or "read from the cache" (no tracing).
         self.program_source: str | None = None
-        per_run = (self.num_samples + 40) * 4 * 2_000  # samples x (1 + quad nodes) x bytes
-        self.estimated_bytes = int(self.g_c * self.e_c * per_run + self.g_c * 2_000_000)
+        self.estimated_bytes = self._estimate_bytes()
+
+    def _estimate_bytes(self) -> int:
+        """One chunk's XLA temporaries, by a model fitted to `compiled.memory_analysis()` of
+        the shipped configs (radius_speed_friction, million, notebook_small, paper,
+        two_wheel_design: within 15%, the last 13% under): each geometry's dense solution
+        (``max_steps`` x 16 rows x the state's size, in doubles), plus per grid instant
+        1.5 KiB per geometry and 0.5 KiB per run of a speed family, or 4 KiB per run
+        evaluated on its own (`run_on_geometry`)."""
+        plan = self.plan
+        dense = (plan.settings.max_steps + 1) * 16 * len(plan.robot.state_names) * 8
+        n = self.num_samples
+        if self.uses_family:
+            runs = self.g_c * n * 1536 + self.g_c * self.e_c * n * 512
+        else:
+            runs = self.g_c * self.e_c * n * 4096
+        return int(self.g_c * dense + runs)
 
     # -- the index structure -----------------------------------------------------------------
     def _geo_values(self, g: np.ndarray) -> np.ndarray:

@@ -80,7 +80,8 @@ def describe(plan, evaluator) -> list[tuple[str, str]]:
         ("runs", f"{int(plan.num_runs):,}"),
         ("geometries", f"{int(evaluator.num_geometries):,} distinct (one ODE solve each)"),
         ("chunks", f"{int(evaluator.num_chunks):,} of {runs_per_chunk:,} runs"),
-        ("memory", f"~{human_bytes(evaluator.estimated_bytes)} per chunk (estimated peak)"),
+        ("memory", f"~{human_bytes(evaluator.estimated_bytes)} per chunk "
+                   "(XLA temporaries, estimated)"),
     ]
 
 
