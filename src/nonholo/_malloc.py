@@ -19,10 +19,10 @@ every call. XLA packs a call's temporaries into one such block: a chunk whose te
 stay under 64 MiB (``radius_speed_friction``'s 54 MiB) gains, a larger one does not
 (``two_wheel_design`` in chunks of 100 geometries, at 5.6 MiB per geometry as measured with
 10 and 16 per chunk; sweeps solve at most 10 geometries per chunk for this reason,
-`nonholo.sweep.compute.MAX_GEOMETRIES`). One arena for all threads (``M_ARENA_MAX = 1``) would cover those too,
-but was measured to slow XLA's compile by ~20%, which outweighs it for most sweeps. It is a
-no-op where the C library is not glibc, and the environment variable
-``NONHOLO_MALLOC=default`` turns it off.
+`nonholo.sweep.compute.MAX_GEOMETRIES`). One arena for all threads (``M_ARENA_MAX = 1``)
+would cover those too, but was measured to slow XLA's compile by ~20%, which outweighs it
+for most sweeps. It is a no-op where the C library is not glibc, and the environment
+variable ``NONHOLO_MALLOC=default`` turns it off.
 """
 
 from __future__ import annotations
