@@ -16,6 +16,8 @@ of scipy.integrate.solve_ivp over a few of the config's runs.
   time of each process, imports, store writes and figures included.
 - peak RSS: ``ru_maxrss`` of this process (imports, compile and compute included; run one
   config per process to compare configs).
+- ``--xla-profile N``: instead of the above, where N chunks spend their time, by nonholo
+  source function (`xla_profile.py`).
 - scipy: ``bench_kinematics.scipy_run`` (DOP853 at the config's rtol/atol, the kinematics of
   the three-wheeled robot on the paper path, no loads) for the first ``--scipy-runs`` runs,
   with R1 / R2 from ``path.segments.1.radius`` / ``path.segments.3.radius`` where swept.
@@ -138,6 +140,8 @@ def main() -> None:
     ap.add_argument("--scipy-runs", type=int, default=5, help="runs of the scipy loop (5)")
     ap.add_argument("--command", action="store_true",
                     help="also time the whole command, cold and warm, in fresh processes")
+    ap.add_argument("--xla-profile", type=int, metavar="N", default=0,
+                    help="only profile N chunks: time per nonholo function (xla_profile.py)")
     args = ap.parse_args()
 
     import jax
@@ -170,6 +174,11 @@ def main() -> None:
         f"{evaluator.num_geometries:,} geometries, {evaluator.num_chunks} chunks of "
         f"{len(evaluator.chunk_runs(0)):,}, {getattr(evaluator, 'num_samples', '?')} samples"
     )
+    if args.xla_profile:
+        from xla_profile import profile_chunks
+
+        print(profile_chunks(evaluator, args.xla_profile))
+        return
     compile_s = evaluator.compile()
     print(f"compile : {compile_s:.2f} s")
     times, cpu = [], []
