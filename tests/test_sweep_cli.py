@@ -273,6 +273,22 @@ def test_bad_config_exits_2_naming_the_key(tmp_path, invoke):
     assert missing.exit_code == 2 and "no such file" in missing.output
 
 
+def test_printed_paths_and_messages_keep_their_brackets_and_lines(tmp_path, invoke):
+    """Output goes through rich, which takes [words] for markup and wraps at 80 columns
+    where stdout is no terminal: the store's path comes out as one line, as it is, and an
+    error keeps the TOML table it names."""
+    cfg = fakes.write_config(tmp_path / "sweep.toml")
+    out = tmp_path / ("run[1]_" + "x" * 90)  # a bracket and longer than a line
+    result = invoke("sweep", cfg, "--out", out, "--no-progress", "--no-figures")
+    assert result.exit_code == 0, result.output
+    assert str(store_path(out)) in result.stdout.splitlines(), result.stdout
+    bad = tmp_path / "no_envelope.toml"
+    bad.write_text(SMALL_CONFIG)
+    failed = CliRunner().invoke(cli.app, ["envelope", str(bad), "--out", str(tmp_path / "e")])
+    assert failed.exit_code == 2, failed.output
+    assert "[envelope]" in failed.output, failed.output
+
+
 def test_dry_run_prints_the_plan_and_computes_nothing(tmp_path, invoke, monkeypatch):
     monkeypatch.setenv("FAKE_SWEEP_LOG", str(tmp_path / "log"))
     cfg = fakes.write_config(tmp_path / "sweep.toml")

@@ -10,6 +10,8 @@ from typing import Annotated
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
+from rich.text import Text
 
 app = typer.Typer(
     add_completion=False,
@@ -31,12 +33,31 @@ def _root() -> None:
     """nonholo: kinematics and dynamics of nonholonomic wheeled robots (JAX)."""
 
 
+def _reflowed(command):
+    """The command with each paragraph of its docstring on one line: typer's help keeps a
+    docstring's line breaks, and rich wraps the lines to the terminal again."""
+    import inspect
+
+    doc = inspect.cleandoc(command.__doc__ or "")
+    command.__doc__ = "\n\n".join(" ".join(p.split()) for p in doc.split("\n\n"))
+    return command
+
+
 def _fail(message: str) -> None:
-    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    # escaped: a message names TOML tables ([envelope]) and extras (nonholo[dask]), which
+    # rich would otherwise take for markup and drop
+    err.print(f"[bold red]error:[/] {escape(message)}", highlight=False)
     raise typer.Exit(code=2)
 
 
+def _print_path(path) -> None:
+    """A written file's path on stdout, one line as it is: no markup, no wrapping (scripts
+    read it)."""
+    out.print(str(path), markup=False, highlight=False, soft_wrap=True)
+
+
 @app.command()
+@_reflowed
 def simulate(
     robot: Annotated[str, typer.Option(help="robot kind (its preset), e.g. three_wheel")],
     out_dir: Annotated[FsPath, typer.Option("--out", help="output folder")],
@@ -120,7 +141,7 @@ def simulate(
             grid = ds if not with_events else run_dataset(result, model, loaded.name)
             written += plotting.run_figures(grid, model, loaded.scenario.path, out_dir)
     for p in written:
-        out.print(str(p))
+        _print_path(p)
     if not bool(summary.ok):
         if status == "infeasible":
             err.print(
@@ -133,7 +154,7 @@ def simulate(
             err.print(f"[bold red]the run failed ({status}): outputs are NaN[/]")
         raise typer.Exit(code=1)
     for line in slip_report(result, model):
-        err.print(f"[bold yellow]warning:[/] {line}", highlight=False)
+        err.print(f"[bold yellow]warning:[/] {escape(line)}", highlight=False)
 
 
 def _rows_table(rows, title=None):
@@ -142,12 +163,13 @@ def _rows_table(rows, title=None):
     table = Table(title=title, show_header=False, box=None, pad_edge=False)
     table.add_column(style="bold")
     table.add_column()
-    for name, value in rows:
-        table.add_row(name, value)
+    for name, value in rows:  # as text: a path or a value may hold brackets
+        table.add_row(Text(str(name)), Text(str(value)))
     return table
 
 
 @app.command()
+@_reflowed
 def sweep(
     config: Annotated[FsPath, typer.Argument(help="sweep config (TOML), e.g. sweeps/paper.toml")],
     out_dir: Annotated[
@@ -178,8 +200,10 @@ def sweep(
     figures: Annotated[bool, typer.Option(help="write the PNG figures")] = True,
     progress: Annotated[bool, typer.Option(help="show the progress bar")] = True,
 ) -> None:
-    """Run every combination of a sweep config's axes, chunk by chunk, into OUT/results.zarr
-    (resumes an unfinished OUT), then draw OUT/slip_ratio.png and OUT/torque.png."""
+    """Run every combination of a sweep config's axes into OUT/results.zarr, with figures.
+
+    Chunk by chunk (an unfinished OUT resumes), then draws OUT/slip_ratio.png and
+    OUT/torque.png."""
     if not config.is_file():
         _fail(f"CONFIG: no such file: {config}")
     if out_dir.exists() and not out_dir.is_dir():
@@ -244,16 +268,17 @@ def sweep(
     if report.interrupted:
         err.print(
             f"[bold yellow]interrupted:[/] {report.chunks_resumed + report.chunks_computed} of "
-            f"{report.chunks} chunks are on disk in {store.path}; run the same command to resume"
+            f"{report.chunks} chunks are on disk in {escape(str(store.path))}; run the same "
+            "command to resume"
         )
         raise typer.Exit(code=130)
-    out.print(str(store.path))
+    _print_path(store.path)
     if getattr(plan, "series", None) and getattr(plan, "series_runs", 0):
         from nonholo.sweep.series import write_series
 
         with err.status(f"time series of {plan.series_runs} runs ..."):
             path = write_series(plan, evaluator.num_samples, out_dir)
-        out.print(str(path))
+        _print_path(path)
     if figures:
         _draw(out_dir)
 
@@ -270,10 +295,11 @@ def _draw(out_dir: FsPath, x: str | None = None, y: str | None = None) -> None:
         except ValueError as e:
             _fail(str(e))
     for p in written:
-        out.print(str(p))
+        _print_path(p)
 
 
 @app.command()
+@_reflowed
 def export(
     out_dir: Annotated[
         FsPath, typer.Argument(help="a sweep's output folder (or its results.zarr)")
@@ -290,10 +316,11 @@ def export(
         path = export_netcdf(out_dir, to, allow_partial=allow_partial)
     except StoreError as e:
         _fail(str(e))
-    out.print(str(path))
+    _print_path(path)
 
 
 @app.command()
+@_reflowed
 def plot(
     out_dir: Annotated[FsPath, typer.Argument(help="a sweep's output folder")],
     x: Annotated[str | None, typer.Option(help="axis across (default: the first)")] = None,
@@ -311,8 +338,9 @@ def plot(
 
 
 @app.command()
+@_reflowed
 def envelope(
-    config: Annotated[FsPath, typer.Argument(help="sweep config with an [envelope] table, "
+    config: Annotated[FsPath, typer.Argument(help="sweep config with an \\[envelope] table, "
                                               "e.g. sweeps/envelope.toml")],  # fmt: skip
     out_dir: Annotated[
         FsPath, typer.Option("--out", help="output folder: envelope.zarr and the figures")
@@ -320,11 +348,13 @@ def envelope(
     figures: Annotated[bool, typer.Option(help="write the PNG figures")] = True,
     cache: Annotated[bool, typer.Option(help="use JAX's persistent compilation cache")] = True,
 ) -> None:
-    """Largest slip-safe speed scale v* at every point of a config's axes: which wheel and
-    friction component bind, where and when, and d v*/d(parameter) for the parameters the
-    [envelope] table names. Writes OUT/envelope.zarr, OUT/v_star.png, OUT/v_star_map.png;
-    with `fastest = true` also OUT/fastest/<point>.toml (the time-optimal slip-safe profile
-    of each point, a scenario file) and OUT/fastest.png."""
+    """Largest slip-safe speed scale v* at every point of a config's axes.
+
+    At each point: which wheel and friction component bind, where and when, and
+    d v*/d(parameter) for the parameters the \\[envelope] table names. Writes
+    OUT/envelope.zarr, OUT/v_star.png, OUT/v_star_map.png; with `fastest = true` also
+    OUT/fastest/<point>.toml (the time-optimal slip-safe profile of each point, a scenario
+    file) and OUT/fastest.png."""
     if not config.is_file():
         _fail(f"CONFIG: no such file: {config}")
     if out_dir.exists() and not out_dir.is_dir():
@@ -358,7 +388,7 @@ def envelope(
                 plan, opts, out_dir, progress=lambda k: bar.advance(task, k))
         results["fastest_travel_time"] = times
         for f in failures:
-            err.print(f"[yellow]no fastest profile[/] {f}")
+            err.print(f"[yellow]no fastest profile[/] {escape(str(f))}")
     ds = envmod.envelope_dataset(plan, opts, results)
     import warnings
 
@@ -385,17 +415,18 @@ def envelope(
             line += ")"
             if "fastest_travel_time" in results:
                 line += f", fastest profile {results['fastest_travel_time'][i]:.3f} s"
-            err.print(line, highlight=False)
-    out.print(str(target))
+            err.print(line, markup=False, highlight=False)
+    _print_path(target)
     if figures:
         for p in envmod.envelope_figures(ds, plan.robot, out_dir):
-            err.print(f"figure: {p}")
+            err.print(f"figure: {p}", markup=False, highlight=False)
         p = envmod.fastest_figure(kept, out_dir)
         if p is not None:
-            err.print(f"figure: {p}")
+            err.print(f"figure: {p}", markup=False, highlight=False)
 
 
 @app.command()
+@_reflowed
 def sensitivities(
     config: Annotated[FsPath, typer.Argument(help="sweep config (TOML): robot, scenario, "
                                              "sampling, solver; its axes are the default "
@@ -455,7 +486,7 @@ def sensitivities(
         from nonholo.io import write_dataset
 
         write_dataset(ds, out_file)
-        out.print(str(out_file))
+        _print_path(out_file)
     if ds.attrs["status"] != "ok":
         err.print(f"[bold red]the run failed ({ds.attrs['status']}): values are NaN[/]")
         raise typer.Exit(code=1)
