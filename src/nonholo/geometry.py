@@ -184,6 +184,13 @@ def solve_path_geometry(
     (one Newton correction, zero in value, carries $d\sigma_j/d\theta$), because an event
     sample placed on a join moves with it.
 
+    The first pass is not overhead to be saved: a single solve that crosses the kinks (the
+    heading chosen by $s_E$, as `solve_time_domain` does) spends its steps shrinking around
+    them and took 154-197 steps on the paper path at rtol 1e-8, against 115-151 for both
+    passes together, ending 2.5e-7 off; a first pass solved in $s_E$ (joins known in
+    advance) cost as much as the chained event solves (18.6 against 18.0 ms for 25
+    geometries on a 2-core CPU).
+
     Dense output stores every step: memory grows with ``settings.max_steps``.
     """
     y0 = robot.initial_state(path, 0.0)
