@@ -19,9 +19,11 @@ of scipy.integrate.solve_ivp over a few of the config's runs.
 - ``--xla-profile N``: instead of the above, where N chunks spend their time, by nonholo
   source function (`xla_profile.py`).
 - scipy: ``bench_kinematics.scipy_run`` (DOP853 at the config's rtol/atol, the kinematics of
-  the three-wheeled robot on the paper path, no loads) for the first ``--scipy-runs`` runs,
-  with R1 / R2 from ``path.segments.1.radius`` / ``path.segments.3.radius`` where swept.
-  TODO(kernel owner): loads in the scipy loop, and a reference for two_wheel configs.
+  the three-wheeled robot on the paper path at 401 instants) followed by its inverse
+  dynamics at every instant in numpy (`three_wheel_loads`, checked against nonholo's on
+  the same samples), for the first ``--scipy-runs`` runs, with R1 / R2 from
+  ``path.segments.1.radius`` / ``path.segments.3.radius`` where swept; for two_wheel
+  configs the kinematics alone (`_scipy_two_wheel_run`).
 
 Run: ``python benchmarks/bench_sweep.py sweeps/radius_speed_friction.toml [--store]``.
 """
@@ -52,9 +54,79 @@ def _peak_rss_gib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # Linux: KiB
 
 
-def _scipy_loop(plan, n: int) -> tuple[float, int] | None:
-    """Seconds per run of the scipy reference over the plan's first ``n`` runs (None where
-    the reference does not apply)."""
+def three_wheel_loads(p: dict, q, qd, qdd):
+    """Inverse dynamics of the three-wheeled robot at every sample, in numpy, written out
+    from the model's equations (docs/models.md, three-wheeled dynamics) independently of
+    nonholo's automatic differentiation: Lagrange's left side of the kinetic energy
+    T = M/2 (x'^2 + y'^2) + K g' (-x' sin g + y' cos g) + J/2 g'^2 + I_z2 psi'^2
+    + I_z2/2 alpha4'^2 + I_x4/2 (g' + phi')^2, with q = [x_A, y_A, gamma, alpha_4, psi,
+    phi], equals the passive forces (rolling and steering resistance, smooth sign) plus
+    M_n on psi, M_s on phi and A(q)^T lambda (the four no-slip constraints of wheels 2z and
+    4). Returns u = (M_n, M_s) per sample (n, 2) and the slip ratios of 2z and 4 (n, 2):
+    |ground force| / (mu N) with the static loads (no load transfer: ``h_z`` = 0)."""
+    g_ = p["g"]
+    M = p["m1"] + 2 * p["m2"] + p["m4"]
+    K = p["m1"] * p["h"] + p["m4"] * p["l"]
+    J = (p["I_z1"] + 2 * p["I_x2"] + 2 * p["I_z2"] * (p["l2"] / p["r"]) ** 2
+         + p["m1"] * p["h"] ** 2 + 2 * p["m2"] * p["l2"] ** 2 + p["m4"] * p["l"] ** 2)  # fmt: skip
+    N4 = g_ * (p["m4"] + p["m1"] * p["h"] / p["l"])
+    N2z = g_ * (2 * p["m2"] + p["m1"] * (1 - p["h"] / p["l"]))
+    gam, phi = q[:, 2], q[:, 5]
+    gd, a4d, psid, phid = qd[:, 2], qd[:, 3], qd[:, 4], qd[:, 5]
+    xdd, ydd, gdd, a4dd, psidd, phidd = qdd.T
+    sg, cg = np.sin(gam), np.cos(gam)
+    lhs = np.stack([
+        M * xdd - K * (gdd * sg + gd**2 * cg),
+        M * ydd + K * (gdd * cg - gd**2 * sg),
+        K * (-xdd * sg + ydd * cg) + J * gdd + p["I_x4"] * (gdd + phidd),
+        p["I_z2"] * a4dd,
+        2 * p["I_z2"] * psidd,
+        p["I_x4"] * (gdd + phidd),
+    ], axis=1)  # fmt: skip
+    sign = lambda x: np.tanh(x / p["sign_width"])
+    zero = np.zeros_like(gam)
+    passive = np.stack([zero, zero, zero, -N4 * p["f"] * sign(a4d),
+                        -N2z * p["f"] * sign(psid), -p["M_o"] * sign(phid)], axis=1)  # fmt: skip
+    one = np.ones_like(gam)
+    r, l, c4, s4 = p["r"], p["l"], np.cos(gam + phi), np.sin(gam + phi)
+    # columns: M_n (on psi), M_s (on phi), then A^T for lambda1..4
+    cols = [
+        [zero, zero, zero, zero, one, zero],
+        [zero, zero, zero, zero, zero, one],
+        [one, zero, zero, zero, -r * cg, zero],
+        [zero, one, zero, zero, -r * sg, zero],
+        [one, zero, -l * sg, -r * c4, zero, zero],
+        [zero, one, l * cg, -r * s4, zero, zero],
+    ]
+    C = np.stack([np.stack(c, axis=1) for c in cols], axis=2)  # (n, 6 equations, 6 unknowns)
+    x = np.linalg.solve(C, (lhs - passive)[:, :, None])[:, :, 0]
+    u, lam = x[:, :2], x[:, 2:]
+    ratio = np.stack([np.hypot(lam[:, 0], lam[:, 1]) / (p["mu"] * N2z),
+                      np.hypot(lam[:, 2], lam[:, 3]) / (p["mu"] * N4)], axis=1)  # fmt: skip
+    return u, ratio
+
+
+def _check_three_wheel_loads(plan, p: dict, out: dict) -> float:
+    """Largest difference (N m) between `three_wheel_loads` and nonholo's `loads_at` on
+    the same samples (the reference's q, qd, qdd): the two inverse dynamics agree."""
+    import jax
+
+    from nonholo.loads import loads_at
+    from nonholo.sweep.params import apply
+
+    u_np, _ = three_wheel_loads(p, out["q"], out["qd"], out["qdd"])
+    robot, _ = apply(plan.robot, plan.scenario, {f"robot.{f}": v for f, v in p.items()})
+    one = lambda q, qd, qdd: loads_at(robot, q, qd, qdd)[0]
+    u_nh = np.asarray(jax.jit(jax.vmap(one))(out["q"], out["qd"], out["qdd"]))
+    return float(np.max(np.abs(u_np - u_nh)))
+
+
+def _scipy_loop(plan, n: int) -> tuple[float, int, str] | None:
+    """Seconds per run of the scipy reference over the plan's first ``n`` runs, the runs
+    timed and what they compute (None where the reference does not apply, or ``n`` < 1).
+    The three-wheeled reference computes the kinematics and, at every sample, the inverse
+    dynamics with the peaks of |drive motor torque| and of the slip ratios
+    (`three_wheel_loads`); the two-wheeled one the kinematics only."""
     if plan.scenario_name != "paper" or plan.robot_kind not in ("three_wheel", "two_wheel"):
         return None
     from bench_kinematics import scipy_run
@@ -62,22 +134,33 @@ def _scipy_loop(plan, n: int) -> tuple[float, int] | None:
     values = plan.run_values()
     R1 = values.get("path.segments.1.radius", np.full(plan.num_runs, 2.0))
     R2 = values.get("path.segments.3.radius", np.full(plan.num_runs, 3.0))
-    fields = ("l", "k", "r", "l2") if plan.robot_kind == "three_wheel" else (
-        "l1", "l2", "l", "r", "r2")  # fmt: skip
+    three = plan.robot_kind == "three_wheel"
+    fields = (("l", "k", "r", "l2", "h", "m1", "m2", "m4", "I_x2", "I_x4", "I_z1", "I_z2",
+               "M_o", "f", "mu", "i_N", "g", "sign_width") if three else (
+        "l1", "l2", "l", "r", "r2"))  # fmt: skip
     # a swept robot parameter takes the run's value
     per_run = {f: values.get(f"robot.{f}") for f in fields}
     base = {f: float(np.asarray(getattr(plan.robot, f))) for f in fields}
-    one = scipy_run if plan.robot_kind == "three_wheel" else _scipy_two_wheel_run
+    one = scipy_run if three else _scipy_two_wheel_run
     rtol, atol = float(plan.settings.rtol), float(plan.settings.atol)
     n = min(n, plan.num_runs)
+    if n < 1:
+        return None
     start = time.perf_counter()
     for j in range(n):
         robot_p = {f: base[f] if per_run[f] is None else float(per_run[f][j]) for f in fields}
-        if plan.robot_kind == "three_wheel":
-            one(robot_p, float(R1[j]), float(R2[j]), 1.0, rtol, atol)
+        if three:
+            out, _ = one(robot_p, float(R1[j]), float(R2[j]), 1.0, rtol, atol)
+            u, ratio = three_wheel_loads(robot_p, out["q"], out["qd"], out["qdd"])
+            _peaks = (np.max(np.abs(u[:, 0])) / robot_p["i_N"], np.max(ratio, axis=0))
         else:
             one(robot_p, float(R1[j]), float(R2[j]), rtol, atol)
-    return (time.perf_counter() - start) / n, n
+    per_run_s = (time.perf_counter() - start) / n
+    if not three:
+        return per_run_s, n, "kinematics only"
+    worst = _check_three_wheel_loads(plan, robot_p, out)
+    return per_run_s, n, (f"kinematics + inverse dynamics at each sample; moments within "
+                          f"{worst:.1e} N m of nonholo's on the same samples")
 
 
 def _scipy_two_wheel_run(robot_p: dict, R1: float, R2: float, rtol: float, atol: float):
@@ -210,13 +293,15 @@ def main() -> None:
     if args.command:
         _time_command(args.config)
     scipy = _scipy_loop(plan, args.scipy_runs)
-    if scipy is None:
+    if args.scipy_runs < 1:
+        print("scipy   : skipped (--scipy-runs 0)")
+    elif scipy is None:
         print("scipy   : no reference for this robot / scenario")
     else:
-        per_run, n = scipy
+        per_run, n, what = scipy
         print(
-            f"scipy   : {per_run * 1e3:.1f} ms per run ({1 / per_run:,.1f} runs/s, {n} runs, "
-            f"kinematics only): {plan.num_runs * per_run:,.0f} s extrapolated to the sweep"
+            f"scipy   : {per_run * 1e3:.1f} ms per run ({1 / per_run:,.1f} runs/s, {n} runs; "
+            f"{what}): {plan.num_runs * per_run:,.0f} s extrapolated to the sweep"
         )
 
 
