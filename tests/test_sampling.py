@@ -184,6 +184,52 @@ def test_refine_max_finds_the_stationary_point(name, f, lo, hi, t_star):
     assert np.all(np.asarray(batch) == t)
 
 
+@pytest.mark.parametrize(
+    "name, f, lo, hi, t_star",
+    [
+        ("parabola", lambda t: 2.0 - (t - 0.3) ** 2, 0.0, 1.0, 0.3),
+        ("sine", jnp.sin, 0.0, 3.0, np.pi / 2),
+        ("spike", lambda t: t * jnp.exp(-t / 0.004), 0.0, 0.1, 0.004),
+        ("narrow Gaussian", lambda t: jnp.exp(-(((t - 0.0731) / 0.002) ** 2)), 0.05, 0.1, 0.0731),
+    ],
+)
+def test_refine_max_without_polish_returns_the_value_found(name, f, lo, hi, t_star):
+    """``polish=False`` (what sweeps use): Brent's best point, its value and the extra outputs
+    computed beside it. The location within 1e-6 of the bracket (measured 5e-8 for the
+    spike, the worst case), the value within 1e-11 of the maximum's (measured 7e-13, the
+    spike: a maximum is flat), the extra outputs those of the point returned."""
+    from nonholo.sampling import refine_max
+
+    value = lambda t: (f(t), (2.0 * t, jnp.stack([t, f(t)])))
+    t, v, (double, pair) = refine_max(value, jnp.asarray(lo), jnp.asarray(hi), polish=False)
+    assert abs(float(t) - t_star) <= 1e-6 * (hi - lo), (name, float(t) - t_star)
+    assert abs(float(v) - float(f(t_star))) <= 1e-11 * abs(float(f(t_star))), name
+    assert float(v) == float(f(t)) and float(double) == 2.0 * float(t)
+    assert np.all(np.asarray(pair) == np.array([float(t), float(v)]))
+
+
+def test_a_run_without_polish_refuses_derivatives():
+    """A run evaluated with ``polish=False`` has peaks found on stopped copies: differentiating
+    it raises instead of returning a zero derivative (traced only: nothing compiles)."""
+    from nonholo.evaluate import run_on_geometry
+    from nonholo.geometry import SolverSettings, solve_path_geometry
+
+    robot = nh.robocar_c80()
+    t = jnp.linspace(0.0, 40.0, 21)
+
+    def peak(m1, polish):
+        r = eqx.tree_at(lambda x: x.m1, robot, m1)
+        sc = nh.paper_scenario()
+        g = solve_path_geometry(r, sc.path, sc.profile.distance(40.0), SolverSettings(1e-6, 1e-6))
+        return run_on_geometry(r, sc, g, t, polish=polish).summary.peak_drive_torque
+
+    m1 = jnp.asarray(980.0)
+    assert jax.eval_shape(jax.grad(lambda m: peak(m, True)), m1).shape == ()
+    with pytest.raises(TypeError, match="polish=False has no derivatives"):
+        jax.eval_shape(jax.grad(lambda m: peak(m, False)), m1)
+    assert jax.eval_shape(lambda m: peak(m, False), m1).shape == ()  # values are fine
+
+
 def test_refine_max_on_a_monotone_bracket_stays_inside_it():
     """A value that rises through the whole bracket: the search ends near its upper end and
     never leaves it (the caller then keeps the end sample, which is larger)."""

@@ -183,10 +183,15 @@ def _sampled(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"
     return samples, (node_w, end_w, order), motion_all
 
 
-def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]) -> Run:
+def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"], *,
+                    polish: bool = True) -> Run:  # fmt: skip
     """Evaluate ``robot`` on ``scenario``'s profile over a `Geometry` already solved for its
     path (and the robot's kinematic parameters), sampled on the grid ``t`` plus events.
-    Pure; vmap it over profiles and dynamic parameters that share a geometry."""
+    Pure; vmap it over profiles and dynamic parameters that share a geometry.
+
+    ``polish=False``: the refined peaks without the polish that their derivatives need
+    (`nonholo.sampling.refine_max`): the same values to rounding from a smaller program
+    (what sweeps compute); differentiating such a run raises."""
     samples, quad, motion_all = _sampled(robot, scenario, geometry, t)
     one = lambda q, qd, qdd: loads_at(robot, q, qd, qdd)
     u, lam, _, _, results = jax.vmap(one)(motion_all.q, motion_all.qd, motion_all.qdd)
@@ -195,7 +200,7 @@ def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Arra
     tail = lambda tree: jax.tree.map(lambda r: r[ns:], tree)
     x = jnp.concatenate([u[:ns], lam[:ns]], axis=1)
     return _summarise(robot, scenario, geometry, t, samples, quad, motion_all,
-                      (x, head(results)), (u[ns:], tail(results)))  # fmt: skip
+                      (x, head(results)), (u[ns:], tail(results)), polish)  # fmt: skip
 
 
 class SpeedFamily(eqx.Module):
@@ -239,12 +244,13 @@ def speed_family(robot, scenario: Scenario, geometry: Geometry,
 
 
 def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamily,
-               scale) -> Run:  # fmt: skip
+               scale, *, polish: bool = True) -> Run:  # fmt: skip
     """The run of ``robot`` on ``scenario``'s profile played ``scale`` times as fast
     (`nonholo.profiles.TimeScaledProfile`), sampled on the family's grid over 1/scale of its
     time: equal to ``run_on_geometry(robot, scaled scenario, geometry, family.t / scale)``.
     ``robot`` may differ from the family's robot in its dynamic parameters, not in its
-    kinematic ones. Pure; vmap it over scales and dynamic parameters."""
+    kinematic ones. Pure; vmap it over scales and dynamic parameters. ``polish`` as in
+    `run_on_geometry`."""
     from .profiles import TimeScaledProfile
 
     scale = jnp.asarray(scale, float)
@@ -272,11 +278,28 @@ def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamil
     tail = lambda tree: jax.tree.map(lambda r: r[ns:], tree)
     quad = (family.node_weights * inv, family.end_weights * inv, family.order)
     return _summarise(robot, sc, geometry, family.t * inv, samples, quad, motion_all,
-                      (x, head(results)), (u_nodes, tail(results)))  # fmt: skip
+                      (x, head(results)), (u_nodes, tail(results)), polish)  # fmt: skip
+
+
+@jax.custom_jvp
+def _no_derivatives(values, inputs):
+    """``values``, refused to differentiation with respect to ``inputs`` (the run's robot,
+    scenario and geometry): peaks found without the polish have no usable derivative (their
+    search runs on stopped copies, so its derivative would silently be zero)."""
+    del inputs
+    return values
+
+
+@_no_derivatives.defjvp
+def _no_derivatives_jvp(primals, tangents):
+    raise TypeError(
+        "a run evaluated with polish=False has no derivatives: evaluate it with polish=True "
+        "(the default) to differentiate its peaks"
+    )
 
 
 def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Samples, quad,
-               motion_all: Motion, at_samples, at_nodes) -> Run:  # fmt: skip
+               motion_all: Motion, at_samples, at_nodes, polish: bool = True) -> Run:  # fmt: skip
     """Integrals, refined peaks and status of a run from the solution of its reaction
     systems: ``at_samples`` = (x = (u, lambda) per sample, the solves' verdicts) and
     ``at_nodes`` = (u per interior quadrature node, verdicts); ``quad`` = (interior node
@@ -336,9 +359,6 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     # of the run does not carry tangents through its loop (half the compile and work).
     frozen = jax.lax.stop_gradient((robot, scenario, geometry))
 
-    def refine(k, lo, hi):
-        return refine_max(lambda tt: _point(*frozen, tt)[0][k], lo, hi)
-
     # Each metric is searched, except the drive moment where it is one actuator's moment
     # (`AbstractRobot.drive_actuator`): the same values, so the same peak at the same instant.
     M = g.shape[1]
@@ -347,11 +367,28 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     searched = [k for k in range(M) if k not in alias]
     where = np.array([searched.index(alias.get(k, k)) for k in range(M)])
     idx = np.array(searched)
-    t_ref = jax.vmap(refine)(jnp.asarray(idx), lo[idx], hi[idx])[where]
     usable = hi > lo
-    # The refined values, with their gradients (at a smooth maximum its location drops out).
-    g_ref, fr_ref, s_ref = jax.vmap(lambda tt: _point(robot, scenario, geometry, tt))(t_ref)
-    g_ref = jnp.diagonal(g_ref)
+    if polish:
+        def refine(k, lo, hi):
+            return refine_max(lambda tt: _point(*frozen, tt)[0][k], lo, hi)
+
+        t_ref = jax.vmap(refine)(jnp.asarray(idx), lo[idx], hi[idx])[where]
+        # The refined values, with their gradients (at a smooth maximum its location drops
+        # out).
+        g_ref, fr_ref, s_ref = jax.vmap(lambda tt: _point(robot, scenario, geometry, tt))(t_ref)
+        g_ref = jnp.diagonal(g_ref)
+    else:  # the values where the search ended, from its own evaluations
+        def refine(k, lo, hi):
+            def value(tt):
+                gk, fr, s_E = _point(*frozen, tt)
+                return gk[k], (fr, s_E)
+
+            return refine_max(value, lo, hi, polish=False)
+
+        t_ref, g_ref, (fr_ref, s_ref) = jax.tree.map(
+            lambda x: x[where], jax.vmap(refine)(jnp.asarray(idx), lo[idx], hi[idx]))
+        inputs = eqx.filter((robot, scenario, geometry), eqx.is_inexact_array)
+        g_ref, s_ref = _no_derivatives((g_ref, s_ref), inputs)
     take_ref = usable & (jax.lax.stop_gradient(g_ref) > jax.lax.stop_gradient(g_best))
     peak = jnp.where(take_ref, g_ref, g_best)
     peak_t = jnp.where(take_ref, t_ref, t_best)

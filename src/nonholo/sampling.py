@@ -155,7 +155,7 @@ def integrate(f_samples, f_nodes, node_weights, end_weights, order) -> Array:
     return ends + jnp.sum((node_weights * f_nodes).reshape(-1, QUAD_NODES), axis=1)
 
 
-def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:
+def refine_max(value, lo, hi, steps: int = REFINE_STEPS, polish: bool = True):
     r"""Maximise ``value(t)``, smooth and unimodal on ``[lo, hi]``, by Brent's method
     (R. P. Brent, *Algorithms for Minimization without Derivatives*, 1973, ch. 5): parabolic
     steps through the three best points where they are safe, golden-section steps where
@@ -165,7 +165,19 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:
     `jax.jvp` in t) from the two best points polishes the location (kept only inside the
     bracket). Returned with the gradient stopped: the value there is differentiated by the
     caller (at a smooth interior maximum the location drops out of the peak's derivative).
-    A bracket of zero length returns ``lo``."""
+    A bracket of zero length returns ``lo``.
+
+    ``polish=False`` skips the secant step, for callers that want the peak's value and not
+    its derivative: ``value`` then returns ``(f, aux)`` and the result is ``(t, f, aux)``
+    at the best point found, with ``aux`` any pytree computed beside ``f`` (no further
+    evaluation: the program holds one copy of ``value``). The location is then within about
+    `REFINE_XTOL` of the bracket and the value within ~1e-12 of the polished one's (a
+    maximum is flat: a location off by delta changes it by f_tt delta^2 / 2; measured 7e-13
+    for a 4 ms spike in a 100 ms bracket)."""
+    if polish:
+        f_aux = lambda tt: (value(tt), None)
+    else:
+        f_aux = value
     golden = 0.5 * (3.0 - np.sqrt(5.0))
     width = hi - lo
     a0, b0 = lo + 1e-9 * width, hi - 1e-9 * width
@@ -178,9 +190,9 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:
     # the previous w, their values; d the last step, e the one before (Brent's notation).
     # The loop evaluates ``value`` once per pass (pass 0 at the first golden point), so the
     # program holds one traced copy of it (each copy of a run's point evaluation adds
-    # seconds to the compile: two in all, with the slope's).
+    # seconds to the compile: two in all with the slope's, one without the polish).
     def body(i, carry):
-        a, b, x, w, v, fx, fw, fv, d, e = carry
+        (a, b, x, w, v, fx, fw, fv, d, e), aux_x = carry
         xm = 0.5 * (a + b)
         done = jnp.abs(x - xm) <= tol2 - 0.5 * (b - a)
         # The parabola through x, w, v: accepted if it falls inside the bracket and moves
@@ -201,7 +213,8 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:
         e_new = jnp.where(para, d, e_gold)
         u = jnp.where(jnp.abs(d_new) >= tol1, x + d_new, x + signed(tol1, d_new))
         first = i == 0
-        fu = -value(jnp.where(first, x0, u))
+        fu, aux_u = f_aux(jnp.where(first, x0, u))
+        fu = -fu
         better = fu <= fx
         a2 = jnp.where(better, jnp.where(u >= x, x, a), jnp.where(u < x, u, a))
         b2 = jnp.where(better, jnp.where(u >= x, b, x), jnp.where(u < x, b, u))
@@ -215,12 +228,22 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS) -> Array:
             d_new, e_new,
         )  # fmt: skip
         filled = (a, b, x0, x0, x0, fu, fu, fu, jnp.zeros_like(d), jnp.zeros_like(e))
-        return tuple(jnp.where(first, f, jnp.where(done, c, s))
-                     for f, c, s in zip(filled, carry, stepped, strict=True))  # fmt: skip
+        state = tuple(jnp.where(first, f, jnp.where(done, c, s))
+                      for f, c, s in zip(filled, carry[0], stepped, strict=True))  # fmt: skip
+        # The extra outputs follow the best point: those of u where u became it.
+        take_u = first | (~done & better)
+        aux = jax.tree.map(lambda new, old: jnp.where(take_u, new, old), aux_u, aux_x)
+        return state, aux
 
     z = jnp.zeros_like(a0)
-    a, b, x, w, _, _, _, _, _, _ = jax.lax.fori_loop(
-        0, steps + 1, body, (a0, b0, x0, x0, x0, z, z, z, z, z))
+    # The extra outputs' shapes: ``value`` traced once more, abstractly (no computation).
+    aux0 = None if polish else jax.tree.map(
+        lambda sd: jnp.zeros(sd.shape, sd.dtype), jax.eval_shape(lambda tt: f_aux(tt)[1], a0))
+    (a, b, x, w, _, fx, _, _, _, _), aux = jax.lax.fori_loop(
+        0, steps + 1, body, ((a0, b0, x0, x0, x0, z, z, z, z, z), aux0))
+    if not polish:
+        found = hi > lo
+        return jax.lax.stop_gradient((jnp.where(found, x, lo), -fx, aux))
     # One secant step on the slope (forward-mode derivative in t, exact to rounding) from
     # the two best points: values alone cannot place a maximum closer than
     # ~sqrt(rounding / curvature), slopes can. Where the location misses the stationary

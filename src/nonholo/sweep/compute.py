@@ -317,11 +317,11 @@ class Evaluator:
                     values = dict(zip(var_names, ev, strict=True))
                     scale = values.pop(SPEED_SCALE, 1.0)
                     robot_e, _ = apply(robot_g, sc_g, values)
-                    s = run_scaled(robot_e, sc_g, geometry, fam, scale).summary
+                    s = run_scaled(robot_e, sc_g, geometry, fam, scale, polish=False).summary
                 else:
                     robot_e, sc_e = variant(ev)
                     t = jnp.linspace(0.0, _duration(plan, robot_e, sc_e), n)
-                    s = run_on_geometry(robot_e, sc_e, geometry, t).summary
+                    s = run_on_geometry(robot_e, sc_e, geometry, t, polish=False).summary
                 if not broadcast_mu:  # zip / lhs: each run's own mu is already applied
                     return jax.vmap(lambda m: _summary_outputs(robot_e, s, 1.0))(mu)
                 return jax.vmap(lambda m: _summary_outputs(robot_e, s, robot_e.mu / m))(mu)
