@@ -78,3 +78,35 @@ def test_no_lapack_call_in_a_robots_batched_run(make):
 
     text = jax.jit(jax.vmap(both)).lower(jnp.array([robot.m1, 2.0 * robot.m1])).as_text()
     assert "lapack" not in text.lower() and "getrf" not in text.lower()
+
+
+@pytest.mark.parametrize("kind", ["three_wheel", "two_wheel"])
+def test_reduced_reaction_solve_equals_the_whole_system(kind):
+    """Each robot's actuators drive coordinates of their own (`actuated_coordinates`, checked
+    against `actuation`), so the inverse dynamics eliminates only the multipliers' square
+    system (`nonholo.lagrange.solve_reactions`): the same solution as numpy's LAPACK solve of
+    the whole system [B A^T] x = b, and the assembled inverse the whole system's inverse, on
+    random configurations (measured: 9e-16 relative; condition numbers up to 90)."""
+    from nonholo.lagrange import reaction_inverse_matrix, reaction_matrix, solve_reactions
+
+    robot = nh.robocar_c80() if kind == "three_wheel" else nh.pioneer_2dx()
+    actuated = type(robot).actuated_coordinates
+    B = np.asarray(robot.actuation())
+    assert np.array_equal(B, np.eye(B.shape[0])[:, list(actuated)])
+    rng = np.random.default_rng(3)
+    nq = B.shape[0]
+    q = rng.uniform(-1.2, 1.2, size=(200, nq))  # angles within +-70 deg: A_R^T regular
+    rhs = rng.normal(size=(200, nq)) * 100.0
+    C = np.asarray(jax.vmap(lambda q: reaction_matrix(robot.load_constraints, B, q))(q))
+    ref = np.linalg.solve(C, rhs[..., None])[..., 0]
+    solve = jax.jit(jax.vmap(lambda q, b: solve_reactions(robot.load_constraints, B, q, b,
+                                                          actuated)))  # fmt: skip
+    x = np.asarray(solve(q, rhs))
+    scale = np.max(np.abs(ref), axis=1, keepdims=True)
+    assert np.max(np.abs(x - ref) / scale) <= 1e-13
+    inv = np.asarray(jax.jit(jax.vmap(
+        lambda q: reaction_inverse_matrix(robot.load_constraints, B, q, actuated)))(q))
+    ref_inv = np.linalg.inv(C)
+    assert np.max(np.abs(inv - ref_inv)) <= 1e-13 * np.max(np.abs(ref_inv))
+    with pytest.raises(ValueError, match="actuated coordinates"):
+        solve_reactions(robot.load_constraints, B, q[0], rhs[0], actuated[:-1])

@@ -14,7 +14,10 @@ differentiation of $T$. The multipliers are the ground forces that enforce the c
 
 - Inverse dynamics (`inverse_dynamics`): given $q, \dot q, \ddot q$ from the kinematics, solve
   the square linear system $[B \;\; A^T] \, [u; \lambda] = M\ddot q + c - Q$ (LU with
-  partial pivoting, `nonholo._linalg`).
+  partial pivoting, `nonholo._linalg`). Where each actuator drives one coordinate of its own
+  (B a selection of columns of the identity, ``actuated`` naming them), the rows of the other
+  coordinates hold the multipliers alone: $A_R^T \lambda = b_R$ is solved (nc unknowns
+  instead of nq), then $u = b_S - A_S^T \lambda$ on the actuated rows S (`solve_reactions`).
 - Forward dynamics (`forward_dynamics`): given $u$, solve
   $\begin{bmatrix} M & -A^T \\ A & 0 \end{bmatrix}
    \begin{bmatrix} \ddot q \\ \lambda \end{bmatrix}
@@ -28,6 +31,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import lineax as lx
+import numpy as np
 
 from . import _linalg
 from ._types import Array
@@ -69,6 +73,68 @@ def reaction_matrix(constraints: Callable, actuation: Array, q: Array) -> Array:
     return mat
 
 
+def _rows(nq: int, nc: int, actuated) -> tuple[np.ndarray, np.ndarray]:
+    """The unactuated rows R and the actuated rows S (in actuator order) of a system with
+    one coordinate per actuator; refused unless R is as long as the multipliers."""
+    S = np.asarray(actuated, dtype=int)
+    R = np.array([i for i in range(nq) if i not in set(S.tolist())], dtype=int)
+    if len(R) != nc or len(set(S.tolist())) != len(S):
+        raise ValueError(
+            f"inverse_dynamics: {len(S)} distinct actuated coordinates + {nc} constraints must "
+            f"equal {nq} coordinates, got actuated = {tuple(S.tolist())}"
+        )
+    return R, S
+
+
+def _take(x: Array, rows: np.ndarray) -> Array:
+    """The rows ``rows`` (static) of ``x``, as static slices: no gather under vmap."""
+    return jnp.stack([x[int(i)] for i in rows])
+
+
+def solve_reactions(constraints: Callable, actuation: Array, q: Array, rhs: Array,
+                    actuated: tuple[int, ...] | None = None) -> Array:  # fmt: skip
+    r"""$x = [u; \lambda]$ with $[B \;\; A(q)^T]\,x$ = ``rhs`` (nq,). ``actuated``: the
+    coordinate that each actuator drives, where B is that selection of the identity's columns
+    (``AbstractRobot.actuated_coordinates``); then only the multipliers' square system is
+    eliminated (the unactuated rows), and u follows from the actuated rows by one product.
+    Otherwise (None) the whole system is."""
+    if actuated is None:
+        return _linalg.solve(reaction_matrix(constraints, actuation, q), rhs)
+    At = constraints(q).T  # (nq, nc)
+    R, S = _rows(At.shape[0], At.shape[1], actuated)
+    lam = _linalg.solve(_take(At, R), _take(rhs, R))
+    # u = b_S - A_S^T lambda by scalar sums (a batched small dot_general is slower under vmap)
+    u = [rhs[int(i)] - sum(At[int(i), m] * lam[m] for m in range(At.shape[1])) for i in S]
+    return jnp.concatenate([jnp.stack(u), lam])
+
+
+def reaction_inverse_matrix(constraints: Callable, actuation: Array, q: Array,
+                            actuated: tuple[int, ...] | None = None) -> Array:  # fmt: skip
+    r"""The inverse of $[B \;\; A(q)^T]$ (nq, nq), so that `solve_reactions` is one product
+    with it; with ``actuated`` (as there) assembled from the inverse $G$ of the unactuated
+    rows' $A_R^T$ (nc, nc): column i of the inverse is $[-A_S^T G_{:,p}; G_{:,p}]$ for the
+    p-th unactuated coordinate i, and $[e_j; 0]$ for the coordinate of actuator j."""
+    if actuated is None:
+        return _linalg.inv(reaction_matrix(constraints, actuation, q))
+    At = constraints(q).T
+    nq, nc = At.shape
+    R, S = _rows(nq, nc, actuated)
+    G = _linalg.inv(_take(At, R))
+    # -A_S^T G by scalar sums (a batched small dot_general is slower under vmap)
+    top = [[-sum(At[int(i), m] * G[m, p] for m in range(nc)) for p in range(nc)] for i in S]
+    # Entry by entry (static positions): one fused concatenation under vmap.
+    where_r = {int(i): p for p, i in enumerate(R)}
+    where_s = {int(i): j for j, i in enumerate(S)}
+    zero, one = jnp.zeros((), At.dtype), jnp.ones((), At.dtype)
+    rows = []
+    for j in range(len(S)):
+        rows.append([top[j][where_r[i]] if i in where_r else (one if where_s[i] == j else zero)
+                     for i in range(nq)])  # fmt: skip
+    for m in range(nc):
+        rows.append([G[m, where_r[i]] if i in where_r else zero for i in range(nq)])
+    return jnp.stack([jnp.stack(r) for r in rows])
+
+
 def inverse_dynamics(
     kinetic_energy: Callable,
     constraints: Callable,
@@ -77,6 +143,7 @@ def inverse_dynamics(
     q: Array,
     qd: Array,
     qdd: Array,
+    actuated: tuple[int, ...] | None = None,
 ) -> tuple[Array, Array, lx.RESULTS]:
     """Actuator moments ``u`` (nu,) and multipliers ``lam`` (nc,) for a prescribed motion,
     with the linear solver's verdict (a singular system is data, never an exception).
@@ -84,10 +151,10 @@ def inverse_dynamics(
     Requires nu + nc = nq (one unknown per equation), true for the robots here. The square
     system is solved by LU with partial pivoting in plain XLA operations
     (`nonholo._linalg.solve`: no LAPACK custom call, which deadlocked XLA:CPU's thread pool
-    inside vmapped runs; lineax's LU cost 4x as much per sample)."""
+    inside vmapped runs; lineax's LU cost 4x as much per sample); with ``actuated`` only its
+    multipliers' part (`solve_reactions`)."""
     lhs = dynamics_lhs(kinetic_energy, passive_forces, q, qd, qdd)
-    mat = reaction_matrix(constraints, actuation, q)
-    x = _linalg.solve(mat, lhs)
+    x = solve_reactions(constraints, actuation, q, lhs, actuated)
     nu = actuation.shape[1]
     return x[:nu], x[nu:], _verdict(x)
 

@@ -18,9 +18,8 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 
-from . import _linalg
 from ._types import Array, Bool, Float
-from .lagrange import dynamics_lhs, inverse_dynamics, reaction_matrix
+from .lagrange import dynamics_lhs, inverse_dynamics, reaction_inverse_matrix
 from .motion import Motion
 
 #: A rate within this many smooth-sign widths of zero makes the resistance it drives (and any
@@ -129,7 +128,8 @@ def loads_at(robot, q, qd, qdd):
     solver's verdict."""
     B = robot.actuation()
     u, lam, result = inverse_dynamics(
-        robot.kinetic_energy, robot.load_constraints, robot.passive_forces, B, q, qd, qdd
+        robot.kinetic_energy, robot.load_constraints, robot.passive_forces, B, q, qd, qdd,
+        type(robot).actuated_coordinates,
     )
     friction, normal = robot.wheel_loads(q, qd, qdd, lam)
     return u, lam, friction, normal, result
@@ -144,7 +144,8 @@ def reaction_inverse(robot, q: Float[Array, "n nq"]) -> tuple[Array, lx.RESULTS]
     B = robot.actuation()
 
     def one(q):
-        inv = _linalg.inv(reaction_matrix(robot.load_constraints, B, q))
+        inv = reaction_inverse_matrix(robot.load_constraints, B, q,
+                                      type(robot).actuated_coordinates)  # fmt: skip
         ok = jnp.all(jnp.isfinite(inv))
         return inv, lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.singular)
 

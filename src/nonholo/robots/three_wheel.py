@@ -127,6 +127,7 @@ class ThreeWheelRobot(AbstractRobot):
         (("v_A",), "v_A [m/s]"),
     )
     kinematic_fields: ClassVar[tuple[str, ...]] = ("l", "k", "r")
+    actuated_coordinates: ClassVar[tuple[int, ...] | None] = (4, 5)  # M_n on psi, M_s on phi
     paper_figure: ClassVar[int | None] = 6
     drive_actuator: ClassVar[int | None] = 0  # the drive moment M_n (`drive_torque`)
     positive_fields: ClassVar[tuple[str, ...]] = (
