@@ -161,17 +161,18 @@ def test_lobatto_rule_is_exact_up_to_its_degree(interior):
     assert abs(rule(k) - 1.0 / (k + 1)) > 1e-6
 
 
-@pytest.mark.parametrize(
-    "name, f, lo, hi, t_star",
-    [
-        ("parabola", lambda t: 2.0 - (t - 0.3) ** 2, 0.0, 1.0, 0.3),
-        ("sine", jnp.sin, 0.0, 3.0, np.pi / 2),
-        # a 4 ms spike near the start of a 100 ms bracket, as the C80's steering moment after
-        # a join: t exp(-t / tau) peaks at tau
-        ("spike", lambda t: t * jnp.exp(-t / 0.004), 0.0, 0.1, 0.004),
-        ("narrow Gaussian", lambda t: jnp.exp(-(((t - 0.0731) / 0.002) ** 2)), 0.05, 0.1, 0.0731),
-    ],
-)
+#: Smooth unimodal functions on a bracket, with their maximum's location: (name, f, lo, hi, t*).
+REFINE_CASES = [
+    ("parabola", lambda t: 2.0 - (t - 0.3) ** 2, 0.0, 1.0, 0.3),
+    ("sine", jnp.sin, 0.0, 3.0, np.pi / 2),
+    # a 4 ms spike near the start of a 100 ms bracket, as the C80's steering moment after a
+    # join: t exp(-t / tau) peaks at tau
+    ("spike", lambda t: t * jnp.exp(-t / 0.004), 0.0, 0.1, 0.004),
+    ("narrow Gaussian", lambda t: jnp.exp(-(((t - 0.0731) / 0.002) ** 2)), 0.05, 0.1, 0.0731),
+]
+
+
+@pytest.mark.parametrize("name, f, lo, hi, t_star", REFINE_CASES)
 def test_refine_max_finds_the_stationary_point(name, f, lo, hi, t_star):
     """Brent's search plus the secant polish puts the maximum of a smooth unimodal function
     on its analytic location to 1e-12 of the bracket (measured 0 to 6e-14), with the
@@ -184,15 +185,7 @@ def test_refine_max_finds_the_stationary_point(name, f, lo, hi, t_star):
     assert np.all(np.asarray(batch) == t)
 
 
-@pytest.mark.parametrize(
-    "name, f, lo, hi, t_star",
-    [
-        ("parabola", lambda t: 2.0 - (t - 0.3) ** 2, 0.0, 1.0, 0.3),
-        ("sine", jnp.sin, 0.0, 3.0, np.pi / 2),
-        ("spike", lambda t: t * jnp.exp(-t / 0.004), 0.0, 0.1, 0.004),
-        ("narrow Gaussian", lambda t: jnp.exp(-(((t - 0.0731) / 0.002) ** 2)), 0.05, 0.1, 0.0731),
-    ],
-)
+@pytest.mark.parametrize("name, f, lo, hi, t_star", REFINE_CASES)
 def test_refine_max_without_polish_returns_the_value_found(name, f, lo, hi, t_star):
     """``polish=False`` (what sweeps use): Brent's best point, its value and the extra outputs
     computed beside it. The location within 1e-6 of the bracket (measured 5e-8 for the
