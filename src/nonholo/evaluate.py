@@ -190,8 +190,9 @@ def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Arra
     Pure; vmap it over profiles and dynamic parameters that share a geometry.
 
     ``polish=False``: the refined peaks without the polish that their derivatives need
-    (`nonholo.sampling.refine_max`): the same values to rounding from a smaller program
-    (what sweeps compute); differentiating such a run raises."""
+    (`nonholo.sampling.refine_max`): the same values to about 1e-10 (the instants within 1e-7
+    of their brackets, any instant of a plateau) from a smaller program (what sweeps
+    compute); differentiating such a run raises."""
     samples, quad, motion_all = _sampled(robot, scenario, geometry, t)
     one = lambda q, qd, qdd: loads_at(robot, q, qd, qdd)
     u, lam, _, _, results = jax.vmap(one)(motion_all.q, motion_all.qd, motion_all.qdd)

@@ -75,10 +75,11 @@ class AbstractRobot(eqx.Module):
       solved geometry.
     - `kinematics_panels`: the kinematics figure, panel by panel: (series names, axis label).
     - `paper_figure`: the number of the paper's kinematics figure this robot reproduces.
-    - `actuated_coordinates`: where each actuator drives one coordinate of its own
-      (`actuation` that selection of the identity's columns), the index in ``q`` of actuator
-      j's coordinate: the inverse dynamics then eliminates only the multipliers' square
-      system (`nonholo.lagrange.solve_reactions`); None: the whole reaction system.
+    - `actuated_coordinates`: where each actuator drives one coordinate of its own, the
+      index in ``q`` of actuator j's coordinate; `actuation` must then be exactly that
+      selection of the identity's columns (tests/test_linalg.py checks the robots here). The
+      inverse dynamics then eliminates only the multipliers' square system
+      (`nonholo.lagrange.solve_reactions`); None: the whole reaction system.
     - `drive_actuator`: the index of the actuator whose moment `drive_torque` is, where it is
       one actuator's (then the drive moment's peak is that actuator's, not searched again);
       None where the drive moment combines several.
