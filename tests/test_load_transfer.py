@@ -262,3 +262,30 @@ def test_height_is_a_checked_dynamics_axis(make):
         P.check_values(robot, sc, {"robot.h_z": -0.1})
     with pytest.raises(ValueError, match=r"\.h_z must lie in \[0, inf\]"):
         make(h_z=-0.1)
+
+
+@pytest.mark.parametrize("kind", ["three_wheel", "two_wheel"])
+def test_loads_scale_with_the_speed_as_the_speed_family_assumes(kind):
+    """The contracts `nonholo.evaluate.run_scaled` builds on, at random states of a tall
+    variant: the normal loads at rates c qd and accelerations c^2 qdd are static + c^2 (their
+    value at (qd, qdd) - static) (`dynamic_normal_loads`), and the friction is linear in the
+    multipliers under given loads (`friction_forces`)."""
+    robot = nh.robocar_c80(h_z=0.5) if kind == "three_wheel" else nh.pioneer_2dx(h_z=0.1)
+    nq = len(robot.coordinate_names)
+    rng = np.random.default_rng(3)
+    q, qd, qdd = (jnp.asarray(rng.normal(size=nq)) for _ in range(3))
+    static = robot.normal_loads()
+    at_1 = robot.dynamic_normal_loads(q, qd, qdd)
+    assert np.max(np.abs(np.asarray(at_1 - static))) > 1e-3 * np.max(np.asarray(static))
+    for c in (0.3, 1.7):
+        at_c = robot.dynamic_normal_loads(q, c * qd, c**2 * qdd)
+        assert_close(at_c, static + c**2 * (at_1 - static), rtol=1e-13, atol=0.0)
+    nc = robot.load_constraints(q).shape[0]
+    lam1, lam2 = (jnp.asarray(rng.normal(size=nc) * 100.0) for _ in range(2))
+    F = lambda lam: robot.friction_forces(q, lam, at_1)
+    assert_close(F(2.0 * lam1 - 0.5 * lam2), 2.0 * F(lam1) - 0.5 * F(lam2), rtol=1e-13,
+                 atol=1e-12)  # fmt: skip
+    # wheel_loads is friction_forces under the dynamic loads
+    friction, normal = robot.wheel_loads(q, qd, qdd, lam1)
+    assert_close(friction, F(lam1), rtol=0.0, atol=0.0)
+    assert_close(normal, at_1, rtol=0.0, atol=0.0)

@@ -20,7 +20,8 @@ DYNAMIC = {"three_wheel": ("robot.m1", "robot.M_o"), "two_wheel": ("robot.m1", "
 
 
 def _robot(kind):
-    return nh.robocar_c80() if kind == "three_wheel" else nh.pioneer_2dx()
+    # With load transfer (h_z > 0): the normal loads of a scaled run are formed from scale 1's.
+    return nh.robocar_c80(h_z=0.4) if kind == "three_wheel" else nh.pioneer_2dx(h_z=0.15)
 
 
 @pytest.mark.heavy  # ~90 s; the sweep tests check the same path on every default run

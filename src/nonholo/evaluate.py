@@ -44,6 +44,7 @@ from .sampling import (
     integrate,
     quadrature_nodes,
     refine_max,
+    sample_weights,
 )
 from .scenario import Scenario
 
@@ -174,13 +175,14 @@ def _sampled(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"
     interior nodes together (nodes lie inside pieces: right limits)."""
     samples = event_samples(scenario, geometry, t)
     nodes, node_w, end_w, order = quadrature_nodes(samples)
+    sample_w = sample_weights(end_w, order)
     nq = nodes.shape[0]
     motion_all = motion_at(
         robot, scenario, geometry, jnp.concatenate([samples.t, nodes]),
         jnp.concatenate([samples.left, jnp.zeros(nq, bool)]),
         jnp.concatenate([samples.piece, -jnp.ones(nq, int)]),
     )  # fmt: skip
-    return samples, (node_w, end_w, order), motion_all
+    return samples, (node_w, end_w, order, sample_w), motion_all
 
 
 def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"], *,
@@ -220,6 +222,7 @@ class SpeedFamily(eqx.Module):
     samples: Samples
     node_weights: Float[Array, " m"]  # the quadrature at scale 1 (`quadrature_nodes`)
     end_weights: Float[Array, " k"]
+    sample_weights: Float[Array, " n"]  # `nonholo.sampling.sample_weights`
     motion: Motion
     inverse: tuple
     order: Int[Array, " n"]  # the samples in time order (`Samples.order`: the same at any scale)
@@ -238,8 +241,9 @@ def speed_family(robot, scenario: Scenario, geometry: Geometry,
                  t: Float[Array, " n"]) -> SpeedFamily:  # fmt: skip
     """The `SpeedFamily` of ``scenario``'s profile (scale 1) sampled on the grid ``t`` plus
     events, on a solved `Geometry`. Only the robot's kinematic parameters matter here."""
-    samples, (node_w, end_w, order), motion_all = _sampled(robot, scenario, geometry, t)
+    samples, (node_w, end_w, order, sample_w), motion_all = _sampled(robot, scenario, geometry, t)
     return SpeedFamily(t=t, samples=samples, node_weights=node_w, end_weights=end_w,
+                       sample_weights=sample_w,
                        motion=motion_all, inverse=reaction_inverse(robot, motion_all.q),
                        order=order)  # fmt: skip
 
@@ -275,11 +279,19 @@ def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamil
     passive = jax.vmap(robot.passive_forces)(motion_all.q, motion_all.qd)
     x = scale**2 * x1[:ns] - jnp.einsum("nij,nj->ni", A_inv[:ns], passive[:ns])
     u_nodes = scale**2 * x1[ns:, :nu] - jnp.einsum("nij,nj->ni", A_inv[ns:, :nu], passive[ns:])
+    # The normal loads are affine in the accelerations (`AbstractRobot.dynamic_normal_loads`),
+    # which scale by c^2: static + c^2 (scale 1's - static), with scale 1's formed once.
+    N_static = robot.normal_loads()
+    N1 = jax.vmap(robot.dynamic_normal_loads)(m1.q[:ns], m1.qd[:ns], m1.qdd[:ns])
+    normal = N_static + scale**2 * (N1 - N_static)
+    friction = jax.vmap(robot.friction_forces)(m1.q[:ns], x[:, nu:], normal)
     head = lambda tree: jax.tree.map(lambda r: r[:ns], tree)
     tail = lambda tree: jax.tree.map(lambda r: r[ns:], tree)
-    quad = (family.node_weights * inv, family.end_weights * inv, family.order)
+    quad = (family.node_weights * inv, family.end_weights * inv, family.order,
+            family.sample_weights * inv)  # fmt: skip
     return _summarise(robot, sc, geometry, family.t * inv, samples, quad, motion_all,
-                      (x, head(results)), (u_nodes, tail(results)), polish)  # fmt: skip
+                      (x, head(results)), (u_nodes, tail(results)), polish,
+                      wheel=(friction, normal))  # fmt: skip
 
 
 @jax.custom_jvp
@@ -300,11 +312,14 @@ def _no_derivatives_jvp(primals, tangents):
 
 
 def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Samples, quad,
-               motion_all: Motion, at_samples, at_nodes, polish: bool = True) -> Run:  # fmt: skip
+               motion_all: Motion, at_samples, at_nodes, polish: bool = True,
+               wheel=None) -> Run:  # fmt: skip
     """Integrals, refined peaks and status of a run from the solution of its reaction
     systems: ``at_samples`` = (x = (u, lambda) per sample, the solves' verdicts) and
     ``at_nodes`` = (u per interior quadrature node, verdicts); ``quad`` = (interior node
-    weights, end weights, time order of the samples), `nonholo.sampling.quadrature_nodes`.
+    weights, end weights, time order of the samples, sample weights),
+    `nonholo.sampling.quadrature_nodes` and `nonholo.sampling.sample_weights`;
+    ``wheel``: (friction, normal loads) at the samples where the caller formed them.
     The loads (friction, normal loads) are formed at the samples only; the interior nodes
     serve the integrals, which need u alone."""
     profile = scenario.profile
@@ -317,30 +332,35 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     u_q, results_q = at_nodes
     nodes_solved = jnp.all(results_q == lx.RESULTS.successful)
     nodes_ok = nodes_solved & jnp.all(jnp.isfinite(u_q))
-    L = loads_from_solution(robot, motion, *at_samples, also_ok=nodes_ok)
     nw, nu = len(robot.wheel_contacts), len(robot.actuator_names)
     ratios = robot.gear_ratios()
     valid = samples.valid
 
     # -- integrals: Gauss-Lobatto on every interval between consecutive samples -----------
-    node_w, end_w, order = quad
-    integral = lambda fs, fq: integrate(fs, fq, node_w, end_w, order)
+    node_w, end_w, order, sample_w = quad
     B = robot.actuation()
     u_s = at_samples[0][:, :nu]  # unmasked (a failed run's summary is NaN anyway)
     power_s = jnp.sum(u_s * (motion.qd @ B), axis=-1)
     power_q = jnp.sum(u_q * (motion_q.qd @ B), axis=-1)
-    per_interval = integral(power_s, power_q)
-    energy = jnp.sum(per_interval)
+    # Whole-run integrals as weighted sums (`nonholo.sampling.sample_weights`).
+    total = lambda fs, fq: sample_w @ fs + node_w @ fq
+    energy = total(power_s, power_q)
     duration = t[-1] - t[0]
-    rms = lambda xs, xq: jnp.sqrt(jnp.sum(integral(xs**2, xq**2))
-                                  / jnp.where(duration > 0, duration, 1.0))  # fmt: skip
-    rms_motor = jax.vmap(rms, in_axes=1)(u_s / ratios, u_q / ratios)
-    drive = lambda u: jax.vmap(robot.drive_torque)(u) / ratios[0]
-    rms_drive_motor = rms(drive(u_s), drive(u_q))
-    # Energy since t[0] at each sample: cumulative over the time-ordered intervals.
+    span = jnp.where(duration > 0, duration, 1.0)
+    rms_motor = jnp.sqrt(total((u_s / ratios) ** 2, (u_q / ratios) ** 2) / span)
+    if robot.drive_actuator is not None:  # the drive moment is that actuator's moment
+        k = robot.drive_actuator
+        rms_drive_motor = rms_motor[k] * (ratios[k] / ratios[0])
+    else:
+        drive = lambda u: jax.vmap(robot.drive_torque)(u) / ratios[0]
+        rms_drive_motor = jnp.sqrt(total(drive(u_s) ** 2, drive(u_q) ** 2) / span)
+    # Energy since t[0] at each sample: cumulative over the time-ordered intervals (for the
+    # loads' series; a summary alone does not form it).
+    per_interval = integrate(power_s, power_q, node_w, end_w, order)
     cum = jnp.concatenate([jnp.zeros(1), jnp.cumsum(per_interval)])
     position = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0]))
-    L = eqx.tree_at(lambda x: x.energy, L, jnp.where(L.ok, cum[position], jnp.nan))
+    L = loads_from_solution(robot, motion, *at_samples, also_ok=nodes_ok, wheel=wheel,
+                            energy=cum[position])  # fmt: skip
 
     # -- peaks: largest sampled value, refined inside its smooth piece ---------------------
     g = jnp.where(valid[:, None], _metrics(L), -jnp.inf)  # (n, M)

@@ -170,30 +170,40 @@ def loads(robot, motion: Motion, inverse: tuple[Array, lx.RESULTS] | None = None
 
 
 def loads_from_solution(robot, motion: Motion, x: Float[Array, "n nq"], results,
-                        also_ok=True) -> Loads:  # fmt: skip
+                        also_ok=True, wheel=None, energy=None) -> Loads:  # fmt: skip
     """The `Loads` along ``motion`` from each sample's solution ``x`` = (u, lambda) of the
     reaction system and the solves' verdicts ``results`` (per sample); ``also_ok``: a further
-    condition for `Loads.ok` (where false, every float output is NaN)."""
+    condition for `Loads.ok` (where false, every float output is NaN). ``wheel``: the
+    (friction, normal load) of every sample if the caller formed them (else
+    `AbstractRobot.wheel_loads`); ``energy``: the energy at every sample if the caller
+    integrated it (else the trapezoid over the samples)."""
     B = robot.actuation()
     nu = B.shape[1]
     u, lam = x[:, :nu], x[:, nu:]
-    friction, normal = jax.vmap(robot.wheel_loads)(motion.q, motion.qd, motion.qdd, lam)
+    if wheel is None:
+        wheel = jax.vmap(robot.wheel_loads)(motion.q, motion.qd, motion.qdd, lam)
+    friction, normal = wheel
     failed = results != lx.RESULTS.successful
     result = jax.tree.map(lambda r: r[jnp.argmax(failed)], results)  # the first failure, if any
     power = jnp.sum(u * (motion.qd @ B), axis=-1)
-    dt = jnp.diff(motion.t)
-    energy = jnp.concatenate([jnp.zeros(1), jnp.cumsum(0.5 * (power[1:] + power[:-1]) * dt)])
+    if energy is None:
+        dt = jnp.diff(motion.t)
+        energy = jnp.concatenate([jnp.zeros(1),
+                                  jnp.cumsum(0.5 * (power[1:] + power[:-1]) * dt)])  # fmt: skip
     idx = [robot.coordinate_names.index(c) for c in robot.smooth_sign_coordinates]
     near_zero = jnp.abs(motion.qd[:, idx]) < REGULARISED_WIDTHS * robot.sign_width
     regularised = jnp.any(near_zero, axis=1) if idx else jnp.zeros(motion.t.shape, dtype=bool)
     ratios = robot.gear_ratios()
-    floats = dict(
-        u=u, u_motor=u / ratios, drive=robot.drive_torque(u),
-        drive_motor=robot.drive_torque(u) / ratios[0], lam=lam, friction=friction,
-        normal_load=normal, friction_limit=robot.mu * normal, power=power, energy=energy,
-    )  # fmt: skip
-    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in floats.values()]))
+    # The outputs that the others are formed from are checked: the rest are their products
+    # with finite parameters (gear ratios, mu) and sums (energy: of the power, or the
+    # caller's integral, whose inputs the caller checks).
+    primary = dict(u=u, lam=lam, friction=friction, normal_load=normal, power=power)
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in primary.values()]))
     ok = motion.ok & ~jnp.any(failed) & finite & also_ok
+    floats = dict(
+        primary, energy=energy, u_motor=u / ratios, drive=robot.drive_torque(u),
+        drive_motor=robot.drive_torque(u) / ratios[0], friction_limit=robot.mu * normal,
+    )  # fmt: skip
     floats = {k: jnp.where(ok, x, jnp.nan) for k, x in floats.items()}
     return Loads(t=motion.t, **floats, regularised=regularised, result=result, ok=ok,
                  robot_type=type(robot))  # fmt: skip

@@ -155,6 +155,16 @@ def integrate(f_samples, f_nodes, node_weights, end_weights, order) -> Array:
     return ends + jnp.sum((node_weights * f_nodes).reshape(-1, QUAD_NODES), axis=1)
 
 
+def sample_weights(end_weights, order) -> Array:
+    """The weight of each sample (n, in the samples' own order) in the whole integral of
+    `quadrature_nodes`: the end weights of the (at most two) intervals it closes or opens.
+    Then the integral over the run is ``sample_weights @ f_samples + node_weights @
+    f_nodes``, the sum of `integrate`'s intervals without gathering the samples into time
+    order for every quantity."""
+    n = order.shape[0]
+    return jnp.zeros(n).at[order[:-1]].add(end_weights).at[order[1:]].add(end_weights)
+
+
 def refine_max(value, lo, hi, steps: int = REFINE_STEPS, polish: bool = True):
     r"""Maximise ``value(t)``, smooth and unimodal on ``[lo, hi]``, by Brent's method
     (R. P. Brent, *Algorithms for Minimization without Derivatives*, 1973, ch. 5): parabolic

@@ -189,12 +189,33 @@ class AbstractRobot(eqx.Module):
     def normal_loads(self) -> Array:
         """Static normal load of each wheel contact, in `wheel_contacts` order (N)."""
 
+    def dynamic_normal_loads(self, q: Array, qd: Array, qdd: Array) -> Array:
+        """Normal load of each wheel contact at one sample of the motion (N), with any load
+        transfer by the accelerations. The default: the static `normal_loads`.
+
+        Contract: affine in the accelerations, so that at the same configuration with rates
+        ``c qd`` and accelerations ``c**2 qdd`` (a speed scale c) it equals ``static + c**2
+        (value at (qd, qdd) - static)``: `nonholo.evaluate.run_scaled` forms the loads of
+        every speed scale that way. (A rigid body's d'Alembert forces are affine in its
+        acceleration, which is affine in qdd and quadratic in qd.)"""
+        del q, qd, qdd
+        return self.normal_loads()
+
+    def friction_forces(self, q: Array, lam: Array, normal: Array) -> Array:
+        """Ground friction (circumferential, transverse) of each wheel contact (nw, 2) (N)
+        from the multipliers ``lam`` and the contacts' normal loads ``normal`` (which share
+        a lumped force between wheels). Contract: linear in ``lam``. The default:
+        `contact_forces`, whatever the loads."""
+        del normal
+        forces = self.contact_forces(q, lam)
+        return jnp.stack([forces[w] for w in self.wheel_contacts])
+
     def wheel_loads(self, q: Array, qd: Array, qdd: Array, lam: Array) -> tuple[Array, Array]:
         """Per wheel contact, in `wheel_contacts` order: the ground friction (circumferential,
-        transverse) (nw, 2) and the normal load (nw,) (N) at one sample of the motion. The
-        default: `contact_forces` from the multipliers and the static `normal_loads`."""
-        forces = self.contact_forces(q, lam)
-        return jnp.stack([forces[w] for w in self.wheel_contacts]), self.normal_loads()
+        transverse) (nw, 2) and the normal load (nw,) (N) at one sample of the motion:
+        `friction_forces` under the `dynamic_normal_loads`."""
+        normal = self.dynamic_normal_loads(q, qd, qdd)
+        return self.friction_forces(q, lam, normal), normal
 
     def friction_cones(self, q: Array, qd: Array, qdd: Array, lam: Array
                        ) -> tuple[Array, Array, Array]:  # fmt: skip

@@ -335,16 +335,14 @@ class ThreeWheelRobot(AbstractRobot):
         f2z, f4 = self._lumped_forces(q, lam)
         return {"2": 0.5 * f2z, "3": 0.5 * f2z, "4": f4}
 
-    def wheel_loads(self, q: Array, qd: Array, qdd: Array, lam: Array) -> tuple[Array, Array]:
-        """Friction (nw, 2) and normal load (nw,) of wheels 2, 3, 4 at one sample (N): the
-        loads with load transfer (`dynamic_normal_loads`); the force of the substitute wheel
-        2z split between wheels 2 and 3 in proportion to their loads, F_i = F_2z N_i /
-        (N_2 + N_3), so that both use the same share of their limit mu N_i (equal
-        utilisation, docs/models.md)."""
-        N = self.dynamic_normal_loads(q, qd, qdd)
+    def friction_forces(self, q: Array, lam: Array, normal: Array) -> Array:
+        """Friction (nw, 2) of wheels 2, 3, 4 (N) under the normal loads ``normal`` (with load
+        transfer, `dynamic_normal_loads`): the force of the substitute wheel 2z split between
+        wheels 2 and 3 in proportion to their loads, F_i = F_2z N_i / (N_2 + N_3), so that
+        both use the same share of their limit mu N_i (equal utilisation, docs/models.md)."""
         f2z, f4 = self._lumped_forces(q, lam)
-        axle = N[0] + N[1]
-        return jnp.stack([f2z * (N[0] / axle), f2z * (N[1] / axle), f4]), N
+        axle = normal[0] + normal[1]
+        return jnp.stack([f2z * (normal[0] / axle), f2z * (normal[1] / axle), f4])
 
     def friction_cones(self, q: Array, qd: Array, qdd: Array, lam: Array
                        ) -> tuple[Array, Array, Array]:  # fmt: skip

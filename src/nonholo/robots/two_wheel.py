@@ -321,17 +321,15 @@ class TwoWheelRobot(AbstractRobot):
         return {"2": jnp.stack([lam[1], 0.5 * lam[0]]), "3": jnp.stack([lam[2], 0.5 * lam[0]]),
                 "4": jnp.stack([lam[3], z])}  # fmt: skip
 
-    def wheel_loads(self, q: Array, qd: Array, qdd: Array, lam: Array) -> tuple[Array, Array]:
-        """Friction (nw, 2) and normal load (nw,) of wheels 2, 3, 4 at one sample (N): the
-        loads with load transfer (`dynamic_normal_loads`); the axle's lateral force lambda1
-        split between wheels 2 and 3 in proportion to their loads (docs/models.md)."""
-        N = self.dynamic_normal_loads(q, qd, qdd)
-        axle = N[0] + N[1]
+    def friction_forces(self, q: Array, lam: Array, normal: Array) -> Array:
+        """Friction (nw, 2) of wheels 2, 3, 4 (N) under the normal loads ``normal`` (with load
+        transfer, `dynamic_normal_loads`): the axle's lateral force lambda1 split between
+        wheels 2 and 3 in proportion to their loads (docs/models.md)."""
+        axle = normal[0] + normal[1]
         z = jnp.zeros_like(lam[0])
-        friction = jnp.stack([jnp.stack([lam[1], lam[0] * (N[0] / axle)]),
-                              jnp.stack([lam[2], lam[0] * (N[1] / axle)]),
-                              jnp.stack([lam[3], z])])  # fmt: skip
-        return friction, N
+        return jnp.stack([jnp.stack([lam[1], lam[0] * (normal[0] / axle)]),
+                          jnp.stack([lam[2], lam[0] * (normal[1] / axle)]),
+                          jnp.stack([lam[3], z])])  # fmt: skip
 
     def friction_cones_problem(self) -> str | None:
         h_z = np.asarray(self.h_z)
