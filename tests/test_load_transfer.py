@@ -289,3 +289,31 @@ def test_loads_scale_with_the_speed_as_the_speed_family_assumes(kind):
     friction, normal = robot.wheel_loads(q, qd, qdd, lam1)
     assert_close(friction, F(lam1), rtol=0.0, atol=0.0)
     assert_close(normal, at_1, rtol=0.0, atol=0.0)
+
+
+def test_without_load_transfer_wheel_3_takes_wheel_2s_peak():
+    """h_z = 0: wheels 2 and 3 carry equal loads and forces, so a run searches wheel 2's peak
+    only (`identical_contacts`); with h_z > 0, or h_z traced, every wheel is searched. The
+    summary is the same either way: the robot closed over (concrete, aliased) against the
+    robot passed in (traced, every wheel searched)."""
+    robot = nh.robocar_c80()
+    assert robot.identical_contacts() == {1: 0}
+    assert nh.robocar_c80(h_z=0.3).identical_contacts() == {}
+    assert nh.pioneer_2dx().identical_contacts() == {}
+    seen = []
+    jax.jit(lambda h: seen.append(_with(robot, h_z=h).identical_contacts()) or h)(0.0)
+    assert seen == [{}]
+
+    scenario = nh.paper_scenario()
+    t = jnp.linspace(0.0, scenario.profile.duration, 101)
+    geometry = jax.jit(solve_path_geometry)(robot, scenario.path, scenario.profile.distance(
+        t[-1]), nh.SolverSettings(1e-8, 1e-8))  # fmt: skip
+    summary = lambda r: run_on_geometry(r, scenario, geometry, t, polish=False).summary
+    aliased = jax.jit(lambda: summary(robot))()
+    searched = jax.jit(summary)(robot)
+    for name in ("peak_slip_ratio", "peak_slip_time", "peak_slip_s_E", "peak_torque",
+                 "energy", "peak_power"):  # fmt: skip
+        assert_close(getattr(aliased, name), getattr(searched, name), rtol=1e-12, name=name)
+    assert np.array_equal(aliased.peak_slip_component, searched.peak_slip_component)
+    ratio = np.asarray(aliased.peak_slip_ratio)
+    assert ratio[0] == ratio[1]

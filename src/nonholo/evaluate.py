@@ -385,6 +385,8 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     M = g.shape[1]
     drive_k = nw + nu
     alias = {drive_k: nw + robot.drive_actuator} if robot.drive_actuator is not None else {}
+    # Likewise a contact whose loads equal another's at every sample (`identical_contacts`).
+    alias.update(robot.identical_contacts())
     searched = [k for k in range(M) if k not in alias]
     where = np.array([searched.index(alias.get(k, k)) for k in range(M)])
     idx = np.array(searched)

@@ -217,6 +217,14 @@ class AbstractRobot(eqx.Module):
         normal = self.dynamic_normal_loads(q, qd, qdd)
         return self.friction_forces(q, lam, normal), normal
 
+    def identical_contacts(self) -> dict[int, int]:
+        """Contacts whose friction and normal load equal another's at every sample, for these
+        parameter values: ``{contact: the contact it equals}`` (indices into
+        `wheel_contacts`). A run takes such a contact's peak from the other's search instead
+        of searching again (`nonholo.evaluate`). Decided on concrete values only (a traced
+        parameter gives none). The default: none."""
+        return {}
+
     def friction_cones(self, q: Array, qd: Array, qdd: Array, lam: Array
                        ) -> tuple[Array, Array, Array]:  # fmt: skip
         """The no-slip conditions of one sample as friction cones |F_c| <= mu N_c, with F_c

@@ -344,6 +344,13 @@ class ThreeWheelRobot(AbstractRobot):
         axle = normal[0] + normal[1]
         return jnp.stack([f2z * (normal[0] / axle), f2z * (normal[1] / axle), f4])
 
+    def identical_contacts(self) -> dict[int, int]:
+        """Without load transfer (a concrete h_z = 0, the preset) wheels 2 and 3 carry equal
+        loads and equal halves of the substitute wheel's force, bit for bit: wheel 3's peak is
+        wheel 2's."""
+        h_z = concrete(self.h_z)
+        return {1: 0} if h_z is not None and h_z.ndim == 0 and float(h_z) == 0.0 else {}
+
     def friction_cones(self, q: Array, qd: Array, qdd: Array, lam: Array
                        ) -> tuple[Array, Array, Array]:  # fmt: skip
         """Two cones: the substitute wheel 2z's force against the axle's load N_2 + N_3
