@@ -245,10 +245,15 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS, polish: bool = True):
         aux = jax.tree.map(lambda new, old: jnp.where(take_u, new, old), aux_u, aux_x)
         return state, aux
 
-    z = jnp.zeros_like(a0)
+    # The initial carry varies with the bracket wherever the bracket does (vmapped over runs
+    # and searches): every pass overwrites it, but a constant start would make each vmap
+    # level batch the loop's body twice to find which carries vary (JAX's while-loop
+    # batching rule), a second trace of a run's point evaluation per level.
+    z = 0.0 * a0
     # The extra outputs' shapes: ``value`` traced once more, abstractly (no computation).
     aux0 = None if polish else jax.tree.map(
-        lambda sd: jnp.zeros(sd.shape, sd.dtype), jax.eval_shape(lambda tt: f_aux(tt)[1], a0))
+        lambda sd: jnp.zeros(sd.shape, sd.dtype) + z.astype(sd.dtype),
+        jax.eval_shape(lambda tt: f_aux(tt)[1], a0))  # fmt: skip
     (a, b, x, w, _, fx, _, _, _, _), aux = jax.lax.fori_loop(
         0, steps + 1, body, ((a0, b0, x0, x0, x0, z, z, z, z, z), aux0))
     if not polish:
