@@ -3,8 +3,10 @@
 compile), the whole runner with its store writes, peak RSS, and side by side a Python loop
 of scipy.integrate.solve_ivp over a few of the config's runs.
 
-- compute: `Evaluator(plan).compile()` (timed apart), then `evaluate(i)` for every chunk
-  (each returns numpy arrays, so the device work is finished); median of ``--repeats``,
+- compute: `Evaluator(plan).compile()` (timed apart), then `evaluate(i)` for every chunk,
+  ``--threads`` of them at once as the local executor computes them
+  (`nonholo.sweep.executors.evaluate_chunks`; each returns numpy arrays, so the device work
+  is finished); median of ``--repeats``,
   with the process's user and system CPU seconds over the same passes (system time is
   mostly page faults: nonholo keeps freed memory, `nonholo.keep_freed_memory`;
   ``NONHOLO_MALLOC=default`` measures glibc's defaults).
@@ -219,6 +221,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("config", type=Path, help="a sweep config, e.g. sweeps/million.toml")
     ap.add_argument("--repeats", type=int, default=1, help="timed passes over all chunks")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="chunks at once (default: the local executor's)")
     ap.add_argument("--store", action="store_true", help="also time the runner with writes")
     ap.add_argument("--scipy-runs", type=int, default=5, help="runs of the scipy loop (5)")
     ap.add_argument("--command", action="store_true",
@@ -262,21 +266,22 @@ def main() -> None:
 
         print(profile_chunks(evaluator, args.xla_profile))
         return
+    threads = args.threads or executors.CHUNK_THREADS
     compile_s = evaluator.compile()
     print(f"compile : {compile_s:.2f} s")
     times, cpu = [], []
     for _ in range(max(args.repeats, 1)):
         r0 = resource.getrusage(resource.RUSAGE_SELF)
         start = time.perf_counter()
-        for i in range(evaluator.num_chunks):
-            evaluator.evaluate(i)
+        for _ in executors.evaluate_chunks(evaluator, range(evaluator.num_chunks), threads=threads):
+            pass
         times.append(time.perf_counter() - start)
         r1 = resource.getrusage(resource.RUSAGE_SELF)
         cpu.append((r1.ru_utime - r0.ru_utime, r1.ru_stime - r0.ru_stime))
     run = statistics.median(times)
     user, system = (statistics.median(c[j] for c in cpu) for j in (0, 1))
     print(
-        f"compute : {run:.3f} s ({plan.num_runs / run:,.0f} runs/s; "
+        f"compute : {run:.3f} s, {threads} chunk(s) at once ({plan.num_runs / run:,.0f} runs/s; "
         f"{' '.join(f'{t:.3f}' for t in times)}); CPU user {user:.3f} s, system {system:.3f} s"
     )
     if args.store:
@@ -284,7 +289,8 @@ def main() -> None:
             store, _ = prepare_store(Path(tmp) / "out", plan, evaluator)
             job = executors.SweepJob(args.config, plan.config_sha256, store.path)
             # compile() runs chunk 0 once more (warm); the report keeps it apart.
-            report = run_sweep(job, store, evaluator, executors.LocalExecutor(), progress=False)
+            local = executors.LocalExecutor(threads)
+            report = run_sweep(job, store, evaluator, local, progress=False)
             print(
                 f"runner  : {report.compute_s:.3f} s after compile, store writes included "
                 f"({plan.num_runs / max(report.compute_s, 1e-9):,.0f} runs/s)"

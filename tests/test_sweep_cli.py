@@ -254,6 +254,22 @@ def test_dask_running_scheduler_and_a_repeated_task(tmp_path, monkeypatch):
     xr.testing.assert_identical(_load(tmp_path / "out"), _reference(tmp_path, cfg))
 
 
+def test_chunks_at_once_give_the_same_dataset(tmp_path, invoke):
+    """``--threads``: one chunk at a time or three at once, the store equals the default
+    run's (two at once); ``--threads 0`` is refused."""
+    cfg = fakes.write_config(tmp_path / "sweep.toml")
+    reference = _reference(tmp_path, cfg)
+    for threads in (1, 3):
+        out = tmp_path / f"threads{threads}"
+        result = invoke("sweep", cfg, "--out", out, "--threads", threads, "--no-progress",
+                        "--no-figures")  # fmt: skip
+        assert result.exit_code == 0, result.output
+        xr.testing.assert_identical(_load(out), reference)
+    bad = invoke("sweep", cfg, "--out", tmp_path / "bad", "--threads", 0)
+    assert bad.exit_code == 2 and "--threads must be >= 1, got 0" in bad.output
+    assert not (tmp_path / "bad").exists()
+
+
 def test_out_naming_an_existing_file_exits_2(tmp_path, invoke):
     cfg = fakes.write_config(tmp_path / "sweep.toml")
     (tmp_path / "taken").write_text("not a folder")

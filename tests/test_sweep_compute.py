@@ -13,6 +13,7 @@ from conftest import assert_close
 from nonholo.evaluate import INFEASIBLE, OK, run
 from nonholo.sweep.compute import Evaluator
 from nonholo.sweep.config import sweep_from_dict
+from nonholo.sweep.executors import evaluate_chunks
 from nonholo.sweep.params import apply
 
 run_jit = eqx.filter_jit(run)
@@ -61,6 +62,23 @@ SUMMARY = {  # result variable -> (Summary field, index or None)
     "peak_power": ("peak_power", None),
     "travel_time": ("travel_time", None),
 }
+
+
+def test_chunks_computed_at_once_equal_chunks_one_after_the_other(grid_results):
+    """Two or three chunks in flight (the local executor's threads) give every chunk's
+    results bit for bit, in the order asked for."""
+    ev, _ = grid_results
+    order = list(range(ev.num_chunks))[::-1] * 2
+    alone = {i: ev.evaluate(i) for i in set(order)}
+    for threads in (2, 3):
+        got = list(evaluate_chunks(ev, order, threads=threads))
+        assert [i for i, _, _ in got] == order
+        for i, results, seconds in got:
+            assert seconds > 0.0
+            for k, v in alone[i].items():
+                np.testing.assert_array_equal(results[k], v, err_msg=f"{k} of chunk {i}")
+    with pytest.raises(ValueError, match="threads must be >= 1"):
+        next(evaluate_chunks(ev, order, threads=0))
 
 
 def test_every_run_equals_its_solo_run(grid_results):

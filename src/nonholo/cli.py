@@ -183,6 +183,9 @@ def sweep(
     ] = False,
     executor: Annotated[str, typer.Option(help="where chunks run: local | dask")] = "local",
     workers: Annotated[int, typer.Option(help="dask LocalCluster worker processes")] = 2,
+    threads: Annotated[
+        int, typer.Option(help="chunks computed at once by the local executor")
+    ] = 2,
     scheduler: Annotated[
         str | None, typer.Option(help="address of a running dask scheduler (tcp://host:port)")
     ] = None,
@@ -212,6 +215,8 @@ def sweep(
         _fail(f"--executor: unknown executor {executor!r}; accepted: local, dask")
     if workers < 1:
         _fail(f"--workers must be >= 1, got {workers}")
+    if threads < 1:
+        _fail(f"--threads must be >= 1, got {threads}")
     if scheduler is not None and executor != "dask":
         _fail("--scheduler needs --executor dask")
 
@@ -237,7 +242,8 @@ def sweep(
             rows.append(("store", runner.store_status(out_dir, plan, evaluator, fresh=fresh)))
         except StoreError as e:
             _fail(str(e))
-        rows.append(("executor", executor if executor == "local" else f"dask ({workers} workers)"))
+        rows.append(("executor", f"local ({threads} chunks at once)" if executor == "local"
+                     else f"dask ({workers} workers)"))  # fmt: skip
         rows.append(("cache", str(cache_path) if cache_path else "off"))
         out.print(_rows_table(rows, title="dry run: nothing computed"))
         return
@@ -257,7 +263,7 @@ def sweep(
                 shard=shard,
             )
             chosen = (
-                executors.LocalExecutor()
+                executors.LocalExecutor(threads=threads)
                 if executor == "local"
                 else executors.DaskExecutor(workers=workers, scheduler=scheduler)
             )

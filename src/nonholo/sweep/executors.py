@@ -18,12 +18,15 @@ one); on one device, or with ``--no-shard``, nothing is passed.
 
 from __future__ import annotations
 
+import collections
 import inspect
+import itertools
 import os
 import sys
 import time
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Any
@@ -142,12 +145,61 @@ def compute_chunk(evaluator, store: SweepStore, i: int, *, sharding=None, lock=N
     return len(runs)
 
 
+#: Chunks that `LocalExecutor` computes at once, each from its own thread. One chunk's
+#: program is mostly a chain of small while-loop steps that XLA:CPU runs on one core; a
+#: second chunk in flight keeps the other core busy (two_wheel_design.toml on the 2-core
+#: development machine: 36 -> 22-25 ms per chunk; radius_speed_friction.toml 49 -> 28-36 ms).
+CHUNK_THREADS = 2
+
+
+def evaluate_chunks(
+    evaluator, indices: Iterable[int], *, sharding=None, threads: int = CHUNK_THREADS
+) -> Iterator[tuple[int, dict, float]]:
+    """Evaluate chunks ``indices`` with at most ``threads`` of them in flight at once (JAX
+    releases the GIL while a compiled function runs), yielding ``(index, results, seconds)``
+    in the order of ``indices``. The compiled function is the same for every thread, so the
+    results do not depend on ``threads``. Closing the generator early (Ctrl-C in the caller)
+    drops the chunks not yet started and waits for those running."""
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+
+    def one(i: int):
+        start = time.perf_counter()
+        results = (
+            evaluator.evaluate(i) if sharding is None else evaluator.evaluate(i, sharding=sharding)
+        )
+        return i, results, time.perf_counter() - start
+
+    pending = iter(indices)
+    if threads == 1:
+        for i in pending:
+            yield one(i)
+        return
+    with ThreadPoolExecutor(threads, thread_name_prefix="nonholo-chunk") as pool:
+        running = collections.deque(pool.submit(one, i) for i in itertools.islice(pending, threads))
+        try:
+            while running:
+                done = running.popleft().result()
+                nxt = next(pending, None)
+                if nxt is not None:
+                    running.append(pool.submit(one, nxt))
+                yield done
+        finally:
+            for future in running:
+                future.cancel()
+
+
 class LocalExecutor:
-    """Chunks one after the other in this process, with the evaluator the runner built; a
-    background thread writes each finished chunk while the next one computes
+    """Chunks in this process, with the evaluator the runner built: ``threads`` at a time
+    (`evaluate_chunks`), while a background thread writes each finished chunk
     (`nonholo.sweep.store.ChunkWriter`)."""
 
     name = "local"
+
+    def __init__(self, threads: int = CHUNK_THREADS):
+        if threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        self.threads = int(threads)
 
     def run(
         self,
@@ -169,18 +221,14 @@ class LocalExecutor:
             runs_per_chunk=len(evaluator.chunk_runs(pending[0])),
             on_written=lambda i, n: on_done(ChunkDone(i, n, seconds.pop(i, 0.0))),
         )
+        chunks = evaluate_chunks(evaluator, pending, sharding=sharding, threads=self.threads)
         try:
-            for i in pending:
-                start = time.perf_counter()
-                runs = evaluator.chunk_runs(i)
-                if sharding is None:
-                    results = evaluator.evaluate(i)
-                else:
-                    results = evaluator.evaluate(i, sharding=sharding)
-                seconds[i] = time.perf_counter() - start
-                writer.put(i, runs, results)
+            for i, results, took in chunks:
+                seconds[i] = took
+                writer.put(i, evaluator.chunk_runs(i), results)
         finally:
-            writer.close()  # on Ctrl-C too: the chunks computed so far go to disk
+            chunks.close()  # on Ctrl-C: start no more chunks
+            writer.close()  # and write the ones computed so far
 
 
 # One (evaluator, store) per sweep in each dask worker process: one compile per worker.
