@@ -1,10 +1,13 @@
-r"""The kinematic ODE in the distance $\sigma$ travelled by A, integrated with diffrax.
+r"""The kinematic ODE, integrated with diffrax: the geometry as a function of the distance
+$\sigma$ travelled by A.
 
 Both robots' kinematics are driftless: every rate is proportional to the speed $v_A$. So
 the geometry state $y$ (path parameter of E, pose, steering, wheel spins) is a function of
 $\sigma$ alone and one solve serves every speed profile. Time enters only through
-$\sigma(t)$ (`nonholo.motion`). `solve_time_domain` integrates the same model in time,
-$dy/dt = v(t)\,dy/d\sigma$, as an independent check.
+$\sigma(t)$ (`nonholo.motion`). The solve itself runs in E's arc length, whose joins are
+known in advance (`solve_path_geometry`); `Geometry.state` answers in $\sigma$.
+`solve_time_domain` integrates the same model in time, $dy/dt = v(t)\,dy/d\sigma$, as an
+independent check.
 """
 
 from __future__ import annotations
@@ -48,9 +51,15 @@ class SolverSettings(eqx.Module):
             raise ValueError(f"SolverSettings.max_steps must be >= 1, got {self.max_steps}")
 
 
-#: Where E reaches a join, located to this many metres (bisection on the solve's dense output;
-#: a join off by delta changes the geometry by O(delta^2): the heading is continuous there).
+#: Where the solve stops (the requested distance, or where the kinematics turns singular),
+#: located to this many metres of E's arc length by bisection on the solve's dense output.
 JOIN_TOL = 1e-10
+#: Newton steps that invert the distance sigma(s) inside one step of the dense solution
+#: (`Geometry.state`), from a linear guess between the step's ends: the error squares each
+#: step (1e-3 of a step -> 1e-6 -> 1e-12 -> rounding).
+INVERT_STEPS = 3
+
+_DOPRI8_INTERPOLATION = dfx.Dopri8.interpolation_cls
 
 #: Tight settings used by the command line and the tests: errors ~1e-10 along a 40 s run.
 PRECISE = SolverSettings(rtol=1e-10, atol=1e-10)
@@ -66,18 +75,19 @@ class GeometrySolution(eqx.Module):
 
 
 class Geometry(eqx.Module):
-    r"""The kinematic solution $y(\sigma)$ of one (path, robot), as a dense interpolant:
-    any speed profile samples it without another solve (`state`).
+    r"""The kinematic solution of one (path, robot), as a dense interpolant: any speed profile
+    samples it without another solve (`state`, in the distance $\sigma$ travelled by A).
 
     - `joins`: distance $\sigma$ (m) at which E reaches the end of each path segment (the
       joins, then the path's end); ``sigma_end + 1`` for an end that E does not reach.
-      Differentiable: a join moves with the path and robot parameters (implicit function
-      theorem on $s_E(\sigma_j) = b_j$).
+      Differentiable: a join moves with the path and robot parameters.
     - `sigma_end`: the distance solved to (m).
     - `feasible`: the kinematics stayed regular (`AbstractRobot.kinematic_margin` > 0) up to
       `sigma_end`; otherwise the solve stopped at `sigma_stop`, where E was at `s_E_stop`.
+    - `interpolation`: the dense solution in E's arc length $s$ (`solve_path_geometry`), of
+      the state with its first component replaced by $\sigma(s)$.
     - `result`: the ODE solver's verdict (`successful` also for an infeasible stop, which
-      `feasible` reports), `num_steps` of both passes.
+      `feasible` reports), `num_steps` its steps.
     """
 
     joins: Float[Array, " nj"]
@@ -90,10 +100,58 @@ class Geometry(eqx.Module):
     num_steps: Array
 
     def state(self, sigma) -> Array:
-        """Geometry state at distance ``sigma`` (m), from the dense solution. The state is
+        r"""Geometry state at distance ``sigma`` (m): the dense solution at the arc length
+        $s$ of E where $\sigma(s)$ = ``sigma`` ($\sigma$ increases with $s$). The step that
+        holds it is found among the steps' starting distances, then `INVERT_STEPS` Newton
+        steps solve $\sigma(s) = $ ``sigma`` on that step's polynomial. The state is
         continuous across joins, so either side's step gives it (up to rounding); one-sided
-        derivatives come from the piece's vector field (`nonholo.motion.motion_at`)."""
-        return self.interpolation.evaluate(sigma)
+        derivatives come from the piece's vector field (`nonholo.motion.motion_at`).
+
+        Differentiable: the Newton steps run on stopped values and one more step, zero in
+        value, carries $ds/d\theta = (d\sigma_{query} - \partial_\theta \sigma(s)) / \sigma'(s)$
+        (the implicit function theorem), so the state moves with the solution and the query."""
+        interp = self.interpolation
+        infos = interp.infos
+        starts = jax.lax.stop_gradient(infos["y0"][:, 0])  # sigma at each step's start
+        last = jnp.maximum(interp.ts_size - 2, 0)
+        i = jnp.clip(jnp.searchsorted(starts, sigma, side="right") - 1, 0, last)
+        t0, t1 = jax.lax.stop_gradient((interp.ts[i], interp.ts[i + 1]))
+        step = jax.tree.map(lambda x: x[i], infos)
+        local = interp.interpolation_cls(t0=t0, t1=t1, **step)
+        # sigma alone, as a function of the step fraction u: the step's polynomial restricted
+        # to the first component (diffrax's Runge-Kutta dense infos hold the state along their
+        # last axis).
+        first = jax.tree.map(lambda x: x[..., 0], step)
+        if interp.interpolation_cls is _DOPRI8_INTERPOLATION:
+            # Dopri8: y(u) = y0 + sum_j k_j u p_j(u), one polynomial p_j per stage.
+            coeffs = jnp.asarray(_DOPRI8_INTERPOLATION.eval_coeffs)
+
+            def sigma_at(u, first):
+                poly = jnp.concatenate([coeffs.T @ first["k"], jnp.zeros(1)])
+                return first["y0"] + jnp.polyval(poly, u)
+        else:  # any other solver: through its own interpolation of the first component
+            h = t1 - t0
+
+            def sigma_at(u, first):
+                part = interp.interpolation_cls(t0=t0, t1=t1, **jax.tree.map(
+                    lambda x: x[..., None], first))  # fmt: skip
+                return part.evaluate(t0 + u * h)[0]
+
+        fixed = jax.lax.stop_gradient(first)
+
+        def value_and_slope(u):
+            return jax.jvp(lambda u: sigma_at(u, fixed), (u,), (jnp.ones_like(u),))
+
+        lo, hi = jax.lax.stop_gradient((first["y0"], first["y1"]))
+        target = jax.lax.stop_gradient(sigma)
+        u = jnp.clip((target - lo) / jnp.where(hi > lo, hi - lo, 1.0), 0.0, 1.0)
+        for _ in range(INVERT_STEPS):
+            value, slope = value_and_slope(u)
+            u = u - (value - target) / slope
+        _, slope = value_and_slope(u)
+        u = u + (sigma - sigma_at(u, first)) / slope  # zero in value; carries du/dtheta
+        s = t0 + u * (t1 - t0)
+        return local.evaluate(s).at[0].set(s)
 
     def piece(self, sigma, left=False) -> Array:
         """Index of the path piece that E is on after A travelled ``sigma``: the number of
@@ -108,133 +166,81 @@ def _ok(result):
     return (result == dfx.RESULTS.successful) | (result == dfx.RESULTS.event_occurred)
 
 
-def join_distances(
-    robot: AbstractRobot, path: Path, sigma_end, settings: SolverSettings
-) -> tuple[Float[Array, " npieces"], Array, dfx.RESULTS, Array]:
-    r"""Distances $\sigma$ travelled by A when E reaches the end of each piece of the path
-    (each segment, then the straight extension), by chained solves: piece ``i`` uses only
-    segment ``i``'s heading formula (smooth, continued past its end) and stops on the event
-    $s_E$ = end of segment ``i`` (bisection on the dense output, to `JOIN_TOL`). A piece
-    that E does not reach before ``sigma_end`` gets ``sigma_end + 1`` and takes no step.
-
-    The same event stops the chain where the kinematics turns singular
-    (`AbstractRobot.kinematic_margin` reaches 0: a path too tight for the robot), so such a
-    run ends early instead of spending the step budget. Returns the distances, the distance
-    where the chain stopped (``sigma_end`` if it did not), the worst solver result and the
-    number of steps."""
-    y0 = robot.initial_state(path, 0.0)
-    # The last piece (the straight extension) has no end: its event level lies out of reach.
-    ends = jnp.concatenate([path.boundaries[1:], (path.length + 1e12)[None]])
-    controller = dfx.PIDController(rtol=settings.rtol, atol=settings.atol)
-    # Bisection on one scalar event function: no linear algebra in the root find (two event
-    # functions under Newton made a 2x1 least-squares solve, a LAPACK QR custom call, which
-    # XLA:CPU runs on its thread pool; see `nonholo._linalg`). Decreasing through the root.
-    finder = optx.Bisection(rtol=JOIN_TOL, atol=JOIN_TOL, flip=True)
-
-    def piece(carry, xs):
-        y, t0, stop, result, num_steps = carry
-        i, s_end = xs
-        heading = lambda y: path.piece_heading(i, y[0])
-        term = dfx.ODETerm(lambda t, y, args: robot.geometry_rhs(y, heading(y)))
-        # E reaches the piece's end, or the kinematics turns singular: whichever comes first.
-        gap = lambda y: (s_end - y[0], robot.kinematic_margin(y, heading(y)))
-        event = dfx.Event(lambda t, y, args, **kw: jnp.minimum(*gap(y)), root_finder=finder)
-        # A piece that E does not reach gets t1 = t0, where diffrax takes no step (its heading
-        # formula may be singular where the robot stands).
-        t1 = jnp.where(stop < sigma_end, t0, jnp.maximum(sigma_end, t0))
-        sol = dfx.diffeqsolve(
-            term, settings.solver, t0=t0, t1=t1, dt0=None, y0=y, saveat=dfx.SaveAt(t1=True),
-            stepsize_controller=controller, event=event, max_steps=settings.max_steps,
-            throw=False, adjoint=settings.adjoint,
-        )  # fmt: skip
-        t_stop = sol.ts[-1]
-        fired = sol.result == dfx.RESULTS.event_occurred
-        to_end, margin = gap(sol.ys[-1])
-        reached = fired & (to_end <= margin)
-        singular = fired & ~reached
-        stop = jnp.where(singular, t_stop, stop)
-        result = dfx.RESULTS.where(_ok(result) & ~_ok(sol.result), sol.result, result)
-        out = jnp.where(reached, t_stop, sigma_end + 1.0)
-        return (sol.ys[-1], t_stop, stop, result, num_steps + sol.stats["num_steps"]), out
-
-    init = (y0, jnp.zeros(()), sigma_end, dfx.RESULTS.successful, jnp.zeros((), dtype=int))
-    (_, _, stop, result, num_steps), stops = jax.lax.scan(
-        piece, init, (jnp.arange(path.num_pieces), ends)
-    )
-    return stops, stop, result, num_steps
-
-
 def solve_path_geometry(
     robot: AbstractRobot, path: Path, sigma_end, settings: SolverSettings
 ) -> Geometry:
-    r"""Integrate $dy/d\sigma$ from $\sigma = 0$ (E at the path start, robot aligned) to
-    ``sigma_end`` (m) and keep the dense solution. ``throw=False``: a failed solve is
+    r"""Integrate the geometry from E at the path start (robot aligned) until A has travelled
+    ``sigma_end`` (m), and keep the dense solution. ``throw=False``: a failed solve is
     reported in ``result``, never raised, so one bad run cannot sink a batch.
 
-    The vector field has a kink wherever E crosses a join of segments (the curvature jumps).
-    A Runge-Kutta step across a kink is accurate (the controller shrinks it), but not its
-    derivative with respect to parameters that move the join (an arc's radius), because
-    diffrax stops gradients through the step-size choice. So a first pass finds where E
-    reaches each join (`join_distances`), and the solve declares those distances as
-    ``jump_ts``: no step straddles a join, and on each side the heading comes from that
-    piece's own smooth formula (chosen by $\sigma$, not by $s_E$, so a stage that lands on
-    the join takes the formula of its own step). The solve does not differentiate the join
-    distances: a join displaced by $\epsilon$ changes the solution by $O(\epsilon^2)$, since
-    the heading is continuous. The joins themselves are returned with their derivatives
-    (one Newton correction, zero in value, carries $d\sigma_j/d\theta$), because an event
-    sample placed on a join moves with it.
+    The independent variable is E's arc length $s$, not $\sigma$: E's rate $ds/d\sigma$ is
+    the state's first rate $f_0 > 0$ (the kinematics stays regular while it is), so the
+    state $Y$, with its first component $s$ replaced by $\sigma$, obeys
+    $dY/ds = (1/f_0,\ f_1/f_0,\ \dots)$. The vector field has a kink wherever E crosses a
+    join of segments (the curvature jumps). In $s$ the joins are known before the solve
+    (the path's boundaries): they are declared as ``jump_ts``, so no step straddles one, and
+    inside each step the heading comes from that piece's own smooth formula. (In $\sigma$ the
+    joins would first have to be located: a first pass of chained event solves, which took
+    as many steps as the solve itself; a single solve in $\sigma$ across the kinks took more
+    steps than both together.) A Runge-Kutta step across a kink would be accurate in value,
+    but not its derivative with respect to parameters that move the join (an arc's radius),
+    because diffrax stops gradients through the step-size choice; with the joins as step
+    ends, a join displaced by $\epsilon$ changes the solution by $O(\epsilon^2)$ (the heading
+    is continuous there), and the join distances $\sigma_j = \sigma(s = b_j)$ carry their
+    derivatives through the dense output.
 
-    The first pass is not overhead to be saved: a single solve that crosses the kinks (the
-    heading chosen by $s_E$, as `solve_time_domain` does) spends its steps shrinking around
-    them and took 154-197 steps on the paper path at rtol 1e-8, against 115-151 for both
-    passes together, ending 2.5e-7 off; a first pass solved in $s_E$ (joins known in
-    advance) cost as much as the chained event solves (18.6 against 18.0 ms for 25
-    geometries on a 2-core CPU).
+    The solve stops by an event where A reaches ``sigma_end`` or where the kinematics turns
+    singular (`AbstractRobot.kinematic_margin` reaches 0: a path too tight for the robot),
+    so such a run ends early instead of spending the step budget.
 
     Dense output stores every step: memory grows with ``settings.max_steps``.
     """
     y0 = robot.initial_state(path, 0.0)
     # A solve of zero length is ill-posed for diffrax; stretch it to a micrometre.
     sigma_end = jnp.maximum(jnp.asarray(sigma_end, dtype=float), 1e-6)
-    # The first pass only locates the joins: on stopped copies, so that a derivative does not
-    # carry tangents through its event solves (their derivatives are attached below).
-    stops, sigma_stop, result1, steps1 = join_distances(
-        *jax.lax.stop_gradient((robot, path, sigma_end)), settings)
-    joins = jax.lax.stop_gradient(stops[:-1])
-    sigma_stop = jax.lax.stop_gradient(sigma_stop)
-    feasible = sigma_stop >= sigma_end
+    ends = path.boundaries[1:]  # E's arc length at each segment's end (the joins, the end)
 
-    def rhs(s, y, args):
-        piece = jnp.sum(s >= joins)
-        return robot.geometry_rhs(y, path.piece_heading(piece, y[0]))
+    def heading(s):
+        return path.piece_heading(jnp.sum(s >= ends), s)
 
+    def rhs(s, Y, args):
+        f = robot.geometry_rhs(Y.at[0].set(s), heading(s))
+        return (f / f[0]).at[0].set(1.0 / f[0])
+
+    def gaps(s, Y):  # A reaches sigma_end, or the kinematics turns singular
+        return sigma_end - Y[0], robot.kinematic_margin(Y.at[0].set(s), heading(s))
+
+    # Bisection on one scalar event function: no linear algebra in the root find (two event
+    # functions under Newton made a 2x1 least-squares solve, a LAPACK QR custom call, which
+    # XLA:CPU runs on its thread pool; see `nonholo._linalg`). Decreasing through the root.
+    finder = optx.Bisection(rtol=JOIN_TOL, atol=JOIN_TOL, flip=True)
+    event = dfx.Event(lambda t, y, args, **kw: jnp.minimum(*gaps(t, y)), root_finder=finder)
     controller = dfx.ClipStepSizeController(
-        dfx.PIDController(rtol=settings.rtol, atol=settings.atol), jump_ts=joins
+        dfx.PIDController(rtol=settings.rtol, atol=settings.atol), jump_ts=ends
     )
+    # E runs at least as far as A does, never more than a few times as far while the
+    # kinematics is regular: the event stops the solve long before this bound.
+    s_bound = path.length + 1e3 * (sigma_end + 1.0)
     sol = dfx.diffeqsolve(
-        dfx.ODETerm(rhs), settings.solver, t0=0.0, t1=jnp.minimum(sigma_end, sigma_stop),
-        dt0=None, y0=y0, saveat=dfx.SaveAt(dense=True, t1=True),
-        stepsize_controller=controller, max_steps=settings.max_steps, throw=False,
-        adjoint=settings.adjoint,
+        dfx.ODETerm(rhs), settings.solver, t0=0.0, t1=s_bound, dt0=None,
+        y0=y0.at[0].set(0.0), saveat=dfx.SaveAt(dense=True, t1=True),
+        stepsize_controller=controller, event=event, max_steps=settings.max_steps,
+        throw=False, adjoint=settings.adjoint,
     )  # fmt: skip
-    result = dfx.RESULTS.where(_ok(result1), sol.result, result1)
-    result = dfx.RESULTS.where(_ok(result), dfx.RESULTS.successful, result)
-    s_E_stop = jnp.where(feasible, jnp.nan, sol.ys[-1, 0])
-
-    # Joins with their derivatives: s_E(sigma_j) = b_j, so d sigma_j = (d b_j - d s_E) / s_E'.
-    ends = path.boundaries[1:]
-    reached = joins < jnp.minimum(sigma_end, sigma_stop)
-
-    def attach(sigma_j, b_j, j):
-        y = sol.interpolation.evaluate(jnp.where(reached[j], sigma_j, 0.0))
-        s_rate = jax.lax.stop_gradient(robot.geometry_rhs(y, path.piece_heading(j, y[0]))[0])
-        return sigma_j + jnp.where(reached[j], (b_j - y[0]) / s_rate, 0.0)
-
-    joins_d = jax.vmap(attach)(joins, ends, jnp.arange(joins.shape[0]))
+    s_stop, Y_stop = jax.lax.stop_gradient((sol.ts[-1], sol.ys[-1]))
+    to_end, margin = gaps(s_stop, Y_stop)
+    singular = (sol.result == dfx.RESULTS.event_occurred) & (to_end > margin)
+    sigma_stop = jnp.where(singular, Y_stop[0], sigma_end)
+    feasible = ~singular
+    result = dfx.RESULTS.where(_ok(sol.result), dfx.RESULTS.successful, sol.result)
+    # Joins: sigma at each segment end that E passed before the stop (a step ends on each).
+    reached = ends < s_stop
+    sigma_j = jax.vmap(lambda b: sol.interpolation.evaluate(b)[0])(jnp.where(reached, ends, 0.0))
     return Geometry(
-        joins=joins_d, sigma_end=sigma_end, sigma_stop=sigma_stop, s_E_stop=s_E_stop,
+        joins=jnp.where(reached, sigma_j, sigma_end + 1.0), sigma_end=sigma_end,
+        sigma_stop=sigma_stop, s_E_stop=jnp.where(feasible, jnp.nan, s_stop),
         feasible=feasible, interpolation=sol.interpolation, result=result,
-        num_steps=steps1 + sol.stats["num_steps"],
+        num_steps=sol.stats["num_steps"],
     )  # fmt: skip
 
 
