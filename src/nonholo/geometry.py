@@ -215,12 +215,17 @@ def solve_path_geometry(
     # XLA:CPU runs on its thread pool; see `nonholo._linalg`). Decreasing through the root.
     finder = optx.Bisection(rtol=JOIN_TOL, atol=JOIN_TOL, flip=True)
     event = dfx.Event(lambda t, y, args, **kw: jnp.minimum(*gaps(t, y)), root_finder=finder)
+    # The step grid carries no derivatives (diffrax stops them through the step-size choice):
+    # nor may the joins that end its steps, else the stages' step lengths would carry the
+    # joins' motion that the grid itself does not. A join displaced by epsilon changes the
+    # solution at a fixed s by O(epsilon^2) only; `joins` below carry their derivatives.
     controller = dfx.ClipStepSizeController(
-        dfx.PIDController(rtol=settings.rtol, atol=settings.atol), jump_ts=ends
+        dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
+        jump_ts=jax.lax.stop_gradient(ends),
     )
     # E runs at least as far as A does, never more than a few times as far while the
     # kinematics is regular: the event stops the solve long before this bound.
-    s_bound = path.length + 1e3 * (sigma_end + 1.0)
+    s_bound = jax.lax.stop_gradient(path.length + 1e3 * (sigma_end + 1.0))
     sol = dfx.diffeqsolve(
         dfx.ODETerm(rhs), settings.solver, t0=0.0, t1=s_bound, dt0=None,
         y0=y0.at[0].set(0.0), saveat=dfx.SaveAt(dense=True, t1=True),
