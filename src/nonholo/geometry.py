@@ -55,9 +55,11 @@ class SolverSettings(eqx.Module):
 #: located to this many metres of E's arc length by bisection on the solve's dense output.
 JOIN_TOL = 1e-10
 #: Newton steps that invert the distance sigma(s) inside one step of the dense solution
-#: (`Geometry.state`), from a linear guess between the step's ends: the error squares each
-#: step (1e-3 of a step -> 1e-6 -> 1e-12 -> rounding).
-INVERT_STEPS = 3
+#: (`Geometry.state`), from a linear guess between the step's ends, before the last step that
+#: carries the derivatives (itself a Newton step): the guess is within ~1e-8 m on the paper
+#: path at rtol 1e-8, and one step plus the last leave |sigma(s) - sigma| at rounding
+#: (5e-14 m over 22.5 m, as with three steps).
+INVERT_STEPS = 1
 
 _DOPRI8_INTERPOLATION = dfx.Dopri8.interpolation_cls
 
@@ -102,8 +104,8 @@ class Geometry(eqx.Module):
     def state(self, sigma) -> Array:
         r"""Geometry state at distance ``sigma`` (m): the dense solution at the arc length
         $s$ of E where $\sigma(s)$ = ``sigma`` ($\sigma$ increases with $s$). The step that
-        holds it is found among the steps' starting distances, then `INVERT_STEPS` Newton
-        steps solve $\sigma(s) = $ ``sigma`` on that step's polynomial. The state is
+        holds it is found among the steps' starting distances, then Newton steps
+        (`INVERT_STEPS`) solve $\sigma(s) = $ ``sigma`` on that step's polynomial. The state is
         continuous across joins, so either side's step gives it (up to rounding); one-sided
         derivatives come from the piece's vector field (`nonholo.motion.motion_at`).
 
