@@ -23,7 +23,7 @@ copies of its last run and the padding dropped), so no value retraces it. Where 
 persistent compilation cache is on (`nonholo.sweep.executors.configure_jax`), the traced
 function is also kept there as a serialized `jax.export` program, keyed by everything the
 trace depends on (`Evaluator.program_key`): a second invocation of the same sweep skips
-tracing (about 6 s of the paper's three-wheeled run) and its compile is a cache hit. Each run is
+tracing (about 5 s of the paper's three-wheeled run) and its compile is a cache hit. Each run is
 sampled on ``n`` instants from 0 to its own duration (the profile's, or the config's), with
 ``n`` fixed by the base run's duration and the config's ``dt`` (a run scaled in time by a
 speed scale c is sampled at dt / c), plus the events (`nonholo.sampling`); its summary equals
