@@ -406,7 +406,9 @@ def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
     Chunks sharded over two host devices: the same statuses, flags and labels, and the
     same numbers to rounding (each device compiles the chunk for half the batch, and XLA
     vectorises another batch width differently in the last bits: measured <= 5e-16
-    relative). This hung before the runs lost their LAPACK calls (`nonholo._linalg`).
+    relative before the geometry was solved in E's arc length, 2.3e-14 since, in the RMS
+    steering moment: the last bits of each state's Newton inversion differ). This hung
+    before the runs lost their LAPACK calls (`nonholo._linalg`).
     The sharded run's chunks hold one geometry each (``chunk = 6``: 3 evaluations of 2
     friction values), which two devices cannot split evenly: the run axis is padded.
     Both runs also write the `[outputs] series` of three evenly spread runs (their values
@@ -428,7 +430,7 @@ def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
     assert drop(two.attrs) == drop(local.attrs) and set(two.data_vars) == set(local.data_vars)
     for name, var in local.data_vars.items():
         if np.issubdtype(var.dtype, np.floating):
-            np.testing.assert_allclose(two[name].values, var.values, rtol=1e-14, atol=0,
+            np.testing.assert_allclose(two[name].values, var.values, rtol=1e-12, atol=0,
                                        equal_nan=True, err_msg=name)  # fmt: skip
         else:
             np.testing.assert_array_equal(two[name].values, var.values, err_msg=name)
