@@ -318,3 +318,23 @@ def test_vmap_over_profile_parameters_pose_depends_on_distance_only():
         assert_close(m.q[..., i], q_t[..., i], atol=3e-8,
                      name=f"{name} at equal distance, distance vs time domain",
                      unit="SI")  # fmt: skip
+
+
+def test_the_state_at_a_distance_inverts_any_solvers_dense_output():
+    """`Geometry.state` inverts sigma(s) on Dopri8's polynomial by a fast path and on any
+    other solver's through its own interpolation: Tsit5 at rtol 1e-10 against Dopri8 at
+    1e-12 on 801 distances of the paper path (measured: 3.8e-9; held to 100x)."""
+    import diffrax as dfx
+
+    from nonholo.geometry import solve_path_geometry
+
+    robot, path = nh.pioneer_2dx(), nh.paper_scenario().path
+    q = jnp.linspace(0.0, 22.5, 801)
+    solve = jax.jit(solve_path_geometry)
+    tight = solve(robot, path, 22.5, nh.SolverSettings(rtol=1e-12, atol=1e-12))
+    tsit = solve(robot, path, 22.5, nh.SolverSettings(rtol=1e-10, atol=1e-10, solver=dfx.Tsit5()))
+    got, want = jax.vmap(tsit.state)(q), jax.vmap(tight.state)(q)
+    assert float(jnp.max(jnp.abs(got - want))) < 4e-7
+    # the arc length found gives back the distance asked for (measured: 3.6e-15 m)
+    back = jax.vmap(lambda s: tsit.interpolation.evaluate(s)[0])(got[:, 0])
+    assert float(jnp.max(jnp.abs(back - q))) < 1e-12
