@@ -124,6 +124,44 @@ def test_results_do_not_change_when_dt_halves(grid_results):
                      unit="SI")  # fmt: skip
 
 
+def test_distinct_geometries_solved_together_and_evaluated_in_groups():
+    """Where each geometry has a single run, a chunk solves its geometries together and
+    evaluates them two at a time, one group after another: the same results as evaluating
+    the whole chunk at once (measured 3e-14 relative on two_wheel_design.toml) and as the
+    solo runs."""
+    cfg = {
+        "robot": {"kind": "two_wheel", "preset": "pioneer_2dx"},
+        "scenario": {"preset": "paper"},
+        "sampling": {"dt": 0.5},
+        "solver": {"rtol": 1e-8, "atol": 1e-8, "max_steps": 256},
+        "sweep": {"mode": "grid"},
+        "axes": [{"param": "path.segments.1.radius", "label": "R1",
+                  "values": [1.0, 1.7, 2.6, 4.0]}],
+    }  # fmt: skip
+    plan = sweep_from_dict(cfg)
+    ev = Evaluator(plan)
+    assert (ev.num_chunks, ev.g_c, ev.g_e) == (1, 4, 2)
+    grouped = ev.evaluate(0)
+    gv, evv, mu, _, _ = ev._inputs(0)
+    at_once = ev._build(grouped=False)(gv, evv, mu)
+    for name, values in grouped.items():
+        whole = np.asarray(at_once[name]).reshape(values.shape)
+        if values.dtype.kind == "f":
+            assert_close(values, whole, rtol=1e-12, name=name, unit="SI")
+        else:
+            np.testing.assert_array_equal(values, whole, err_msg=name)
+    assert list(grouped["status"]) == [OK] * 4
+    for r in (0, 3):
+        robot, sc = apply(plan.robot, plan.scenario, {"path.segments.1.radius": jnp.asarray(
+            plan.run_values()["path.segments.1.radius"][r])})  # fmt: skip
+        t = jnp.linspace(0.0, sc.profile.duration, ev.num_samples)
+        s = run_jit(robot, sc, t, plan.settings).summary
+        assert_close(grouped["energy"][r], s.energy, rtol=1e-6, name=f"run {r}: energy",
+                     unit="J")  # fmt: skip
+        assert_close(grouped["peak_slip_ratio"][r], jnp.max(s.peak_slip_ratio), rtol=1e-6,
+                     name=f"run {r}: peak slip ratio", unit="1")  # fmt: skip
+
+
 @pytest.mark.slow  # a sweep of its own (~2 min); tests/test_status.py checks single runs
 def test_an_infeasible_member_is_flagged_and_its_chunk_mates_are_unharmed():
     """zip mode over the radius of a half circle: R = 0.25 m is too tight for the C80 (its

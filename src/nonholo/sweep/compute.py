@@ -15,8 +15,10 @@ Every axis is of one kind (`nonholo.sweep.params.classify`):
 In grid mode the runs form the product (geometries G) x (profile and dynamics variants E) x
 (friction values K). A chunk is a rectangle of that product: ``g_c`` geometries times ``e_c``
 variants (all K friction values broadcast), so each chunk solves ``g_c`` geometries and vmaps
-``run_on_geometry`` over its variants. In zip and lhs modes each run carries its own values;
-runs share one geometry if no geometry axis is swept, else each run solves its own.
+``run_on_geometry`` over its variants, ``g_e`` geometries at a time (``g_e < g_c`` only where
+each geometry has a single run: `SINGLE_RUN_GROUP`). In zip and lhs modes each run carries
+its own values; runs share one geometry if no geometry axis is swept, else each run solves
+its own.
 
 One function is compiled per sweep (fixed chunk shapes; the last chunk is padded with
 copies of its last run and the padding dropped), so no value retraces it. Where JAX's
@@ -68,6 +70,20 @@ MAX_EVALUATIONS = 100
 #: of 100; 16: 2.9-3.3 s, 5: 2.1 s). Speed-family chunks (5 geometries x 20 speeds in
 #: radius_speed_friction.toml) stay under it.
 MAX_GEOMETRIES = 10
+#: Where every geometry has a single run (a distinct-geometry sweep: one variant each, or
+#: zip / lhs runs with a geometry axis), the solve is a large share of a run and gains from
+#: a wide batch (its steps are small operations), while the evaluation on top is bound by
+#: the memory it streams. A chunk then solves up to `MAX_EVALUATIONS` geometries together
+#: (their dense solutions within `DENSE_BUDGET` bytes, and keeping `MIN_CHUNKS` chunks where
+#: that leaves `MAX_GEOMETRIES` in each) and evaluates them `SINGLE_RUN_GROUP` at a time,
+#: one group after another (`jax.lax.map`). two_wheel_design.toml, 2 chunks at once on this
+#: 2-core machine, max_steps 256: 468-480 runs/s with 10 geometries solved and evaluated
+#: together; 592-638 runs/s solving 100 and evaluating 2 at a time (5 at a time: 524-582;
+#: 1: 531; 100 solved with max_steps 2048, 184 MB of dense solutions: 433).
+SINGLE_RUN_GROUP = 2
+DENSE_BUDGET = 32 * 2**20
+#: A chunk is also the unit of progress, of resumption and of the chunks computed at once.
+MIN_CHUNKS = 8
 
 
 class VariableInfo(NamedTuple):
@@ -192,11 +208,16 @@ class Evaluator:
             self._runs = {a.param: np.asarray(values[a.param], float) for a in self._axes}
             self.G, self.E, self.K = (R, 1, 1) if self._geo_axes else (1, R, 1)
         per_chunk = max(1, min(plan.chunk // self.K, MAX_EVALUATIONS))
-        if self.E <= per_chunk:
-            self.g_c = min(self.G, max(1, per_chunk // self.E), MAX_GEOMETRIES)
+        #: Geometries solved together in a chunk (`g_c`), evaluated ``g_e`` at a time.
+        if self.E == 1:
+            self.g_c, self.g_e = self._single_run_chunk(plan, per_chunk)
+            self.e_c = 1
+        elif self.E <= per_chunk:
+            self.g_c = self.g_e = min(self.G, max(1, per_chunk // self.E), MAX_GEOMETRIES)
             self.e_c = self.E
         else:  # blocks of a geometry's variants, as even as they come (the last one padded)
-            self.g_c, self.e_c = 1, math.ceil(self.E / math.ceil(self.E / per_chunk))
+            self.g_c = self.g_e = 1
+            self.e_c = math.ceil(self.E / math.ceil(self.E / per_chunk))
         self._e_blocks = math.ceil(self.E / self.e_c)
         self.num_chunks = math.ceil(self.G / self.g_c) * self._e_blocks
         self.num_geometries = self.G
@@ -209,12 +230,28 @@ class Evaluator:
         self.uses_family = plan.duration is None and profile_axes <= {SPEED_SCALE} and self.E > 1
         self.num_samples = self._num_samples()
         self._mu0 = float(np.asarray(robot.mu))
-        self._fn = None  # the traced chunk function (any sharding)
+        self._fn = None  # the traced chunk function (evaluated in groups)
+        self._fn_sharded = None  # the traced chunk function for sharded calls
         self._program = None  # the unsharded one, from the exported-program cache if on
         #: Where the unsharded chunk function came from: "traced", "traced, exported to the
         #: cache" or "read from the cache" (no tracing).
         self.program_source: str | None = None
         self.estimated_bytes = self._estimate_bytes()
+
+    def _dense_bytes(self, plan) -> int:
+        """One geometry's dense solution: ``max_steps`` x 16 rows x the state's size."""
+        return (plan.settings.max_steps + 1) * 16 * len(plan.robot.state_names) * 8
+
+    def _single_run_chunk(self, plan, per_chunk: int) -> tuple[int, int]:
+        """``(g_c, g_e)`` where each geometry has a single run: as many geometries as
+        `MAX_GEOMETRIES` (or up to ``per_chunk`` while their dense solutions fit
+        `DENSE_BUDGET` and the sweep keeps `MIN_CHUNKS` chunks), evaluated
+        `SINGLE_RUN_GROUP` at a time where that makes two groups or more."""
+        grow = min(DENSE_BUDGET // self._dense_bytes(plan), math.ceil(self.G / MIN_CHUNKS))
+        width = max(1, min(self.G, per_chunk, max(MAX_GEOMETRIES, grow)))
+        if width < 2 * SINGLE_RUN_GROUP:
+            return width, width
+        return width // SINGLE_RUN_GROUP * SINGLE_RUN_GROUP, SINGLE_RUN_GROUP
 
     def _estimate_bytes(self) -> int:
         """One chunk's XLA temporaries, by a model fitted to `compiled.memory_analysis()` of
@@ -224,12 +261,12 @@ class Evaluator:
         1.5 KiB per geometry and 0.5 KiB per run of a speed family, or 4 KiB per run
         evaluated on its own (`run_on_geometry`)."""
         plan = self.plan
-        dense = (plan.settings.max_steps + 1) * 16 * len(plan.robot.state_names) * 8
+        dense = self._dense_bytes(plan)
         n = self.num_samples
         if self.uses_family:
-            runs = self.g_c * n * 1536 + self.g_c * self.e_c * n * 512
+            runs = self.g_e * n * 1536 + self.g_e * self.e_c * n * 512
         else:
-            runs = self.g_c * self.e_c * n * 4096
+            runs = self.g_e * self.e_c * n * 4096
         return int(self.g_c * dense + runs)
 
     # -- the index structure -----------------------------------------------------------------
@@ -287,7 +324,10 @@ class Evaluator:
         return max(2, int(round(base / plan.dt)) + 1)
 
     # -- the compiled chunk function -----------------------------------------------------------
-    def _build(self):
+    def _build(self, grouped: bool = True):
+        """The chunk function (gv, ev, mu) -> result arrays (g_c, e_c, K, ...): the chunk's
+        geometries solved together, then evaluated ``g_e`` at a time where ``grouped`` (a
+        sharded chunk is evaluated all at once: its batch is split over the devices)."""
         plan = self.plan
         robot0, scenario0, settings = plan.robot, plan.scenario, plan.settings
         geo_names = [a.param for a in self._geo_axes]
@@ -295,19 +335,23 @@ class Evaluator:
         n = self.num_samples
         broadcast_mu = plan.mode == "grid"
         family = self.uses_family
+        group = self.g_e
 
-        def one_geometry(gv, ev_block, mu):
-            robot_g, sc_g = apply(robot0, scenario0, dict(zip(geo_names, gv, strict=True)))
+        def base(gv):
+            return apply(robot0, scenario0, dict(zip(geo_names, gv, strict=True)))
 
-            def variant(ev):
-                return apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
+        def solve(gv, ev_block):
+            robot_g, sc_g = base(gv)
 
             def end_distance(ev):
-                robot_e, sc_e = variant(ev)
+                robot_e, sc_e = apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
                 return sc_e.profile.distance(_duration(plan, robot_e, sc_e))
 
             sigma_end = jnp.max(jax.vmap(end_distance)(ev_block))
-            geometry = solve_path_geometry(robot_g, sc_g.path, sigma_end, settings)
+            return solve_path_geometry(robot_g, sc_g.path, sigma_end, settings)
+
+        def one_geometry(gv, ev_block, geometry, mu):
+            robot_g, sc_g = base(gv)
             if family:
                 t_base = jnp.linspace(0.0, sc_g.profile.duration, n)
                 fam = speed_family(robot_g, sc_g, geometry, t_base)
@@ -319,7 +363,7 @@ class Evaluator:
                     robot_e, _ = apply(robot_g, sc_g, values)
                     s = run_scaled(robot_e, sc_g, geometry, fam, scale, polish=False).summary
                 else:
-                    robot_e, sc_e = variant(ev)
+                    robot_e, sc_e = apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
                     t = jnp.linspace(0.0, _duration(plan, robot_e, sc_e), n)
                     s = run_on_geometry(robot_e, sc_e, geometry, t, polish=False).summary
                 if not broadcast_mu:  # zip / lhs: each run's own mu is already applied
@@ -328,7 +372,24 @@ class Evaluator:
 
             return jax.vmap(evaluate)(ev_block)
 
-        fn = jax.vmap(one_geometry, in_axes=(0, 0, None))
+        evaluate_all = jax.vmap(one_geometry, in_axes=(0, 0, 0, None))
+
+        def fn(gv, ev, mu):
+            geometries = jax.vmap(solve)(gv, ev)
+            g = gv.shape[0]
+            if not grouped or group >= g or g % group:
+                return evaluate_all(gv, ev, geometries, mu)
+            # One group after another: each group's working set stays small.
+            arrays, static = eqx.partition((gv, ev, geometries), eqx.is_array)
+            split = jax.tree.map(lambda x: x.reshape((g // group, group) + x.shape[1:]), arrays)
+
+            def one_group(xs):
+                gv_k, ev_k, geo_k = eqx.combine(xs, static)
+                return evaluate_all(gv_k, ev_k, geo_k, mu)
+
+            out = jax.lax.map(one_group, split)
+            return jax.tree.map(lambda x: x.reshape((g,) + x.shape[2:]), out)
+
         return eqx.filter_jit(fn)
 
     def _inputs(self, i):
@@ -366,7 +427,8 @@ class Evaluator:
                 h.update(repr(leaf).encode())
         static = (plan.mode, plan.duration, self.num_samples, self.uses_family,
                   [a.param for a in self._geo_axes], [a.param for a in self._var_axes],
-                  [a.param for a in self._mu_axes], self.g_c, self.e_c, self.K)  # fmt: skip
+                  [a.param for a in self._mu_axes], self.g_c, self.g_e, self.e_c,
+                  self.K)  # fmt: skip
         h.update(repr(static).encode())
         return h.hexdigest()
 
@@ -417,8 +479,8 @@ class Evaluator:
         if sharding is None:
             fn = self._unsharded()
         else:
-            self._fn = self._fn or self._build()
-            fn = self._fn
+            self._fn_sharded = self._fn_sharded or self._build(grouped=False)
+            fn = self._fn_sharded
             # The run axis is split evenly over the devices: pad it to a multiple of their
             # number with copies of the last geometry (dropped below, as the chunk's padding).
             extra = -gv.shape[0] % sharding.num_devices
