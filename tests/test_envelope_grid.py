@@ -1,6 +1,7 @@
 """Slip-safe speed envelopes over a 20 x 20 (R1, mu) grid, both robots: the bracketed Newton
 search against the closed form on the same samples and against a plain bisection (a file of
-its own, so that the test workers share the slow checks evenly)."""
+its own, so that the test workers share the slow checks evenly); and `nonholo envelope`'s
+parameter lookup (each point's derivative inputs and peak speed)."""
 
 import equinox as eqx
 import jax
@@ -97,3 +98,70 @@ def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
     assert rel_b.max() < 1e-6  # measured 2.3e-10 (C80), 4.0e-11 (Pioneer)
     # refinement only adds peaks (to the searches' accuracy: measured 2.3e-10 apart at worst)
     assert np.all(vr[found] <= vs[found] * (1 + 1e-9))
+
+
+# -- `nonholo envelope`'s parameter lookup ----------------------------------------------------
+_LOOKUP_CONFIG = {
+    "robot": {"kind": "three_wheel"},
+    "scenario": {"preset": "paper"},
+    "sampling": {"dt": 0.5},
+    "solver": {"rtol": 1e-6, "atol": 1e-6},
+    # the paper's peak is knots 3 and 4 (1.0 m/s): raising knot 3 raises the peak
+    "axes": [{"param": "profile.v.3", "label": "v3", "values": [1.2, 1.5]}],
+    "envelope": {"derivatives": ["path.x0", "profile.v.1", "profile.t.2", "profile.v.3"]},
+}
+
+
+def test_derivative_inputs_of_every_kind_of_name():
+    """Each run's value of each differentiated parameter: an axis's, else the base's, by the
+    sweep's own lookup (the command's own one raised IndexError on path.x0 and TypeError on
+    profile.v.1 and profile.t.2). Host side only."""
+    from nonholo.sweep.config import sweep_from_dict
+    from nonholo.sweep.envelope import envelope_options, parameter_columns
+
+    data = {**_LOOKUP_CONFIG, "axes": [*_LOOKUP_CONFIG["axes"],
+                                      {"param": "robot.mu", "values": [0.2, 0.3]}]}  # fmt: skip
+    plan = sweep_from_dict(data)
+    opts = envelope_options(plan)
+    cols = parameter_columns(plan, [*opts["derivatives"], "robot.mu"])
+    # runs in C order of (v3, mu): (1.2, 0.2), (1.2, 0.3), (1.5, 0.2), (1.5, 0.3)
+    np.testing.assert_array_equal(cols, [[0.0, 0.5, 18.5, 1.2, 0.2], [0.0, 0.5, 18.5, 1.2, 0.3],
+                                         [0.0, 0.5, 18.5, 1.5, 0.2], [0.0, 0.5, 18.5, 1.5, 0.3]])
+    assert parameter_columns(plan, []).shape == (4, 0)
+
+
+@pytest.mark.slow  # two compiles (values, then the reverse pass): minutes on 2 cores
+def test_envelope_of_path_and_knot_names_and_the_peak_of_each_points_profile(tmp_path,
+                                                                             monkeypatch):
+    """`nonholo envelope` with derivatives in path.x0, profile.v.1 and profile.t.2 (which
+    crashed it) runs, and v_A_peak is the peak of the profile each point evaluates: under a
+    profile.v.3 axis of 1.2 and 1.5 m/s, v* times 1.2 and 1.5 (it was v* times the base
+    profile's 1.0). The path's start does not move the envelope: d v*/d x0 = 0."""
+    import xarray as xr
+    from typer.testing import CliRunner
+
+    from nonholo import cli
+    from nonholo.sweep import runner
+
+    monkeypatch.setattr(runner, "configure_jax", lambda cache_dir: None)  # the session's
+    (tmp_path / "c.toml").write_text(
+        '[robot]\nkind = "three_wheel"\n[scenario]\npreset = "paper"\n[sampling]\ndt = 0.5\n'
+        "[solver]\nrtol = 1e-6\natol = 1e-6\n"
+        '[[axes]]\nparam = "profile.v.3"\nlabel = "v3"\nvalues = [1.2, 1.5]\n'
+        '[envelope]\nderivatives = ["path.x0", "profile.v.1", "profile.t.2"]\n'
+    )
+    result = CliRunner().invoke(cli.app, ["envelope", str(tmp_path / "c.toml"), "--out",
+                                          str(tmp_path / "o"), "--no-figures"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    ds = xr.open_zarr(tmp_path / "o" / "envelope.zarr")
+    assert ds.status.attrs["flag_meanings"].split()[0] == "found"
+    np.testing.assert_array_equal(ds.status.values, [0, 0])
+    v = ds.v_star.values
+    assert np.all((v > 0.5) & (v < 5.0)), v  # measured 1.1396, 0.95351
+    np.testing.assert_allclose(ds.v_A_peak.values, v * np.array([1.2, 1.5]), rtol=1e-15)
+    np.testing.assert_array_equal(ds.d_v_star_d_path_x0.values, [0.0, 0.0])
+    # found roots have derivatives; a later end of the 0.5 m/s cruise (t.2) leaves less time
+    # to reach knot 3's speed: a harder acceleration, a lower v* (measured -0.190, -0.159;
+    # d v*/d v.1: 3.5e-4, 3.9e-4)
+    d_t2, d_v1 = ds.d_v_star_d_profile_t_2.values, ds.d_v_star_d_profile_v_1.values
+    assert np.all(np.isfinite(d_v1)) and np.all(d_t2 < 0), (d_v1, d_t2)

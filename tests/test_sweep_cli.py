@@ -480,6 +480,8 @@ values = [0.2, 0.5]
         ("unknown parameter", "robot.mu", "robot.muu", "axes.1.param"),
         ("zip lengths", 'mode = "grid"', 'mode = "zip"', "zip axes need equal lengths"),
         ("dt", "dt = 0.1", "dt = 0.0", "sampling.dt"),
+        ("unknown robot", 'kind = "three_wheel"', 'kind = "four_wheel"',  # was unfilled
+         "robot.kind: unknown robot 'four_wheel'; accepted: three_wheel, two_wheel"),
     ],
 )
 def test_bad_real_config_exits_2_naming_the_key(tmp_path, monkeypatch, mistake, old, new, key):

@@ -38,6 +38,9 @@ def check_value(
 ) -> None:
     """Raise ``ValueError`` naming ``owner.name`` if a concrete value is not finite or out of range.
 
+    The message gives the accepted interval, an infinite end open since inf is refused:
+    ``must lie in [0, inf), got -1.0``.
+
     Values that are tracers (under ``jit``/``vmap``/``grad``) are not checked: validation is a
     host-side guard for user input, not a runtime assertion.
     """
@@ -49,8 +52,9 @@ def check_value(
     too_low = arr <= low if low_open else arr < low
     too_high = arr >= high if high_open else arr > high
     if np.any(too_low) or np.any(too_high):
-        lo = "(" if low_open else "["
-        hi = ")" if high_open else "]"
+        # an infinite end is never accepted (the value must be finite): an open bracket
+        lo = "(" if low_open or low == -math.inf else "["
+        hi = ")" if high_open or high == math.inf else "]"
         raise ValueError(
             f"{owner}.{name} must lie in {lo}{low:g}, {high:g}{hi}, got {arr.tolist()}"
         )

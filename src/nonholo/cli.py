@@ -110,6 +110,17 @@ def simulate(
             overrides[name.strip()] = None
         if overrides[name.strip()] is None or not np.isfinite(overrides[name.strip()]):
             _fail(f"--set: expected NAME=VALUE with a finite number, got {item!r}")
+    # the names a sweep's [robot] overrides accept: the preset's numeric parameters (kind,
+    # the preset's name and the static structure are not)
+    from nonholo.robots import ROBOTS
+    from nonholo.sweep.params import robot_fields
+
+    builder = ROBOTS[robot]
+    accepted = robot_fields(builder())
+    for name in overrides:
+        if name not in accepted:
+            _fail(f"--set: {builder.__name__}: unknown parameter {name!r} of {robot}; "
+                  f"accepted: {', '.join(accepted)}")  # fmt: skip
     try:
         model = nh.robot_preset(robot, **overrides)
     except ValueError as e:

@@ -46,33 +46,35 @@ class ConfigError(ValueError):
     """A scenario or sweep file that does not validate; the message names the key."""
 
 
-class _Model(BaseModel):
+class SpecModel(BaseModel):
+    """Base of the file sections: unknown keys, nan and inf refused; frozen."""
+
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
 
 Positive = Annotated[float, Field(gt=0)]
 
 
-class LineSpec(_Model):
+class LineSpec(SpecModel):
     kind: Literal["line"]
     length: Positive
 
 
-class ArcSpec(_Model):
+class ArcSpec(SpecModel):
     kind: Literal["arc"]
     radius: Positive
     angle_deg: Annotated[float, Field(gt=0, le=360)]
     turn: Literal["left", "right"]
 
 
-class ClothoidSpec(_Model):
+class ClothoidSpec(SpecModel):
     kind: Literal["clothoid"]
     length: Positive
     kappa0: float
     kappa1: float
 
 
-class BlossSpec(_Model):
+class BlossSpec(SpecModel):
     kind: Literal["bloss"]
     length: Positive
     kappa0: float
@@ -82,7 +84,7 @@ class BlossSpec(_Model):
 SegmentSpec = Annotated[LineSpec | ArcSpec | ClothoidSpec | BlossSpec, Field(discriminator="kind")]
 
 
-class PathSpec(_Model):
+class PathSpec(SpecModel):
     x0: float = 0.0
     y0: float = 0.0
     heading0_deg: float = 0.0
@@ -102,7 +104,7 @@ class PathSpec(_Model):
         return Path(segs, self.x0, self.y0, math.radians(self.heading0_deg))
 
 
-class KnotProfileSpec(_Model):
+class KnotProfileSpec(SpecModel):
     """Speed knots of A: times ``t`` (s, >= 0, strictly increasing; time runs from 0 and the
     speed is held at ``v[0]`` before ``t[0]``) and speeds ``v`` (m/s, >= 0)."""
 
@@ -124,7 +126,7 @@ class KnotProfileSpec(_Model):
         return KnotProfile(self.t, self.v)
 
 
-class TrapezoidProfileSpec(_Model):
+class TrapezoidProfileSpec(SpecModel):
     kind: Literal["trapezoid"]
     cruise_speed: Positive
     accel: Positive
@@ -142,18 +144,19 @@ class TrapezoidProfileSpec(_Model):
 ProfileSpec = Annotated[KnotProfileSpec | TrapezoidProfileSpec, Field(discriminator="kind")]
 
 
-class SamplingSpec(_Model):
+class SamplingSpec(SpecModel):
     dt: Annotated[float, Field(gt=0, le=10)] = 0.01
     duration: Annotated[float, Field(gt=0, le=1e6)] | None = None
 
 
-class ScenarioSpec(_Model):
+class ScenarioSpec(SpecModel):
     path: PathSpec
     profile: ProfileSpec
     sampling: SamplingSpec = SamplingSpec()
 
 
-def _format_error(err: pydantic.ValidationError, source: str) -> str:
+def format_error(err: pydantic.ValidationError, source: str) -> str:
+    """``invalid scenario SOURCE:`` and one ``  key: message`` line per error."""
     lines = [f"invalid scenario {source}:"]
     for e in err.errors():
         loc = ".".join(str(x) for x in e["loc"] if not str(x).startswith("function-"))
@@ -181,7 +184,7 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> LoadedScenario:
     try:
         spec = ScenarioSpec.model_validate(data)
     except pydantic.ValidationError as err:
-        raise ConfigError(_format_error(err, source)) from None
+        raise ConfigError(format_error(err, source)) from None
     try:
         sc = Scenario(spec.path.build(), spec.profile.build())
     except ValueError as err:

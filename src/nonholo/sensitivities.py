@@ -129,15 +129,7 @@ def validate(robot, scenario, metrics: Sequence[str], params: Sequence[str]) -> 
 def base_values(robot, scenario, params: Sequence[str]) -> np.ndarray:
     """The current value of each parameter; ``profile.speed_scale`` is 1 (a new scale on top
     of the scenario's profile, as `nonholo.sweep.params.apply` wraps it)."""
-    out = []
-    for name in params:
-        if name == P.SPEED_SCALE:
-            out.append(1.0)
-            continue
-        where, k = P._targets(robot, scenario)[name]
-        leaf = np.asarray(where((robot, scenario)))
-        out.append(float(leaf if k is None else leaf[k]))
-    return np.asarray(out, dtype=float)
+    return np.asarray([P.current_value(robot, scenario, name) for name in params], dtype=float)
 
 
 def num_samples(duration: float, dt: float) -> int:
@@ -312,7 +304,7 @@ def default_params(plan) -> list[str]:
         return [a.param for a in plan.axes]
     robot = plan.robot
     fields = [f"robot.{f}" for f in type(robot).kinematic_fields]
-    extra = [f"robot.{f}" for f in ("m1", "i_N", "i_s", "M_o") if f in P._leaves(robot)]
+    extra = [f"robot.{f}" for f in ("m1", "i_N", "i_s", "M_o") if f in P.robot_fields(robot)]
     return fields + extra
 
 

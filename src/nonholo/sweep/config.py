@@ -56,8 +56,8 @@ from ..config import (
     ConfigError,
     PathSpec,
     ProfileSpec,
-    _format_error,
-    _Model,
+    SpecModel,
+    format_error,
     scenario_from_dict,
 )
 from ..geometry import SolverSettings
@@ -82,7 +82,7 @@ ENVELOPE_KEYS = ("speed", "lower", "upper", "rtol", "max_iterations", "derivativ
 _LABEL = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*$")
 
 
-class _Strict(_Model):
+class _Strict(SpecModel):
     # TOML values are typed: a string where a number belongs ("0.05") or a boolean where a
     # count belongs is a mistake in the file, not something to coerce.
     model_config = ConfigDict(strict=True)
@@ -102,8 +102,9 @@ class RobotSection(_Strict):
         if v not in ROBOTS:
             raise PydanticCustomError(
                 "unknown_robot",
-                "unknown robot {kind!r}; accepted: {accepted}",
-                {"kind": v, "accepted": ", ".join(sorted(ROBOTS))},
+                # pydantic fills {name} with str(value) and knows no conversions (!r)
+                "unknown robot {kind}; accepted: {accepted}",
+                {"kind": repr(v), "accepted": ", ".join(sorted(ROBOTS))},
             )
         return v
 
@@ -301,7 +302,7 @@ def _finite(value, key: str, source: str) -> None:
 
 def _build_robot(spec: RobotSection, source: str) -> AbstractRobot:
     builder = ROBOTS[spec.kind]
-    accepted = list(P._leaves(builder()))
+    accepted = P.robot_fields(builder())
     for k in spec.overrides:
         if k not in accepted:
             raise _error(
@@ -495,7 +496,7 @@ def sweep_from_dict(
     try:
         spec = SweepSpec.model_validate(data)
     except pydantic.ValidationError as err:
-        msg = _format_error(err, source).replace("invalid scenario", "invalid sweep", 1)
+        msg = format_error(err, source).replace("invalid scenario", "invalid sweep", 1)
         raise ConfigError(msg) from None
 
     robot = _build_robot(spec.robot, source)

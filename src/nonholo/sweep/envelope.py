@@ -28,9 +28,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import ConfigError
-from ..envelope import ENVELOPE_STATUS, MAX_ITERATIONS, speed_envelope
+from ..envelope import ENVELOPE_STATUS, FOUND, MAX_ITERATIONS, speed_envelope
 from ..evaluate import COMPONENTS
-from .params import SPEED_SCALE, apply, units, validate_names
+from .params import SPEED_SCALE, apply, current_value, units, validate_names
 
 ENVELOPE_DEFAULTS = {"speed": SPEED_SCALE, "lower": 0.05, "upper": 5.0, "rtol": 1e-8,
                      "max_iterations": MAX_ITERATIONS, "derivatives": [], "fastest": False,
@@ -96,6 +96,16 @@ def _label(name: str) -> str:
     return name.replace(".", "_")
 
 
+def parameter_columns(plan, names) -> np.ndarray:
+    """Each run's value of each named parameter, ``(num_runs, len(names))`` float64 (runs in
+    C order of ``plan.shape``): an axis's value where the name is an axis, else the base
+    robot's or scenario's (`nonholo.sweep.params.current_value`)."""
+    values = plan.run_values() if plan.axes else {}
+    cols = [values[n] if n in values else
+            np.full(plan.num_runs, current_value(plan.robot, plan.scenario, n)) for n in names]
+    return np.stack(cols, -1) if cols else np.zeros((plan.num_runs, 0))  # fmt: skip
+
+
 def compute_envelopes(plan, opts, *, progress=None):
     """Envelopes of every run of ``plan``: a dict of numpy arrays over runs (C order of
     ``plan.shape``) and the compile and compute seconds."""
@@ -107,12 +117,17 @@ def compute_envelopes(plan, opts, *, progress=None):
     ders = list(opts["derivatives"])
     base = float(plan.duration if plan.duration is not None else scenario0.profile.duration)
     n = max(2, int(round(base / plan.dt)) + 1)
-    v_peak0 = float(np.max(np.asarray(scenario0.profile.knots()[1])))
 
-    def point(col, dvals):
+    def evaluated(col, dvals):
+        """The robot and scenario of one point: its axes' values, then the differentiated
+        parameters' (the same numbers, as the gradient's inputs)."""
         robot, sc = apply(robot0, scenario0, dict(zip(names, col, strict=True)))
         if ders:
             robot, sc = apply(robot, sc, dict(zip(ders, dvals, strict=True)))
+        return robot, sc
+
+    def point(col, dvals):
+        robot, sc = evaluated(col, dvals)
         t = jnp.linspace(0.0, sc.profile.duration, n)
         env = speed_envelope(robot, sc, settings, t, opts["lower"], opts["upper"], opts["rtol"],
                              max_iterations=opts["max_iterations"])
@@ -122,8 +137,12 @@ def compute_envelopes(plan, opts, *, progress=None):
         env = point(col, dvals)
         s = env.run.summary
         b = jnp.argmax(s.peak_slip_ratio)
+        # the peak of the profile this point evaluates (its profile.* axes set), played
+        # v_star times as fast: v_c = c v
+        v_peak = jnp.max(evaluated(col, dvals)[1].profile.knots()[1])
         out = {
             "v_star": env.v_star,
+            "v_A_peak": env.v_star * v_peak,
             "status": env.status.astype(jnp.int8),
             "binding_wheel": b.astype(jnp.int8),
             "binding_component": s.peak_slip_component[b].astype(jnp.int8),
@@ -154,9 +173,7 @@ def compute_envelopes(plan, opts, *, progress=None):
         return {k: np.stack([o[k] for o in outs]) for k in outs[0]}
 
     # each run's own value of every differentiated parameter (an axis's, else the base's)
-    dcols = np.stack([cols[:, names.index(d)] if d in names else
-                      np.full(R, _current(robot0, scenario0, d)) for d in ders], -1) if ders else (
-        np.zeros((R, 0)))  # fmt: skip
+    dcols = parameter_columns(plan, ders)
     size = min(CHUNK, R)
     chunks = math.ceil(R / size)
     results: dict[str, list] = {}
@@ -174,10 +191,9 @@ def compute_envelopes(plan, opts, *, progress=None):
             progress(len(idx))
     total = time.perf_counter() - start
     out = {k: np.concatenate(v) for k, v in results.items()}
-    out["v_A_peak"] = out["v_star"] * v_peak0
-    for name in ders:  # no envelope, no derivative (the autodiff of a NaN branch reads 0)
+    for name in ders:  # a derivative of a found root only (`nonholo.envelope`: NaN else)
         key = f"d_v_star_d_{_label(name)}"
-        out[key] = np.where(np.isfinite(out["v_star"]), out[key], np.nan)
+        out[key] = np.where(out["status"] == FOUND, out[key], np.nan)
     return out, compile_s, total - compile_s
 
 
@@ -250,16 +266,6 @@ def fastest_figure(kept, out_dir):
     fig.savefig(p, dpi=120)
     plt.close(fig)
     return p
-
-
-def _current(robot, scenario, name):
-    """The value of parameter ``name`` in the base robot / scenario."""
-    parts = name.split(".")
-    if parts[0] == "robot":
-        return float(getattr(robot, parts[1]))
-    if parts[0] == "path":
-        return float(getattr(scenario.path.segments[int(parts[2])], parts[3]))
-    return float(getattr(scenario.profile, parts[1]))
 
 
 def envelope_dataset(plan, opts, results):

@@ -37,6 +37,7 @@ from typing import Literal
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._checks import as_float
 from ..config import ConfigError
@@ -114,6 +115,27 @@ def _targets(robot: AbstractRobot, scenario: Scenario):
 def parameter_names(robot: AbstractRobot, scenario: Scenario) -> tuple[str, ...]:
     """Every name a sweep axis may take for this robot and scenario."""
     return (*_targets(robot, scenario), SPEED_SCALE)
+
+
+def robot_fields(robot: AbstractRobot) -> tuple[str, ...]:
+    """The robot's numeric parameters (the names after ``robot.``), in the order its class
+    declares them: what a sweep's ``[robot] overrides`` and ``nonholo simulate --set``
+    accept."""
+    return tuple(name for name, (_, k) in _leaves(robot).items() if k is None)
+
+
+def current_value(robot: AbstractRobot, scenario: Scenario, name: str) -> float:
+    """The value of parameter ``name`` in this robot and scenario: the number `apply` would
+    replace (``profile.speed_scale``: 1, the profile as given). One lookup for every verb;
+    an unknown name raises `ConfigError` with the accepted names for its prefix."""
+    if name == SPEED_SCALE:
+        return 1.0
+    targets = _targets(robot, scenario)
+    if name not in targets:
+        raise ConfigError(_unknown(name, robot, scenario))
+    where, k = targets[name]
+    leaf = np.asarray(where((robot, scenario)), dtype=float)
+    return float(leaf if k is None else leaf[k])
 
 
 def _unknown(name: str, robot: AbstractRobot, scenario: Scenario) -> str:
