@@ -72,7 +72,12 @@ def test_every_preset_parameter_is_in_its_table_with_its_value(preset):
     stale = sorted(set(rows) - set(fields))
     assert not stale, f"docs/models.md `{preset}` table lists non-fields {stale}"
     for name in fields:
-        actual = float(np.asarray(getattr(robot, name)))
+        value = getattr(robot, name)
+        if isinstance(value, str):  # a choice of model (axle_share): the table quotes it
+            assert rows[name].strip() == f'"{value}"', (
+                f"{preset}.{name}: docs/models.md says {rows[name]!r}, the preset has {value!r}")
+            continue
+        actual = float(np.asarray(value))
         documented = _number(rows[name])
         assert abs(documented - actual) <= VALUE_RTOL * abs(actual), (
             f"{preset}.{name}: docs/models.md says {documented!r}, the preset has {actual!r}"

@@ -134,8 +134,8 @@ def test_every_status_through_the_cli(tmp_path, with_derivative):
     """Each status of `ENVELOPE_STATUS` from `nonholo envelope`: a first arc too tight for the
     C80 (infeasible), a floor too slippery for any speed (slips_at_lower: wheel 4's rolling
     resistance alone exceeds mu N), the paper's floor (found), a grippy one that never slips
-    up to 5x (no_slip_up_to_upper), a tall C80 that tips first (found, cause tip); one Newton
-    step allowed: the next test."""
+    up to 5x (no_slip_up_to_upper), a tall C80 whose unloading wheel slips before it lifts
+    (found, cause slip); one Newton step allowed: the next test."""
     axes = ('[sweep]\nmode = "zip"\n'
             '[[axes]]\nparam = "path.segments.1.radius"\nlabel = "R1"\n'
             'values = [0.3, 2.0, 2.0, 2.0, 2.0]\n'
@@ -150,14 +150,17 @@ def test_every_status_through_the_cli(tmp_path, with_derivative):
     v = ds.v_star.values
     assert np.isnan(v[0]) and np.isnan(v[1]) and v[3] == 5.0
     assert v[2] == pytest.approx(1.3488, rel=1e-3)  # the paper floor (docs: 1.34878)
-    # a tall C80 (centre of gravity 1.5 m up) on a grippy floor lifts its inner wheel first
+    # a tall C80 (centre of gravity 1.5 m up) on a grippy floor: its unloading inner wheel
+    # keeps half the axle's lateral force (the default split), so it slips before it lifts
+    # (at speed scale 1.8 it already slips: tests/test_load_transfer.py)
     causes = ds.binding_cause.attrs["flag_meanings"].split()
-    assert causes[int(ds.binding_cause.values[4])] == "tip" and causes[
+    assert causes[int(ds.binding_cause.values[4])] == "slip" and causes[
         int(ds.binding_cause.values[2])] == "slip"  # fmt: skip
-    assert 1.8 < v[4] < 2.0 and abs(float(ds.tip_margin.values[4])) < 1e-6
+    assert 1.0 < v[4] < 1.8 and 0.0 < float(ds.tip_margin.values[4]) < 1.0
     if with_derivative:
-        d = ds.d_v_star_d_robot_mu.values  # none without an envelope; upper is fixed
-        assert np.isnan(d[0]) and np.isnan(d[1]) and d[2] > 0 and d[3] == 0.0
+        # none without an envelope, nor at v* = upper (the caller's bound, not a root)
+        d = ds.d_v_star_d_robot_mu.values
+        assert np.isnan(d[0]) and np.isnan(d[1]) and d[2] > 0 and np.isnan(d[3])
     else:
         assert "d_v_star_d_robot_mu" not in ds
 

@@ -65,8 +65,9 @@ def test_linear_interval_cases():
 
 def test_refusals_name_the_argument():
     sc = nh.paper_scenario()
+    # the Pioneer's optimistic split with load transfer is no cone (the default split is)
     with pytest.raises(ValueError, match="h_z"):
-        fastest_profile(nh.pioneer_2dx(h_z=0.1), sc, SETTINGS)
+        fastest_profile(nh.pioneer_2dx(h_z=0.1, axle_share="optimistic_bound"), sc, SETTINGS)
     with pytest.raises(ValueError, match="n must"):
         fastest_profile(nh.robocar_c80(), sc, SETTINGS, n=2)
     with pytest.raises(ValueError, match="margin"):
@@ -124,6 +125,23 @@ def test_simulated_profile_never_slips_and_beats_the_scaled_paper_profile(c80):
     scaled = eqx.tree_at(lambda s: s.profile, sc, TimeScaledProfile(sc.profile, 40.0 / T))
     s2 = eqx.filter_jit(run)(robot, scaled, jnp.linspace(0.0, T, 2001), SETTINGS).summary
     assert int(s2.status) == 0 and float(jnp.max(s2.peak_slip_ratio)) > 1.0
+
+
+@pytest.mark.slow
+def test_with_load_transfer_the_simulated_profile_never_slips_or_lifts():
+    """The fastest profile of a C80 with its frame's centre of gravity 0.5 m up (its cones
+    per wheel under the default axle split), re-simulated: no wheel above slip ratio
+    1 + 1e-6, none lifted. (The optimistic split's lumped cone left the lighter wheel
+    above its share.)"""
+    robot, sc = nh.robocar_c80(h_z=0.5), nh.paper_scenario()
+    fp = fastest_profile(robot, sc, SETTINGS, n=401)
+    fast = eqx.tree_at(lambda s: s.profile, sc, fp.profile)
+    T = float(fp.travel_time)
+    s = eqx.filter_jit(run)(robot, fast, jnp.linspace(0.0, T, 2001), SETTINGS).summary
+    assert int(s.status) == 0
+    print("h_z = 0.5: travel time", T, "peak slip ratios", np.asarray(s.peak_slip_ratio))
+    assert float(jnp.max(s.peak_slip_ratio)) <= 1.0 + 1e-6
+    assert not np.any(np.asarray(s.lifted)) and float(s.tip_margin) > 0.0
 
 
 @pytest.mark.slow

@@ -61,10 +61,13 @@ def test_zero_height_is_the_static_model(paper_run):
     assert_close(L.friction_limit, mu * np.broadcast_to(static, L.normal_load.shape), rtol=1e-12,
                  name=f"{robot.kind}: friction limits with h_z = 0", unit="N")  # fmt: skip
     lam = np.asarray(L.lam)
-    if robot.kind == "three_wheel":  # the planar model's one resultant on 2z against mu N_2z
+    if robot.kind == "three_wheel":  # 2z's force by the differential, in halves across
         f2z = _lumped_2z_friction(m, lam)
-        r2z = np.hypot(f2z[:, 0], f2z[:, 1]) / (mu * 522.0 * G)
-        expected = np.stack([r2z, r2z], -1)
+        # each wheel's spin inertia: F_2,3 = F_c / 2 +- I_z2 l2 gamma'' / r^2 (C80 values)
+        d = 2.8 * 0.35 * np.asarray(m.qdd[:, 2]) / 0.15**2
+        expected = np.stack([np.hypot(0.5 * f2z[:, 0] + d, 0.5 * f2z[:, 1]),
+                             np.hypot(0.5 * f2z[:, 0] - d, 0.5 * f2z[:, 1])], -1) / (
+            mu * 261.0 * G)  # fmt: skip
     else:  # each wheel's own drive force, the axle's lateral force halved
         half = 0.5 * lam[:, 0]
         expected = np.stack([np.hypot(lam[:, 1], half), np.hypot(lam[:, 2], half)], -1) / (
@@ -215,13 +218,14 @@ def test_gradient_of_tip_margin_matches_finite_differences(tall_pioneer_run):
 @pytest.fixture(scope="module")
 def tall_c80_summary():
     """The C80 carrying a tall load (frame centre of gravity 1.5 m up) on a grippy floor
-    (mu = 0.6), on the paper path at speed scale c: its summary as a function of c."""
+    (mu = 0.6), on the paper path at speed scale c: its summary as a function of the robot
+    (its axle split) and c."""
     robot = nh.robocar_c80(h_z=1.5, mu=0.6)
     sc0 = nh.paper_scenario()
     geometry = solve_path_geometry(robot, sc0.path, sc0.profile.distance(40.0), nh.PRECISE)
 
     @eqx.filter_jit
-    def summary(c):
+    def summary(robot, c):
         sc = eqx.tree_at(lambda s: s.profile, sc0, nh.TimeScaledProfile(sc0.profile, c))
         t = jnp.linspace(0.0, sc.profile.duration, 201)
         return run_on_geometry(robot, sc, geometry, t).summary
@@ -230,24 +234,35 @@ def tall_c80_summary():
 
 
 @pytest.mark.slow
-def test_tall_variant_tips_before_it_slips(tall_c80_summary):
-    """On the right arc A2 the inner wheel 3 unloads: at speed scale 1.8 tip is the nearer
-    limit (measured: tip margin 0.030, peak slip ratio 0.346), at 2.0 wheel 3 has lifted
-    (tip margin -0.197) while no wheel has reached mu N (peak slip ratio 0.370). With the
-    load-proportional split wheels 2 and 3 share one slip ratio, so unloading wheel 3 does
-    not make it slip first."""
+def test_tall_variant_slips_before_it_lifts_and_the_bound_tips_first(tall_c80_summary):
+    """On the right arc A2 the inner wheel 3 unloads. Under the default split (the axle's
+    lateral force in halves) the unloading wheel keeps half of it, so it slips before it
+    lifts: at speed scale 1.8 (tip margin 0.030 > 0) wheel 3's slip ratio is above 1; at 2.0
+    it has lifted (flagged, slip ratio inf). Under the optimistic bound (the split by the
+    loads: wheels 2 and 3 share one slip ratio) tip is the nearer limit at 1.8 (peak slip
+    ratio 0.346) and at 2.0 wheel 3 has lifted while no wheel has reached mu N (0.370)."""
     robot, summary = tall_c80_summary
-    near, over = summary(jnp.asarray(1.8)), summary(jnp.asarray(2.0))
+    near, over = summary(robot, jnp.asarray(1.8)), summary(robot, jnp.asarray(2.0))
     for s in (near, over):
         assert int(s.status) == 0
-    assert 0.0 < float(near.tip_margin) < 1.0 - float(jnp.max(near.peak_slip_ratio))
+    assert 0.0 < float(near.tip_margin) < 0.1
+    assert float(near.peak_slip_ratio[1]) > 1.0, near.peak_slip_ratio
     out = _summary_outputs(robot, near, 1.0)
-    assert int(out["first_limit"]) == 1 and not bool(out["tips"]) and not bool(out["slips"])
+    assert int(out["first_limit"]) == 0 and int(out["lifted"]) == 0 and bool(out["slips"])
+    assert float(over.tip_margin) < 0.0 and np.asarray(over.lifted).tolist() == [
+        False, True, False]  # fmt: skip
+    assert float(over.peak_slip_ratio[1]) == np.inf
+    assert int(_summary_outputs(robot, over, 1.0)["lifted"]) == 1
+
+    bound = nh.robocar_c80(h_z=1.5, mu=0.6, axle_share="optimistic_bound")
+    near, over = summary(bound, jnp.asarray(1.8)), summary(bound, jnp.asarray(2.0))
+    assert 0.0 < float(near.tip_margin) < 1.0 - float(jnp.max(near.peak_slip_ratio))
+    out = _summary_outputs(bound, near, 1.0)
+    assert int(out["first_limit"]) == 1 and int(out["lifted"]) == 0 and not bool(out["slips"])
     assert float(over.tip_margin) < 0.0, f"tip margin {float(over.tip_margin)} should be < 0"
     assert int(jnp.argmin(over.min_load_ratio)) == 1, "the inner wheel 3 of A2 lifts"
-    assert float(jnp.max(over.peak_slip_ratio)) < 0.5, over.peak_slip_ratio
-    out = _summary_outputs(robot, over, 1.0)
-    assert int(out["first_limit"]) == 1 and bool(out["tips"]) and not bool(out["slips"])
+    out = _summary_outputs(bound, over, 1.0)
+    assert int(out["first_limit"]) == 1 and int(out["lifted"]) == 1
 
 
 # -- parameter, sweep axis -------------------------------------------------------------------
@@ -258,9 +273,9 @@ def test_height_is_a_checked_dynamics_axis(make):
     assert P.classify("robot.h_z", robot) == "dynamics"
     assert P.units("robot.h_z", robot, sc) == "m"
     P.check_values(robot, sc, {"robot.h_z": 0.7})
-    with pytest.raises(ValueError, match=r"\.h_z must lie in \[0, inf\]"):
+    with pytest.raises(ValueError, match=r"\.h_z must lie in \[0, inf\)"):
         P.check_values(robot, sc, {"robot.h_z": -0.1})
-    with pytest.raises(ValueError, match=r"\.h_z must lie in \[0, inf\]"):
+    with pytest.raises(ValueError, match=r"\.h_z must lie in \[0, inf\)"):
         make(h_z=-0.1)
 
 
@@ -282,23 +297,26 @@ def test_loads_scale_with_the_speed_as_the_speed_family_assumes(kind):
         assert_close(at_c, static + c**2 * (at_1 - static), rtol=1e-13, atol=0.0)
     nc = robot.load_constraints(q).shape[0]
     lam1, lam2 = (jnp.asarray(rng.normal(size=nc) * 100.0) for _ in range(2))
-    F = lambda lam: robot.friction_forces(q, lam, at_1)
-    assert_close(F(2.0 * lam1 - 0.5 * lam2), 2.0 * F(lam1) - 0.5 * F(lam2), rtol=1e-13,
-                 atol=1e-12)  # fmt: skip
+    qdd2 = jnp.asarray(rng.normal(size=nq))
+    F = lambda lam, qdd: robot.friction_forces(q, qdd, lam, at_1)
+    assert_close(F(2.0 * lam1 - 0.5 * lam2, 2.0 * qdd - 0.5 * qdd2),
+                 2.0 * F(lam1, qdd) - 0.5 * F(lam2, qdd2), rtol=1e-13, atol=1e-12)  # fmt: skip
     # wheel_loads is friction_forces under the dynamic loads
     friction, normal = robot.wheel_loads(q, qd, qdd, lam1)
-    assert_close(friction, F(lam1), rtol=0.0, atol=0.0)
+    assert_close(friction, F(lam1, qdd), rtol=0.0, atol=0.0)
     assert_close(normal, at_1, rtol=0.0, atol=0.0)
 
 
 def test_without_load_transfer_wheel_3_takes_wheel_2s_peak():
-    """h_z = 0: wheels 2 and 3 carry equal loads and forces, so a run searches wheel 2's peak
-    only (`identical_contacts`); with h_z > 0, or h_z traced, every wheel is searched. The
-    summary is the same either way: the robot closed over (concrete, aliased) against the
-    robot passed in (traced, every wheel searched)."""
-    robot = nh.robocar_c80()
+    """Under the optimistic split with h_z = 0, wheels 2 and 3 carry equal loads and forces,
+    so a run searches wheel 2's peak only (`identical_contacts`); with h_z > 0, h_z traced or
+    the default split (the wheels' spin inertia makes their circumferential forces differ),
+    every wheel is searched. The summary is the same either way: the robot closed over
+    (concrete, aliased) against the robot passed in (traced, every wheel searched)."""
+    robot = nh.robocar_c80(axle_share="optimistic_bound")
     assert robot.identical_contacts() == {1: 0}
-    assert nh.robocar_c80(h_z=0.3).identical_contacts() == {}
+    assert nh.robocar_c80().identical_contacts() == {}
+    assert _with(robot, h_z=0.3).identical_contacts() == {}
     assert nh.pioneer_2dx().identical_contacts() == {}
     seen = []
     jax.jit(lambda h: seen.append(_with(robot, h_z=h).identical_contacts()) or h)(0.0)

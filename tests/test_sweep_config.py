@@ -132,6 +132,10 @@ def test_sha_is_of_the_file_bytes(tmp_path):
 def test_classify_robot_fields(robot, kinematic):
     assert set(type(robot).kinematic_fields) == kinematic
     for f in dataclasses.fields(robot):
+        if f.metadata.get("static"):  # a choice of model (axle_share), not a swept number
+            with pytest.raises(ConfigError, match=f"robot.{f.name}"):
+                classify(f"robot.{f.name}", robot)
+            continue
         got = classify(f"robot.{f.name}", robot)
         if f.name == "mu":
             assert got == "limit"
@@ -184,6 +188,34 @@ def test_names_and_units():
         validate_names(["robot.mu", "path.segments.5.radius"], robot, sc)
     with pytest.raises(ConfigError, match=r"'profile.t.7'.*profile.t.6"):
         validate_names(["profile.t.7"], robot, sc)
+
+
+def test_current_value_reads_back_every_kind_of_name():
+    """The one lookup of every verb (`nonholo envelope` had its own, which raised IndexError
+    on path.x0 and TypeError on the knot vectors): each value `apply` sets is read back,
+    and the paper's own numbers where nothing is set."""
+    from nonholo.sweep.params import current_value, robot_fields
+
+    robot, sc = nh.robocar_c80(), nh.paper_scenario()
+    base = {"path.x0": 0.0, "path.heading0": 0.0, "profile.v.1": 0.5, "profile.t.2": 18.5,
+            "profile.v.3": 1.0, "path.segments.1.radius": 2.0, "robot.mu": 0.2,
+            "robot.h_z": 0.0, "profile.speed_scale": 1.0}  # fmt: skip
+    for name, value in base.items():
+        assert current_value(robot, sc, name) == value, name
+    new = {"path.x0": 1.25, "path.y0": -0.5, "path.heading0": 0.3, "profile.v.1": 0.7,
+           "profile.t.2": 19.0, "path.segments.1.radius": 3.0, "path.segments.3.angle": 1.0,
+           "robot.mu": 0.35}  # fmt: skip
+    r, s = apply(robot, sc, {k: jnp.asarray(v) for k, v in new.items()})
+    for name, value in new.items():
+        assert current_value(r, s, name) == value, name
+    trap = nh.Scenario(nh.Path([nh.Line(1.0)]), nh.TrapezoidProfile(1.0, 2.0, 3.0, 4.0))
+    assert current_value(robot, trap, "profile.distance") == 4.0  # the field is distance_
+    assert current_value(robot, trap, "profile.decel") == 3.0
+    with pytest.raises(ConfigError, match=r"'profile.v.7'; accepted profile\.v\.\* names .*: "
+                                          r"profile\.v\.0, .*, profile\.v\.6$"):
+        current_value(robot, sc, "profile.v.7")
+    assert robot_fields(robot)[:3] == ("l", "h", "h_z") and "kind" not in robot_fields(robot)
+    assert len(robot_fields(robot)) == 20 and len(robot_fields(nh.pioneer_2dx())) == 20
 
 
 # -- apply under jit and vmap ------------------------------------------------------------------
@@ -469,6 +501,30 @@ def test_bad_single_axis(axis, word):
     with pytest.raises(ConfigError, match=word) as info:
         sweep_from_dict(_base(axes=[axis]))
     assert "axes.0" in str(info.value)
+
+
+def test_unknown_robot_kind_names_it():
+    # the message was its format string: "unknown robot {kind!r}; accepted: ..."
+    with pytest.raises(ConfigError) as info:
+        sweep_from_dict(_base(robot={"kind": "four_wheel"}), "bad.toml")
+    assert str(info.value) == (
+        "invalid sweep bad.toml:\n"
+        "  robot.kind: unknown robot 'four_wheel'; accepted: three_wheel, two_wheel"
+    )
+
+
+@pytest.mark.parametrize("param, values, accepted", [
+    ("robot.h_z", [-0.5, 0.0], "ThreeWheelRobot.h_z must lie in [0, inf), got -0.5"),
+    ("robot.m1", [-1.0, 900.0], "ThreeWheelRobot.m1 must lie in (0, inf), got -1.0"),
+    ("path.segments.1.radius", [0.0, 2.0], "Arc.radius must lie in (0, inf), got 0.0"),
+])  # fmt: skip
+def test_range_messages_say_what_is_accepted(param, values, accepted):
+    # inf is refused (not finite), so an interval closed at inf ("[0, inf]") was wrong
+    with pytest.raises(ConfigError) as info:
+        sweep_from_dict(_base(axes=[{"param": param, "values": values}]), "bad.toml")
+    assert str(info.value).splitlines()[1] == (
+        f"  axes.0: not admissible at {param} = {values[0]:g}: {accepted}"
+    )
 
 
 def test_two_wheeler_that_tips_at_a_grid_corner():

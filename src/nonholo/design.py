@@ -15,9 +15,11 @@ with $J_k$ the objective's metrics (`DesignProblem.objective`, names of
 of both wheel motors for the two-wheeled robot), each relative to its start value;
 $\rho_w$ the peak slip ratio |friction| / (mu N) of wheel $w$ ($\rho_{\max}$ = 0.9 by
 default: a 10% margin to slipping), $\tau_a$ the peak moment of each limited motor
-(`Summary.peak_motor_torque`) and $\omega_m = i_N \max_k |\omega_{2,3}(t_k)|$ the largest
-drive motor speed over the grid samples (wheel speeds times the drive gear
-ratio). Without the speed limit a larger gear ratio would lower the motor torque for free;
+(`Summary.peak_motor_torque`) and $\omega_m = \max_{j,k} |i_j\,\dot q_j(t_k)|$ the largest
+drive motor speed over the grid samples: each drive actuator's coordinate rate times its gear
+ratio (`DesignProblem.speed_motors`; the C80's one motor turns at $i_N \dot\psi$, the input of
+its differential, the Pioneer's two at $i_N \dot\alpha_{2,3}$). Without the speed limit a
+larger gear ratio would lower the motor torque for free;
 with it, torque and speed bound the design from both sides.
 
 It is solved with a logarithmic barrier, $\Phi(u) = J - \mu_b \sum_i \ln(-g_i)$, minimised
@@ -58,8 +60,10 @@ class DesignProblem(eqx.Module):
     - `slip_limit`: largest admissible peak slip ratio of every wheel contact (1);
     - `torque_limits`: ``motor series name -> limit`` (N m), e.g.
       ``{"drive_motor_torque": 4.5}`` (`Actuator.motor_series` of the robot);
-    - `motor_speed_limit`: largest drive motor speed (rad/s), i_N times the largest wheel
-      speed of `speed_wheels`; None: no limit;
+    - `motor_speed_limit`: largest motor speed (rad/s) of the motors `speed_motors` (motor
+      series names; default: every motor that drives the robot, i.e. whose actuator enters
+      `AbstractRobot.drive_torque`): the gear ratio times the rate of the actuator's
+      coordinate; None: no limit;
     - `objective`: metric names (`nonholo.sensitivities` summary metrics) whose mean, each
       over its start value, is minimised; default the travel time;
     - `bounds`: ``parameter -> (low, high)`` box bounds on design variables (each side may
@@ -75,7 +79,8 @@ class DesignProblem(eqx.Module):
     motor_speed_limit: float | None = eqx.field(static=True)
     dt: float = eqx.field(static=True)
     settings: SolverSettings
-    speed_wheels: tuple[str, ...] = eqx.field(static=True, default=("2", "3"), converter=tuple)
+    speed_motors: tuple[str, ...] | None = eqx.field(
+        static=True, default=None, converter=lambda x: None if x is None else tuple(x))
     objective: tuple[str, ...] = eqx.field(static=True, default=("travel_time",),
                                            converter=tuple)  # fmt: skip
     bounds: Mapping[str, tuple[float | None, float | None]] = eqx.field(
@@ -102,10 +107,23 @@ class DesignProblem(eqx.Module):
         for name, _ in self.torque_limits:
             if name not in motors:
                 raise ValueError(f"torque_limits: unknown motor {name!r}; accepted: {motors}")
-        for w in self.speed_wheels:
-            if w not in self.robot.wheel_names:
-                raise ValueError(f"speed_wheels: unknown wheel {w!r}; accepted: "
-                                 f"{self.robot.wheel_names}")  # fmt: skip
+        for name in self.speed_motors or ():
+            if name not in motors:
+                raise ValueError(f"speed_motors: unknown motor {name!r}; accepted: {motors}")
+
+
+def speed_actuators(robot, motors: Sequence[str] | None = None) -> list[int]:
+    """Indices of the actuators whose motor speeds the speed limit bounds: those of the
+    motor series ``motors``, or (None) every actuator with a motor of its own that enters
+    the robot's drive moment (`AbstractRobot.drive_torque`, linear in the moments: its
+    coefficients are read from unit moments)."""
+    if motors is not None:
+        names = [a.motor_series for a in robot.actuators]
+        return [names.index(m) for m in motors]
+    nu = len(robot.actuators)
+    coef = np.asarray(robot.drive_torque(jnp.eye(nu)))
+    return [j for j, a in enumerate(robot.actuators)
+            if a.motor_series is not None and coef[j] != 0.0]  # fmt: skip
 
 
 def _num_samples(problem: DesignProblem) -> int:
@@ -126,9 +144,11 @@ def _figures(problem: DesignProblem, theta, n: int):
     for name, limit in problem.torque_limits:
         g.append((s.peak_motor_torque[motors.index(name)] / limit - 1.0)[None])
     if problem.motor_speed_limit is not None:
-        idx = jnp.asarray([robot.wheel_names.index(w) for w in problem.speed_wheels])
-        omega = jnp.max(jnp.abs(res.motion.omega[: res.samples.num_grid][:, idx]))
-        g.append((robot.i_N * omega / problem.motor_speed_limit - 1.0)[None])
+        idx = jnp.asarray(speed_actuators(robot, problem.speed_motors))
+        qd = res.motion.qd[: res.samples.num_grid]
+        speeds = (qd @ robot.actuation()) * robot.gear_ratios()  # each motor (rad/s)
+        omega = jnp.max(jnp.abs(speeds[:, idx]))
+        g.append((omega / problem.motor_speed_limit - 1.0)[None])
     for name, (low, high) in problem.bounds:
         x = theta[problem.params.index(name)]
         if low is not None:
@@ -304,4 +324,5 @@ def check(problem: DesignProblem,
     return np.asarray(J), float(T), np.asarray(g), bool(ok)
 
 
-__all__ = ["DesignProblem", "DesignResult", "check", "constraint_names", "optimise"]
+__all__ = ["DesignProblem", "DesignResult", "check", "constraint_names", "optimise",
+           "speed_actuators"]

@@ -33,7 +33,7 @@ from .loads import (
     loads_at,
     loads_from_solution,
     reaction_inverse,
-    safe_norm,
+    slip_ratio,
 )
 from .motion import Motion, check_times, kinematics_at, motion_at
 from .sampling import (
@@ -69,10 +69,12 @@ class Summary(eqx.Module):
     - `energy` (J): integral of the actuators' power; `peak_power` (W): largest |power|
     - `travel_time` (s): time of the profile's last knot
     - `min_load_ratio` (nw,): smallest normal load of each contact over the run divided by
-      its static value (`robot.normal_loads()`), over the grid and event samples (not
-      refined as the peaks are: a smallest load inside a smooth piece, e.g. mid-arc, is the
-      best grid sample's, above the true one by O(dt^2)); `tip_margin`: the smallest of
-      them. 1 without load transfer (``h_z = 0``); the robot lifts a wheel and tips at 0
+      its static value (`robot.normal_loads()`), refined inside smooth pieces as the peaks
+      are, `min_load_time` (s) when; `tip_margin`: the smallest of them. 1 without load
+      transfer (``h_z = 0``); a wheel lifts at 0 and the robot tips
+    - `lifted` (nw,): the contact's load reached zero somewhere (min_load_ratio <= 0): the
+      model's assumptions fail there as they do for a slipping wheel; its slip ratio is
+      then +inf
     - `regularised_fraction`: share of the moving grid samples (v_A > 0) where a resisted
       rate lies within a few smooth-sign widths of zero (moments there depend on the width)
     - `status` (index into `STATUS`), `ok`, `num_steps` (ODE steps of the geometry);
@@ -95,6 +97,8 @@ class Summary(eqx.Module):
     peak_power: Array
     travel_time: Array
     min_load_ratio: Float[Array, " nw"]
+    min_load_time: Float[Array, " nw"]
+    lifted: Bool[Array, " nw"]
     tip_margin: Array
     regularised_fraction: Array
     status: Int[Array, ""]
@@ -157,16 +161,21 @@ def _point(robot, scenario, geometry: Geometry, tt):
     z, zd, zdd = kinematics_at(robot, scenario, y, v, a, i)
     q, qd, qdd = z[1:], zd[1:], zdd[1:]
     u, _, friction, normal, _ = loads_at(robot, q, qd, qdd)
-    ratio = safe_norm(friction) / (robot.mu * normal)
+    ratio = slip_ratio(friction, robot.mu * normal)
     power = jnp.sum(u * (robot.actuation().T @ qd))
     drive = robot.drive_torque(u)
-    g = jnp.concatenate([ratio, jnp.abs(u), jnp.abs(drive)[None], jnp.abs(power)[None]])
+    g = jnp.concatenate([ratio, jnp.abs(u), jnp.abs(drive)[None], jnp.abs(power)[None],
+                         -normal / robot.normal_loads()])  # fmt: skip
     return g, friction, z[0]
 
 
-def _metrics(L: Loads) -> Array:
+def _metrics(robot, L: Loads) -> Array:
+    """The refined metrics at each sample, in `_point`'s order: each contact's slip ratio,
+    each actuator's |moment|, |drive moment|, |power|, and each contact's normal load over
+    its static value, negated (its smallest value is the largest of these)."""
     return jnp.concatenate([L.slip_ratio, jnp.abs(L.u), jnp.abs(L.drive)[:, None],
-                            jnp.abs(L.power)[:, None]], axis=1)  # fmt: skip
+                            jnp.abs(L.power)[:, None],
+                            -L.normal_load / robot.normal_loads()], axis=1)  # fmt: skip
 
 
 def _sampled(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]):
@@ -284,7 +293,8 @@ def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamil
     N_static = robot.normal_loads()
     N1 = jax.vmap(robot.dynamic_normal_loads)(m1.q[:ns], m1.qd[:ns], m1.qdd[:ns])
     normal = N_static + scale**2 * (N1 - N_static)
-    friction = jax.vmap(robot.friction_forces)(m1.q[:ns], x[:, nu:], normal)
+    friction = jax.vmap(robot.friction_forces)(m1.q[:ns], scale**2 * m1.qdd[:ns], x[:, nu:],
+                                               normal)  # fmt: skip
     head = lambda tree: jax.tree.map(lambda r: r[:ns], tree)
     tail = lambda tree: jax.tree.map(lambda r: r[ns:], tree)
     quad = (family.node_weights * inv, family.end_weights * inv, family.order,
@@ -363,7 +373,7 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
                             energy=cum[position])  # fmt: skip
 
     # -- peaks: largest sampled value, refined inside its smooth piece ---------------------
-    g = jnp.where(valid[:, None], _metrics(L), -jnp.inf)  # (n, M)
+    g = jnp.where(valid[:, None], _metrics(robot, L), -jnp.inf)  # (n, M)
     best = jnp.argmax(jax.lax.stop_gradient(g), axis=0)  # (M,)
     g_best = jnp.take_along_axis(g, best[None, :], axis=0)[0]
     pos = position[best]
@@ -385,8 +395,11 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     M = g.shape[1]
     drive_k = nw + nu
     alias = {drive_k: nw + robot.drive_actuator} if robot.drive_actuator is not None else {}
-    # Likewise a contact whose loads equal another's at every sample (`identical_contacts`).
-    alias.update(robot.identical_contacts())
+    # Likewise a contact whose loads equal another's at every sample (`identical_contacts`):
+    # its slip ratio and its load ratio.
+    for k, other in robot.identical_contacts().items():
+        alias[k] = other
+        alias[nw + nu + 2 + k] = nw + nu + 2 + other
     searched = [k for k in range(M) if k not in alias]
     where = np.array([searched.index(alias.get(k, k)) for k in range(M)])
     idx = np.array(searched)
@@ -431,8 +444,10 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     )  # fmt: skip
     ok = status == OK
     nan = lambda x: jnp.where(ok, x, jnp.nan)
-    load_ratio = jnp.where(valid[:, None], L.normal_load / robot.normal_loads(), jnp.inf)
-    min_load_ratio = jnp.min(load_ratio, axis=0)  # grid + events (docs/models.md)
+    # The smallest load ratios, refined inside their pieces as the peaks are.
+    lr = slice(nw + nu + 2, nw + nu + 2 + nw)
+    min_load_ratio = -peak[lr]
+    lifted = min_load_ratio <= 0.0
     summary = Summary(
         peak_slip_ratio=nan(peak[:nw]), peak_slip_time=nan(peak_t[:nw]),
         peak_slip_s_E=nan(peak_s_E[:nw]), peak_slip_component=component,
@@ -442,7 +457,8 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
         peak_drive_motor_torque=nan(peak[nw + nu] / ratios[0]),
         rms_drive_motor_torque=nan(rms_drive_motor), energy=nan(energy),
         peak_power=nan(peak[nw + nu + 1]), travel_time=profile.duration,
-        min_load_ratio=nan(min_load_ratio), tip_margin=nan(jnp.min(min_load_ratio)),
+        min_load_ratio=nan(min_load_ratio), min_load_time=nan(peak_t[lr]),
+        lifted=lifted, tip_margin=nan(jnp.min(min_load_ratio)),
         regularised_fraction=nan(frac), status=status, ok=ok, num_steps=geometry.num_steps,
         stop_s_E=geometry.s_E_stop,
         robot_type=type(robot),

@@ -31,13 +31,15 @@ optionally with limits on the motor moments (affine in $(u, a)$ as well: half-pl
 and returns the profile as a `nonholo.profiles.KnotProfile` (piecewise-constant
 acceleration in distance is speed linear in time between knots).
 
-**Grouped wheels.** The three-wheeled robot's dynamics lumps wheels 2 and 3 into one
-substitute wheel at A; `wheel_loads` splits its force in proportion to the two loads, which
-is not affine in $(u, a)$ when `h_z` > 0. But with that split $\|F_2\| \le \mu N_2$ and
-$\|F_3\| \le \mu N_3$ hold exactly when $\|F_{2z}\| \le \mu (N_2 + N_3)$ and $N_2, N_3 \ge
-0$: one cone on the lumped force and the summed load (`friction_cones`). The two-wheeled
-robot splits only the axle's lateral force by the loads, which is no cone for `h_z` > 0:
-that case is refused.
+**Cones.** Under the robots' default axle split (`axle_share = "equal"`: the drive's
+circumferential forces as the hardware shares them, the lateral force in halves) every
+wheel's force and load are affine in $(u, a)$: one cone per wheel. Under the optimistic
+split of the three-wheeled robot (its lumped axle force in proportion to the two loads, not
+affine when `h_z` > 0), $\|F_2\| \le \mu N_2$ and $\|F_3\| \le \mu N_3$ hold exactly when
+$\|F_{2z}\| \le \mu (N_2 + N_3)$ and $N_2, N_3 \ge 0$: one cone on the lumped force and the
+summed load (`AbstractRobot.friction_cones`). The two-wheeled robot's optimistic split
+shares only the lateral force by the loads, which is no cone for `h_z` > 0: that case is
+refused.
 
 **Low speeds.** The passive forces use tanh(rate / sign_width). Where a rate is within
 `SATURATED_WIDTHS` widths of zero the resistance lies between 0 and its saturated value;
@@ -59,6 +61,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._types import Array, Float
+from .envelope import AFFINE_RTOL
 from .geometry import SolverSettings, solve_path_geometry
 from .lagrange import inverse_dynamics
 from .motion import kinematics_at
@@ -71,8 +74,6 @@ from .scenario import Scenario
 SATURATED_WIDTHS = 20.0
 #: Bisection steps on u (a bracket [0, v_cap^2] narrowed 2^-60 times).
 BISECTIONS = 60
-#: Largest relative residual of the affine fit accepted.
-AFFINE_RTOL = 1e-9
 #: Most searches with a grown set of low-speed knots.
 MAX_PASSES = 6
 

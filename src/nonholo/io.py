@@ -90,19 +90,35 @@ def summary_attrs(summary, robot) -> dict:
     out["summary_energy"] = float(summary.energy)
     out["summary_peak_power"] = float(summary.peak_power)
     out["summary_tip_margin"] = float(summary.tip_margin)
+    lifted = [w for j, w in enumerate(robot.wheel_contacts) if bool(summary.lifted[j])]
+    out["summary_lifted_wheels"] = " ".join(lifted) if lifted else "none"
     out["summary_regularised_fraction"] = float(summary.regularised_fraction)
     return out
 
 
 def slip_report(run, robot) -> list[str]:
-    """One line per wheel that exceeds its friction limit: from when (the first sample,
-    grid or event, with slip ratio >= 1), its peak, and where."""
+    """One line per wheel that lifts off (its normal load reaches zero: from when, the
+    smallest load, and where) or, on the ground, exceeds its friction limit (from when: the
+    first sample, grid or event, with slip ratio >= 1; its peak, and where)."""
     s = run.summary
     lines = []
     ratio = np.asarray(run.loads.slip_ratio)
+    normal = np.asarray(run.loads.normal_load)
+    static = np.asarray(robot.normal_loads())
     t = np.asarray(run.samples.t)
     valid = np.asarray(run.samples.valid)
     for j, w in enumerate(robot.wheel_contacts):
+        if bool(s.lifted[j]):
+            off = valid & (normal[:, j] <= 0.0)
+            first = float(t[off].min()) if off.any() else float(s.min_load_time[j])
+            low = float(s.min_load_ratio[j]) * float(static[j])
+            lines.append(
+                f"wheel {w} lifts off (normal load <= 0) from t = {first:.3f} s (smallest "
+                f"normal load {low:.4g} N at t = {float(s.min_load_time[j]):.3f} s): the "
+                "model's assumptions (every wheel on the ground, rolling without slip) no "
+                "longer hold; its slip ratio is reported as inf"
+            )
+            continue
         peak = float(s.peak_slip_ratio[j])
         if not peak >= 1.0:
             continue

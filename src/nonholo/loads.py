@@ -35,6 +35,15 @@ def safe_norm(x: Array) -> Array:
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
 
 
+def slip_ratio(friction: Array, limit: Array) -> Array:
+    """|friction| / limit over the last axis of ``friction``: slip starts at 1. +inf where the
+    limit mu N is <= 0 (a wheel that has lifted off holds no friction at all: never a
+    negative or a finite ratio); the derivative there is 0."""
+    positive = limit > 0
+    ratio = safe_norm(friction) / jnp.where(positive, limit, 1.0)
+    return jnp.where(positive, ratio, jnp.inf)
+
+
 class Loads(eqx.Module):
     """Loads of one run sampled at the motion's times (leading axis ``n``; SI units).
 
@@ -43,7 +52,8 @@ class Loads(eqx.Module):
     - `lam`: Lagrange multipliers (N), shape (n, nc)
     - `friction`: per wheel contact (names in `contacts`), circumferential and transverse
       friction (N), shape (n, nw, 2); `normal_load` N (N), shape (n, nw), and
-      `friction_limit` mu N (N), shape (n, nw) (`AbstractRobot.wheel_loads`)
+      `friction_limit` mu N (N), shape (n, nw) (`AbstractRobot.wheel_loads`);
+      `normal_load_static`: each contact's static load (`AbstractRobot.normal_loads`), (nw,)
     - `drive`: the robot's drive moment (`AbstractRobot.drive_torque`) and `drive_motor` the
       same at the motor side (N m)
     - `power` (W) and `energy` (J) of the actuators
@@ -62,6 +72,7 @@ class Loads(eqx.Module):
     lam: Float[Array, "n nc"]
     friction: Float[Array, "n nw 2"]
     normal_load: Float[Array, "n nw"]
+    normal_load_static: Float[Array, " nw"]
     friction_limit: Float[Array, "n nw"]
     drive: Float[Array, " n"]
     drive_motor: Float[Array, " n"]
@@ -118,8 +129,9 @@ class Loads(eqx.Module):
 
     @property
     def slip_ratio(self) -> Array:
-        """|friction| / (mu N) per wheel contact; slip starts at 1."""
-        return self.friction_resultant / self.friction_limit
+        """|friction| / (mu N) per wheel contact; slip starts at 1; +inf where N <= 0 (the
+        wheel has lifted: `slip_ratio`)."""
+        return slip_ratio(self.friction, self.friction_limit)
 
 
 def loads_at(robot, q, qd, qdd):
@@ -205,5 +217,6 @@ def loads_from_solution(robot, motion: Motion, x: Float[Array, "n nq"], results,
         drive_motor=robot.drive_torque(u) / ratios[0], friction_limit=robot.mu * normal,
     )  # fmt: skip
     floats = {k: jnp.where(ok, x, jnp.nan) for k, x in floats.items()}
-    return Loads(t=motion.t, **floats, regularised=regularised, result=result, ok=ok,
+    return Loads(t=motion.t, **floats, normal_load_static=robot.normal_loads(),
+                 regularised=regularised, result=result, ok=ok,
                  robot_type=type(robot))  # fmt: skip

@@ -181,9 +181,13 @@ class AbstractRobot(eqx.Module):
     def actuation(self) -> Array:
         """Actuator map B (nq, nu): column j is the generalised force of unit moment j."""
 
-    @abc.abstractmethod
     def contact_forces(self, q: Array, lam: Array) -> dict[str, Array]:
-        """Per wheel contact: (circumferential, transverse) ground force from the multipliers."""
+        """Per wheel contact: (circumferential, transverse) ground force from the multipliers,
+        for a robot whose friction forces depend on the multipliers alone (each contact its
+        own multipliers). A robot whose contacts share a lumped force overrides
+        `friction_forces` instead."""
+        raise NotImplementedError(
+            f"{type(self).__name__} must define contact_forces or friction_forces")
 
     @abc.abstractmethod
     def normal_loads(self) -> Array:
@@ -201,12 +205,14 @@ class AbstractRobot(eqx.Module):
         del q, qd, qdd
         return self.normal_loads()
 
-    def friction_forces(self, q: Array, lam: Array, normal: Array) -> Array:
+    def friction_forces(self, q: Array, qdd: Array, lam: Array, normal: Array) -> Array:
         """Ground friction (circumferential, transverse) of each wheel contact (nw, 2) (N)
-        from the multipliers ``lam`` and the contacts' normal loads ``normal`` (which share
-        a lumped force between wheels). Contract: linear in ``lam``. The default:
-        `contact_forces`, whatever the loads."""
-        del normal
+        at configuration ``q`` and accelerations ``qdd``, from the multipliers ``lam`` and
+        the contacts' normal loads ``normal``. Contract: linear in (``lam``, ``qdd``) at
+        fixed ``q``, and independent of ``normal`` unless the robot's `axle_share` is the
+        optimistic bound (then the affine analyses check what they need:
+        `friction_cones_problem`). The default: `contact_forces`."""
+        del qdd, normal
         forces = self.contact_forces(q, lam)
         return jnp.stack([forces[w] for w in self.wheel_contacts])
 
@@ -215,7 +221,7 @@ class AbstractRobot(eqx.Module):
         transverse) (nw, 2) and the normal load (nw,) (N) at one sample of the motion:
         `friction_forces` under the `dynamic_normal_loads`."""
         normal = self.dynamic_normal_loads(q, qd, qdd)
-        return self.friction_forces(q, lam, normal), normal
+        return self.friction_forces(q, qdd, lam, normal), normal
 
     def identical_contacts(self) -> dict[int, int]:
         """Contacts whose friction and normal load equal another's at every sample, for these
@@ -228,11 +234,11 @@ class AbstractRobot(eqx.Module):
     def friction_cones(self, q: Array, qd: Array, qdd: Array, lam: Array
                        ) -> tuple[Array, Array, Array]:  # fmt: skip
         """The no-slip conditions of one sample as friction cones |F_c| <= mu N_c, with F_c
-        and N_c affine in the multipliers and the accelerations (what a time-optimal profile
-        needs, `nonholo.fastest`): force (nc, 2), load (nc,), and every wheel's normal load
-        (nw,) for the tip condition N >= 0. The default: one cone per wheel contact
-        (`wheel_loads`); a robot that splits a lumped force between wheels by their loads
-        groups them."""
+        and N_c affine in the multipliers and the accelerations (what the closed-form
+        envelope and the time-optimal profile need, `nonholo.envelope`, `nonholo.fastest`):
+        force (nc, 2), load (nc,), and every wheel's normal load (nw,) for the tip condition
+        N >= 0. The default: one cone per wheel contact (`wheel_loads`); a robot whose
+        optimistic split shares a lumped force between wheels by their loads groups them."""
         F, N = self.wheel_loads(q, qd, qdd, lam)
         return F, N, N
 
@@ -251,6 +257,30 @@ class AbstractRobot(eqx.Module):
     def smooth_sign(self, x):
         """tanh(x / sign_width): the sign of a rate, smooth so that loads are differentiable."""
         return jnp.tanh(x / self.sign_width)
+
+
+#: How the lumped force of a rigid axle is shared between its two wheels (`axle_share` of
+#: the robots; docs/models.md, "How the axle shares its force"):
+#:
+#: - ``"equal"`` (the default): the circumferential forces as the drive shares them (an open
+#:   differential: equal drive moments; one motor per wheel: each wheel its own), and the
+#:   axle's lateral force in equal halves, the end of the range of real tyres that loads the
+#:   lighter wheel the most;
+#: - ``"optimistic_bound"``: the whole lumped force in proportion to the two wheels' loads,
+#:   so that both use the same share of mu N: the most favourable split, whose slip-safe
+#:   speeds are upper bounds, not safe values.
+AXLE_SHARES = ("equal", "optimistic_bound")
+
+
+def axle_share_field(default: str = "equal"):
+    """The robots' `axle_share` field: structure (a choice of model), not a number."""
+    return eqx.field(static=True, default=default)
+
+
+def check_axle_share(owner: str, value) -> None:
+    if value not in AXLE_SHARES:
+        raise ValueError(
+            f"{owner}.axle_share: unknown rule {value!r}; accepted: {', '.join(AXLE_SHARES)}")
 
 
 #: The kinematics counts as singular (the path is infeasible for the robot) when an angle whose

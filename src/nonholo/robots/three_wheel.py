@@ -40,7 +40,9 @@ from .base import (
     Actuator,
     Coordinate,
     Part,
+    axle_share_field,
     body_axes_acceleration,
+    check_axle_share,
     e,
     make_preset,
 )
@@ -75,6 +77,10 @@ class ThreeWheelRobot(AbstractRobot):
     - `sign_width`: width of the smooth sign tanh(x / width) used for the resistances that
       oppose motion (steering resistance on phi', rolling resistance on the spins) (rad/s);
       keeps the loads differentiable; 1e-3 rad/s in the preset
+    - `axle_share`: how the rear axle's force is shared between wheels 2 and 3
+      (`nonholo.robots.base.AXLE_SHARES`): ``"equal"`` (default: the differential's equal
+      drive moments, the lateral force in halves; `friction_forces`) or
+      ``"optimistic_bound"`` (in proportion to the loads: an upper bound on slip-safe speeds)
     """
 
     l: Array = _f()
@@ -97,6 +103,7 @@ class ThreeWheelRobot(AbstractRobot):
     i_s: Array = _f()
     g: Array = _f()
     sign_width: Array = _f()
+    axle_share: str = axle_share_field()
 
     kind: ClassVar[str] = "three_wheel"
     state_names: ClassVar[tuple[str, ...]] = ("s_E", "x_A", "y_A", "gamma", "alpha_4", "psi", "phi")
@@ -136,6 +143,7 @@ class ThreeWheelRobot(AbstractRobot):
     )  # fmt: skip
 
     def __check_init__(self):
+        check_axle_share("ThreeWheelRobot", self.axle_share)
         check_value("ThreeWheelRobot", "M_o", self.M_o, low=0.0, low_open=False)
         check_value("ThreeWheelRobot", "f", self.f, low=0.0, low_open=False)
         check_value("ThreeWheelRobot", "h_z", self.h_z, low=0.0, low_open=False)
@@ -227,8 +235,8 @@ class ThreeWheelRobot(AbstractRobot):
         Actuator("M_s", "steer_torque", "steer_motor_torque", "steering moment M_s on phi"),
     )
     #: The physical wheels. The planar dynamics lumps wheels 2 and 3 into the substitute
-    #: wheel 2z at A (multipliers lambda1, lambda2); `wheel_loads` splits its friction
-    #: between them in proportion to their normal loads.
+    #: wheel 2z at A (multipliers lambda1, lambda2); `friction_forces` shares its force
+    #: between them by `axle_share`.
     contacts: ClassVar[tuple[Part, ...]] = (
         Part("2", "driven wheel 2 (left)"),
         Part("3", "driven wheel 3 (right)"),
@@ -327,35 +335,55 @@ class ThreeWheelRobot(AbstractRobot):
             out.append(jnp.stack([fx * c + fy * s, -fx * s + fy * c]))
         return out[0], out[1]
 
-    def contact_forces(self, q: Array, lam: Array) -> dict[str, Array]:
-        """Ground forces on wheels 2, 3 and 4 from the multipliers, split into
-        circumferential (along the wheel) and transverse components (N). Wheels 2 and 3
-        share the substitute wheel 2z's force in proportion to their static loads, i.e.
-        equally; `wheel_loads` shares it by the loads with load transfer."""
-        f2z, f4 = self._lumped_forces(q, lam)
-        return {"2": 0.5 * f2z, "3": 0.5 * f2z, "4": f4}
+    def friction_forces(self, q: Array, qdd: Array, lam: Array, normal: Array) -> Array:
+        r"""Friction (circumferential, transverse) of wheels 2, 3, 4 (nw, 2) (N). The
+        substitute wheel 2z's force $(F_c, F_t)$ is shared between wheels 2 and 3 by
+        `axle_share` (docs/models.md, "How the axle shares its force"):
 
-    def friction_forces(self, q: Array, lam: Array, normal: Array) -> Array:
-        """Friction (nw, 2) of wheels 2, 3, 4 (N) under the normal loads ``normal`` (with load
-        transfer, `dynamic_normal_loads`): the force of the substitute wheel 2z split between
-        wheels 2 and 3 in proportion to their loads, F_i = F_2z N_i / (N_2 + N_3), so that
-        both use the same share of their limit mu N_i (equal utilisation, docs/models.md)."""
+        - ``"equal"``: the C80 drives both rear wheels from one motor through a
+          differential, whose two output moments are equal, $M_n / 2$ each. A wheel's spin
+          balance $I_{z2}\ddotlpha_i = M_n/2 - r F_i - f N_i\,\mathrm{sgn}$ with
+          $\ddotlpha_{2,3} = \ddot\psi \mp (l_2/r)\ddot\gamma$ gives
+
+              F_2 = F_c / 2 + I_z2 l2 gamma'' / r^2,   F_3 = F_c / 2 - I_z2 l2 gamma'' / r^2
+
+          (their difference is the yaw moment that spins the wheels apart, which the lumped
+          model carries in J). The rigid axle's lateral force is statically indeterminate:
+          it is shared in halves, $F_t / 2$ each (both wheels run at the same slip angle; a
+          tyre's cornering stiffness grows less than in proportion to its load, so the
+          lighter wheel's true share lies between its load share and one half, and one
+          half is the conservative end). Affine in (lam, qdd) and independent of the loads.
+        - ``"optimistic_bound"``: $F_i = F_{2z} N_i / (N_2 + N_3)$, the split that puts
+          both wheels at the same share of mu N (the most favourable one).
+
+        Wheel 4 carries its own multipliers (lambda3, lambda4)."""
         f2z, f4 = self._lumped_forces(q, lam)
-        axle = normal[0] + normal[1]
-        return jnp.stack([f2z * (normal[0] / axle), f2z * (normal[1] / axle), f4])
+        if self.axle_share == "optimistic_bound":
+            axle = normal[0] + normal[1]
+            return jnp.stack([f2z * (normal[0] / axle), f2z * (normal[1] / axle), f4])
+        d = self.I_z2 * self.l2 * qdd[2] / self.r**2
+        zero = jnp.zeros_like(d)
+        half = 0.5 * f2z
+        return jnp.stack([half + jnp.stack([d, zero]), half - jnp.stack([d, zero]), f4])
 
     def identical_contacts(self) -> dict[int, int]:
-        """Without load transfer (a concrete h_z = 0, the preset) wheels 2 and 3 carry equal
-        loads and equal halves of the substitute wheel's force, bit for bit: wheel 3's peak is
-        wheel 2's."""
+        """Under the optimistic split without load transfer (a concrete h_z = 0) wheels 2 and
+        3 carry equal loads and equal halves of the substitute wheel's force, bit for bit:
+        wheel 3's peak is wheel 2's. Under the default split their circumferential forces
+        differ by the wheels' spin inertia (`friction_forces`): none."""
+        if self.axle_share != "optimistic_bound":
+            return {}
         h_z = concrete(self.h_z)
         return {1: 0} if h_z is not None and h_z.ndim == 0 and float(h_z) == 0.0 else {}
 
     def friction_cones(self, q: Array, qd: Array, qdd: Array, lam: Array
                        ) -> tuple[Array, Array, Array]:  # fmt: skip
-        """Two cones: the substitute wheel 2z's force against the axle's load N_2 + N_3
-        (with the split of `wheel_loads`, |F_2| <= mu N_2 and |F_3| <= mu N_3 hold exactly
-        when this does and N_2, N_3 >= 0), and wheel 4's; affine also with load transfer."""
+        """The default split: one cone per wheel (each force and load affine). The
+        optimistic split: two cones, the substitute wheel 2z's force against the axle's load
+        N_2 + N_3 (with that split, |F_2| <= mu N_2 and |F_3| <= mu N_3 hold exactly when this
+        does and N_2, N_3 >= 0), and wheel 4's; affine also with load transfer."""
+        if self.axle_share != "optimistic_bound":
+            return super().friction_cones(q, qd, qdd, lam)
         f2z, f4 = self._lumped_forces(q, lam)
         N = self.dynamic_normal_loads(q, qd, qdd)
         return jnp.stack([f2z, f4]), jnp.stack([N[0] + N[1], N[2]]), N
@@ -396,5 +424,6 @@ def robocar_c80(**overrides) -> ThreeWheelRobot:
         m1=980.0, m2=16.0, m4=24.0,
         I_x2=6.0, I_x4=10.2, I_z1=108.0, I_z2=2.8,
         M_o=40.36, f=0.02, mu=0.2, i_N=60.0, i_s=120.0, g=9.81, sign_width=1e-3,
+        axle_share="equal",
     )  # fmt: skip
     return make_preset(ThreeWheelRobot, "robocar_c80", params, overrides)

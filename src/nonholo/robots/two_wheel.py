@@ -41,7 +41,9 @@ from .base import (
     Actuator,
     Coordinate,
     Part,
+    axle_share_field,
     body_axes_acceleration,
+    check_axle_share,
     e,
     make_preset,
 )
@@ -75,6 +77,10 @@ class TwoWheelRobot(AbstractRobot):
     - `f`: rolling-resistance lever arm, moment f N per wheel (m)
     - `i_N`: gear ratio of each drive motor (-)
     - `sign_width`: width of the smooth sign tanh(x / width) of the rolling resistance (rad/s)
+    - `axle_share`: how the axle's lateral force is shared between wheels 2 and 3
+      (`nonholo.robots.base.AXLE_SHARES`): ``"equal"`` (default: in halves;
+      `friction_forces`) or ``"optimistic_bound"`` (in proportion to the loads: an upper
+      bound on slip-safe speeds)
     """
 
     r: Array = _f()
@@ -97,6 +103,7 @@ class TwoWheelRobot(AbstractRobot):
     f: Array = _f()
     i_N: Array = _f()
     sign_width: Array = _f()
+    axle_share: str = axle_share_field()
 
     kind: ClassVar[str] = "two_wheel"
     state_names: ClassVar[tuple[str, ...]] = (
@@ -138,6 +145,7 @@ class TwoWheelRobot(AbstractRobot):
     )  # fmt: skip
 
     def __check_init__(self):
+        check_axle_share("TwoWheelRobot", self.axle_share)
         check_value("TwoWheelRobot", "f", self.f, low=0.0, low_open=False)
         check_value("TwoWheelRobot", "h_z", self.h_z, low=0.0, low_open=False)
         check_value("TwoWheelRobot", "h", self.h)  # finite; its range follows
@@ -313,31 +321,34 @@ class TwoWheelRobot(AbstractRobot):
         axle and caster would be statically indeterminate."""
         return self.constraints(q)[:4]
 
-    def contact_forces(self, q: Array, lam: Array) -> dict[str, Array]:
-        """Circumferential and transverse ground forces on wheels 2, 3, 4 (N). The axle's
-        lateral force lambda1 is shared by wheels 2 and 3 in proportion to their static
-        loads, i.e. equally; `wheel_loads` shares it by the loads with load transfer."""
+    def friction_forces(self, q: Array, qdd: Array, lam: Array, normal: Array) -> Array:
+        r"""Friction (circumferential, transverse) of wheels 2, 3, 4 (nw, 2) (N). Each
+        driving wheel has its own motor, so its circumferential force is its own multiplier
+        (lambda2, lambda3); the caster rolls (lambda4) and transmits no lateral force. The
+        axle's lateral force lambda1 is statically indeterminate between wheels 2 and 3 and
+        shared by `axle_share` (docs/models.md, "How the axle shares its force"):
+        ``"equal"``: in halves (the conservative end of the range of real tyres);
+        ``"optimistic_bound"``: in proportion to the wheels' loads ``normal``."""
+        del qdd
         z = jnp.zeros_like(lam[0])
-        return {"2": jnp.stack([lam[1], 0.5 * lam[0]]), "3": jnp.stack([lam[2], 0.5 * lam[0]]),
-                "4": jnp.stack([lam[3], z])}  # fmt: skip
-
-    def friction_forces(self, q: Array, lam: Array, normal: Array) -> Array:
-        """Friction (nw, 2) of wheels 2, 3, 4 (N) under the normal loads ``normal`` (with load
-        transfer, `dynamic_normal_loads`): the axle's lateral force lambda1 split between
-        wheels 2 and 3 in proportion to their loads (docs/models.md)."""
-        axle = normal[0] + normal[1]
-        z = jnp.zeros_like(lam[0])
-        return jnp.stack([jnp.stack([lam[1], lam[0] * (normal[0] / axle)]),
-                          jnp.stack([lam[2], lam[0] * (normal[1] / axle)]),
+        if self.axle_share == "optimistic_bound":
+            axle = normal[0] + normal[1]
+            s2, s3 = normal[0] / axle, normal[1] / axle
+        else:
+            s2 = s3 = 0.5
+        return jnp.stack([jnp.stack([lam[1], lam[0] * s2]),
+                          jnp.stack([lam[2], lam[0] * s3]),
                           jnp.stack([lam[3], z])])  # fmt: skip
 
     def friction_cones_problem(self) -> str | None:
+        if self.axle_share != "optimistic_bound":
+            return None
         h_z = np.asarray(self.h_z)
         if h_z.ndim == 0 and float(h_z) == 0.0:
             return None
-        return ("the two-wheeled robot needs h_z = 0 (its preset; no load transfer): with "
-                "h_z > 0 its axle's lateral force is split between wheels 2 and 3 by their "
-                f"loads, which is not a friction cone; got h_z = {h_z}")
+        return ("the two-wheeled robot's optimistic_bound split with h_z > 0 shares its axle's "
+                "lateral force between wheels 2 and 3 by their loads, which is not a friction "
+                f"cone; use axle_share = 'equal' (the default) or h_z = 0; got h_z = {h_z}")
 
     def gear_ratios(self) -> Array:
         return jnp.stack([self.i_N, self.i_N, jnp.ones_like(self.i_N)])
@@ -388,5 +399,6 @@ def pioneer_2dx(**overrides) -> TwoWheelRobot:
         m1=7.4, h=-0.03, h_z=0.0, m2=0.6, m4=0.4,
         I_z1=7.4 * (0.44**2 + 0.38**2) / 12.0, I_x2=0.6 * r**2 / 4.0, I_z2=0.6 * r**2 / 2.0,
         I_x4=2e-4, I_z4=0.1 * (r / 3.0) ** 2 / 2.0, f=0.001, i_N=38.3, sign_width=1e-3,
+        axle_share="equal",
     )  # fmt: skip
     return make_preset(TwoWheelRobot, "pioneer_2dx", params, overrides)

@@ -116,9 +116,11 @@ def result_variables(robot) -> dict[str, VariableInfo]:
         out[f"peak_slip_ratio_{w}"] = f8("1", f"largest slip ratio of wheel {w}")
     out["min_tip_margin"] = f8("1", "smallest normal load / its static value over wheels and "
                                "the run (the robot tips at 0)")  # fmt: skip
-    out["tips"] = VariableInfo("bool", "1", "some wheel lifts (min_tip_margin <= 0)", {})
+    out["lifted"] = VariableInfo("int8", "1", "some wheel lifts off: its normal load reaches "
+                                 "0 (min_tip_margin <= 0; its slip ratio is then inf)", {
+        "flag_values": [0, 1], "flag_meanings": "on_ground lifted"})  # fmt: skip
     out["first_limit"] = VariableInfo("int8", "1", "the nearer limit: slip (slip_margin < "
-                                      "min_tip_margin) or tip", {
+                                      "min_tip_margin) or tip (also where a wheel lifted)", {
         "flag_values": [0, 1], "flag_meanings": "slip tip"})  # fmt: skip
     out["peak_drive_torque"] = f8("N m", "largest |drive moment|")
     out["peak_drive_motor_torque"] = f8("N m", "largest |drive moment| at the motor side")
@@ -155,8 +157,9 @@ def _summary_outputs(robot, s, mu_ratio) -> dict:
         out[f"peak_slip_ratio_{w}"] = ratio[j]
     # The tip margin does not depend on mu; the nearer limit does (through the slip margin).
     out["min_tip_margin"] = s.tip_margin
-    out["tips"] = s.tip_margin <= 0.0
-    out["first_limit"] = (s.tip_margin < 1.0 - peak).astype(jnp.int8)
+    out["lifted"] = jnp.any(s.lifted).astype(jnp.int8)
+    # a lifted wheel's slip ratio is inf by convention: the nearer limit there is tip
+    out["first_limit"] = (jnp.any(s.lifted) | (s.tip_margin < 1.0 - peak)).astype(jnp.int8)
     out["peak_drive_torque"] = s.peak_drive_torque
     out["peak_drive_motor_torque"] = s.peak_drive_motor_torque
     out["rms_drive_motor_torque"] = s.rms_drive_motor_torque

@@ -117,6 +117,7 @@ class SweepReport:
     runs_computed: int = 0
     failed: int | None = None
     slipping: int | None = None
+    lifted: int | None = None
     not_computed: int | None = None
     compile_s: float = 0.0
     compute_s: float = 0.0
@@ -148,6 +149,7 @@ class SweepReport:
             ),
             ("failed", count(self.failed)),
             ("slipping", count(self.slipping)),
+            *([("lifted", count(self.lifted))] if self.lifted is not None else []),
             *([("not computed", count(self.not_computed))] if self.not_computed else []),
             ("compile time", compile_),
             ("compute time", f"{self.compute_s:.2f} s{rate}"),
@@ -162,6 +164,8 @@ def _tally(store: SweepStore, report: SweepReport) -> None:
         report.failed = int(np.count_nonzero(status > 0))
     if "slips" in store.variables:
         report.slipping = int(np.count_nonzero(store.read("slips")))
+    if "lifted" in store.variables:
+        report.lifted = int(np.count_nonzero(store.read("lifted") > 0))
 
 
 def run_sweep(
