@@ -1,5 +1,6 @@
-"""Three-wheeled inverse dynamics: the autodiff engine against the closed reduced form,
-energy balance, forward dynamics, the paper's motor torques and limits, gradients, vmap."""
+"""Inverse dynamics of both robots: the autodiff engine against the closed reduced form, a
+Newton-Euler balance of the ground forces written out here, forward dynamics against closed
+forms, the paper's motor torques, friction peaks and limits, gradients, vmap."""
 
 import equinox as eqx
 import jax
@@ -79,30 +80,179 @@ def test_engine_matches_closed_form(paper_three, paper_loads):
     assert_close(paper_loads.u[:, 1], M_s, atol=2e-14 * scale_s, name="M_s", unit="N m")
 
 
-def test_energy_balance(run_and_loads):
-    """Actuator power - dissipation = dT/dt (constraint forces do no work)."""
-    robot, m, L = run_and_loads
-    dTdt = jax.vmap(lambda q, qd, qdd: jax.jvp(robot.kinetic_energy, (q, qd), (qd, qdd))[1])(
-        m.q, m.qd, m.qdd
-    )
-    passive = jax.vmap(robot.passive_forces)(m.q, m.qd)
-    dissipation = -jnp.sum(passive * m.qd, axis=1)
-    scale = float(jnp.max(jnp.abs(L.power)))
-    # Measured: 3.8e-16 (three-wheeled) and 3.7e-16 (two-wheeled) of the peak power.
-    assert_close(L.power - dissipation, dTdt, atol=2e-14 * scale,
-                 name=f"{robot.kind}: power balance", unit="W")  # fmt: skip
+# -- Newton-Euler, written out here (not through the robot's kinetic energy) ---------------
+# Static loads by hand (Table 1 above; pioneer_2dx's docstring): N_2z = N_2 + N_3 and N_4.
+STATIC_LOADS = {"three_wheel": (N_2Z, N_4), "two_wheel": (2 * 36.73845, 14.8131)}
 
 
-def test_forward_dynamics_returns_kinematic_accelerations(run_and_loads):
+def _rigid_bodies(robot):
+    """Point masses ``(m, a, b)`` at ``A + a e(gamma) + b n(gamma)`` (n: 90 deg left of e), and
+    the yaw inertias ``(I, j)`` turning at gamma' (j None) or at gamma' + q_j' (a steered or
+    swivelling assembly), of each robot as docs/models.md lays it out. Three-wheeled: frame m1
+    at h, driving wheels m2 at +-l2, wheel 4 with wheel 5 m4 at S (l ahead), I_z1 + 2 I_x2
+    with the frame, I_x4 at gamma' + phi'. The differential gives wheels 2 and 3 equal halves
+    of M_n while they spin at psi -+ (l2 / r) gamma', so their circumferential forces differ by
+    2 I_z2 l2 gamma'' / r^2: a yaw moment -2 I_z2 (l2 / r)^2 gamma'' that the substitute wheel's
+    force at A does not carry, counted here as a yaw inertia. Two-wheeled: body m1 at h, wheels
+    m2 at +-l2, caster m4 at C (l behind), I_z1 + 2 I_x2, I_x4 at gamma' + beta'."""
+    if robot.kind == "three_wheel":
+        masses = [(robot.m1, robot.h, 0.0), (robot.m2, 0.0, robot.l2),
+                  (robot.m2, 0.0, -robot.l2), (robot.m4, robot.l, 0.0)]  # fmt: skip
+        yaw = [(robot.I_z1 + 2 * robot.I_x2 + 2 * robot.I_z2 * (robot.l2 / robot.r) ** 2, None),
+               (robot.I_x4, 5)]  # fmt: skip
+    else:
+        masses = [(robot.m1, robot.h, 0.0), (robot.m2, 0.0, robot.l2),
+                  (robot.m2, 0.0, -robot.l2), (robot.m4, -robot.l, 0.0)]  # fmt: skip
+        yaw = [(robot.I_z1 + 2 * robot.I_x2, None), (robot.I_x4, 5)]
+    return masses, yaw
+
+
+def _ground_forces(robot, q, lam):
+    """Each ground force on the robot (world frame) with its point's offset (a, b) from A:
+    three-wheeled, the substitute wheel 2z's (lambda1, lambda2) at A and wheel 4's
+    (lambda3, lambda4) at S; two-wheeled, the axle's lateral lambda1 n at A, lambda2 e and
+    lambda3 e at wheels 2 and 3 (+-l2), the caster's rolling force lambda4 e(gamma + beta)
+    at C (the free caster carries no lateral force)."""
+    gamma = q[:, 2]
+    e = np.stack([np.cos(gamma), np.sin(gamma)], -1)
+    n = np.stack([-np.sin(gamma), np.cos(gamma)], -1)
+    if robot.kind == "three_wheel":
+        return [(lam[:, 0:2], 0.0, 0.0), (lam[:, 2:4], float(robot.l), 0.0)]
+    beta = q[:, 5]
+    e_c = np.stack([np.cos(gamma + beta), np.sin(gamma + beta)], -1)
+    l, l2 = float(robot.l), float(robot.l2)
+    return [(lam[:, :1] * n, 0.0, 0.0), (lam[:, 1:2] * e, 0.0, l2), (lam[:, 2:3] * e, 0.0, -l2),
+            (lam[:, 3:4] * e_c, -l, 0.0)]  # fmt: skip
+
+
+def test_ground_forces_balance_the_bodies_accelerations(run_and_loads):
+    """Newton-Euler for the whole robot along the paper run, from the kinematic motion
+    (q, q', q'') and the multipliers, with the bodies laid out in `_rigid_bodies` (not through
+    `kinetic_energy`): the ground forces sum to the masses times their accelerations, their
+    moment about A (a fixed point where A is) equals the rate of the angular momentum about it
+    (drive, steering and swivel moments act between the robot's own bodies and cancel;
+    rolling resistance is a moment about a wheel's spin axis and has no yaw part), and
+    wheel 4's spin: its ground force's circumferential part times its radius balances its
+    spin inertia and its rolling resistance, r F = -I alpha4'' - f N_4 tanh(alpha4' / w)."""
     robot, m, L = run_and_loads
+    q, qd, qdd = (np.asarray(x) for x in (m.q, m.qd, m.qdd))
+    lam = np.asarray(L.lam)
+    gamma, gd, gdd = q[:, 2], qd[:, 2], qdd[:, 2]
+    e = np.stack([np.cos(gamma), np.sin(gamma)], -1)
+    n = np.stack([-np.sin(gamma), np.cos(gamma)], -1)
+    cross = lambda u, v: u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    masses, yaw = _rigid_bodies(robot)
+    momentum_rate, moment_rate = 0.0, 0.0
+    for mass, a, b in masses:
+        mass, a, b = float(mass), float(a), float(b)
+        rho = a * e + b * n
+        acc = (qdd[:, :2] + a * (gdd[:, None] * n - gd[:, None] ** 2 * e)
+               - b * (gdd[:, None] * e + gd[:, None] ** 2 * n))  # fmt: skip
+        momentum_rate = momentum_rate + mass * acc
+        moment_rate = moment_rate + mass * cross(rho, acc)
+    for inertia, j in yaw:
+        moment_rate = moment_rate + float(inertia) * (gdd + (0.0 if j is None else qdd[:, j]))
+    total, moment = 0.0, 0.0
+    for force, a, b in _ground_forces(robot, q, lam):
+        total = total + force
+        moment = moment + cross(a * e + b * n, force)
+    scale_f = float(np.max(np.linalg.norm(total, axis=1)))
+    scale_m = float(np.max(np.abs(moment)))
+    # Measured: 3.2e-16 (three-wheeled, of 359 N) and 3.8e-16 (two-wheeled, of 3.5 N) of the
+    # peak force; 6.8e-16 and 3.1e-16 of the peak moment. Without the differential's term in
+    # `_rigid_bodies` the C80's moment is off by 30.5 gamma'' N m.
+    assert_close(total, momentum_rate, atol=2e-14 * scale_f,
+                 name=f"{robot.kind}: sum of ground forces - sum of m a", unit="N")  # fmt: skip
+    assert_close(moment, moment_rate, atol=2e-14 * scale_m,
+                 name=f"{robot.kind}: yaw moment about A - rate of angular momentum",
+                 unit="N m")  # fmt: skip
+    # wheel 4's spin (coordinate alpha_4: index 3 of the C80's q, 6 of the Pioneer's)
+    if robot.kind == "three_wheel":
+        i4, radius, spin_inertia = 3, float(robot.r), float(robot.I_z2)
+        heading = gamma + q[:, 5]
+        long4 = lam[:, 2] * np.cos(heading) + lam[:, 3] * np.sin(heading)
+    else:
+        i4, radius, spin_inertia = 6, float(robot.r2), float(robot.I_z4)
+        long4 = lam[:, 3]
+    rolling = float(robot.f) * STATIC_LOADS[robot.kind][1] * np.tanh(qd[:, i4] / W_SIGN)
+    spin = -spin_inertia * qdd[:, i4] - rolling
+    # Measured: 4.1e-16 (three-wheeled) and 2.3e-16 (two-wheeled) of the peak r F.
+    assert_close(radius * long4, spin, atol=2e-14 * float(np.max(np.abs(spin))),
+                 name=f"{robot.kind}: spin balance of wheel 4", unit="N m")  # fmt: skip
+
+
+def test_forward_dynamics_under_the_closed_form_moments_gives_the_kinematic_accelerations(
+    paper_three,
+):
+    """The forward dynamics (`nonholo.lagrange.forward_dynamics`), driven by the moments of
+    the closed reduced form (`_closed_form`, docs/models.md, written out in this file), gives
+    back the accelerations of the kinematics along the whole paper run."""
+    robot, m = nh.robocar_c80(), paper_three
+    M_n, M_s = _closed_form(m)
+    u = jnp.stack([M_n, M_s], axis=1)
     B = robot.actuation()
     qdd = jax.vmap(
         lambda q, qd, u: forward_dynamics(robot.kinetic_energy, robot.load_constraints,
                                           robot.passive_forces, B, q, qd, u)[0]
-    )(m.q, m.qd, L.u)  # fmt: skip
-    # Measured: 2.4e-14 (three-wheeled, on alpha4'' ~ 1.1 rad/s^2) and 4.4e-15 (two-wheeled).
-    assert_close(qdd, m.qdd, atol=5e-13,
-                 name=f"{robot.kind}: forward-dynamics accelerations", unit="SI/s^2")  # fmt: skip
+    )(m.q, m.qd, u)  # fmt: skip
+    # Measured: 2.4e-14 (on alpha4'' ~ 1.2 rad/s^2).
+    assert_close(qdd, m.qdd, atol=5e-13, name="forward-dynamics accelerations",
+                 unit="SI/s^2")  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", ["three_wheel", "two_wheel"])
+def test_forward_dynamics_on_a_straight_is_the_closed_form(kind):
+    """Any drive moment, on a straight (phi = 0 or beta = 0, no turning, heading 0.4 rad,
+    0.6 m/s): the robot accelerates as one body with its wheels' spin inertias,
+    (M + sum I / r_i^2) a = (drive - rolling resistances) / r, and does not turn. C80 (M_n,
+    M_s = 0): (M r^2 + 3 I_z2) psi'' = M_n - f (N_2z + N_4) (every spin psi' = alpha4' =
+    v / r). Pioneer (tau on each wheel, tau_beta = 0): (M + 2 I_z2 / r^2 + I_z4 / r2^2) a =
+    2 (tau - f N_2) / r - f N_4 / r2. Each ground force then has no transverse part and its
+    circumferential part balances its wheel's spin."""
+    robot = nh.robot_preset(kind)
+    gamma, v = 0.4, 0.6
+    c, s = np.cos(gamma), np.sin(gamma)
+    M = M_TOTAL if kind == "three_wheel" else 9.0  # kg, Table 1 / pioneer_2dx
+    f = float(robot.f)
+    sat = lambda x: np.tanh(x / W_SIGN)
+    if kind == "three_wheel":
+        r, Iz, drive = R, I_Z2, 150.0  # M_n (N m)
+        N2z, N4 = N_2Z, N_4
+        spin = v / r
+        psidd = (drive - f * (N2z * sat(spin) + N4 * sat(spin))) / (M * r**2 + 3 * Iz)
+        q = jnp.array([1.0, 2.0, gamma, 0.3, 0.7, 0.0])
+        qd = jnp.array([v * c, v * s, 0.0, spin, spin, 0.0])
+        u = jnp.array([drive, 0.0])
+        a = r * psidd
+        want = np.array([a * c, a * s, 0.0, psidd, psidd, 0.0])
+        # ground forces (world): 2z's r F = M_n - 2 I_z2 psi'' - f N_2z, wheel 4's
+        # r F = -I_z2 psi'' - f N_4, both along e(gamma)
+        F2z = (drive - 2 * Iz * psidd - f * N2z * sat(spin)) / r
+        F4 = (-Iz * psidd - f * N4 * sat(spin)) / r
+        want_lam = np.array([F2z * c, F2z * s, F4 * c, F4 * s])
+    else:
+        r, r2, Iz, Iz4 = (float(x) for x in (robot.r, robot.r2, robot.I_z2, robot.I_z4))
+        drive = 0.05  # tau on each wheel (N m)
+        N2, N4 = STATIC_LOADS[kind][0] / 2, STATIC_LOADS[kind][1]
+        a = ((2 * (drive - f * N2 * sat(v / r)) / r - f * N4 * sat(v / r2) / r2)
+             / (M + 2 * Iz / r**2 + Iz4 / r2**2))  # fmt: skip
+        q = jnp.array([1.0, 2.0, gamma, 0.3, 0.5, 0.0, 0.7])
+        qd = jnp.array([v * c, v * s, 0.0, v / r, v / r, 0.0, v / r2])
+        u = jnp.array([drive, drive, 0.0])
+        want = np.array([a * c, a * s, 0.0, a / r, a / r, 0.0, a / r2])
+        # axle lateral 0; wheels 2, 3: r F = tau - I_z2 a / r - f N_2; caster r2 F = ...
+        Fw = (drive - Iz * a / r - f * N2 * sat(v / r)) / r
+        F4 = (-Iz4 * a / r2 - f * N4 * sat(v / r2)) / r2
+        want_lam = np.array([0.0, Fw, Fw, F4])
+    qdd, lam, _ = eqx.filter_jit(forward_dynamics)(
+        robot.kinetic_energy, robot.load_constraints, robot.passive_forces, robot.actuation(),
+        q, qd, u)  # fmt: skip
+    # Measured, of the largest value: accelerations 1.6e-15 (C80) and 6.8e-16 (Pioneer),
+    # ground forces 2.9e-16 and 2.1e-16.
+    assert_close(qdd, want, atol=2e-14 * float(np.max(np.abs(want))),
+                 name=f"{kind}: accelerations on a straight", unit="SI/s^2")  # fmt: skip
+    assert_close(lam, want_lam, atol=2e-14 * float(np.max(np.abs(want_lam))),
+                 name=f"{kind}: ground forces on a straight", unit="N")  # fmt: skip
 
 
 def _mean_between(L, t0, t1, i):
@@ -129,10 +279,35 @@ def test_paper_motor_torques(paper_loads, t0, t1, paper, what):
         assert spread < 1e-13, f"M_NS should be constant on a straight ({what}), spread {spread}"
 
 
+def test_paper_motor_torque_at_rest(paper_loads):
+    """README (what differs): at rest the smooth sign turns the rolling resistance off, so the
+    first sample's M_NS (t = 0, accelerating at 0.1 m/s^2 on S1) is the inertial part alone,
+    (M r^2 + 3 I_z2) (a / r) / i_N = 31.71 * (0.1 / 0.15) / 60 = 0.352333 N m, and M_NS is 0
+    after the stop (t > 37.5 s)."""
+    L = paper_loads
+    # Measured: 0.0 (bit for bit; 1e-14 admits a reordering), and exactly 0.0 after the stop.
+    assert_close(L.u_motor[0, 0], (M_TOTAL * R**2 + 3 * I_Z2) * (0.1 / R) / 60.0, rtol=1e-14,
+                 name="M_NS in the first sample", unit="N m")  # fmt: skip
+    assert_close(L.u_motor[np.asarray(L.t) > 37.5 + 1e-9, 0], 0.0, atol=0.0,
+                 name="M_NS after the stop", unit="N m")  # fmt: skip
+
+
 def test_friction_limits(paper_loads):
     # The paper's 1024.2 N is the axle's (substitute wheel 2z): wheels 2 and 3 half each.
     assert_close(paper_loads.friction_limit, [512.1, 512.1, 1008.5], atol=0.05,
                  name="friction limits mu N (2, 3, 4)", unit="N")  # fmt: skip
+
+
+def test_paper_peak_friction_of_2z_and_wheel_4(paper_loads):
+    """README and docs/models.md (agreement with the paper): the peak ground force is 866 N on
+    the substitute wheel 2z (wheels 2 and 3 together: |(lambda1, lambda2)|, whatever their
+    split) and 755 N on wheel 4, against the paper's 971 N and 808 N. Measured: 865.727 N
+    (at t = 18.5 s) and 755.242 N (t = 26.99 s); the tolerance is the printed digits'."""
+    lam = np.asarray(paper_loads.lam)
+    assert_close(np.max(np.hypot(lam[:, 0], lam[:, 1])), 866.0, atol=0.5,
+                 name="peak |F_2z| on the paper run", unit="N")  # fmt: skip
+    assert_close(np.max(np.hypot(lam[:, 2], lam[:, 3])), 755.0, atol=0.5,
+                 name="peak |F_4| on the paper run", unit="N")  # fmt: skip
 
 
 def test_straight_line_friction_is_longitudinal(paper_loads):
@@ -201,6 +376,20 @@ def test_steering_moment_depends_on_sign_width_only_where_phi_rate_is_small(
     assert worst_inside > 20.0, (
         f"M_s [N m] should depend on w where |phi'| < 3 w (measured 31.0), got {worst_inside}"
     )
+
+
+def test_paper_run_shares_of_regularised_samples(paper_three, paper_loads):
+    """README and docs/models.md (the smooth sign): of the paper run's moving samples
+    (v_A > 0, dt = 10 ms), about 29% have 0 < |phi'| < 3 w, and about 45% are flagged
+    `sign_regularised`: those and the samples with phi' = 0 (on the first straight; every
+    sample flagged for psi' or alpha4' has |phi'| < 3 w too). Measured: 1,105 and 1,704 of
+    3,749 (29.47% and 45.45%); held to the printed percentage within one point."""
+    moving = np.asarray(paper_three.v_A) > 0
+    phid = np.abs(np.asarray(paper_three.rate("phi")))[moving]
+    band = float(np.mean((phid > 0) & (phid < 3 * W_SIGN)))
+    flagged = float(np.mean(np.asarray(paper_loads.regularised)[moving]))
+    assert_close(band, 0.29, atol=0.01, name="share with 0 < |phi'| < 3 w", unit="1")
+    assert_close(flagged, 0.45, atol=0.01, name="share flagged sign_regularised", unit="1")
 
 
 # Central differences with step 1e-4 x0 against autodiff, measured relative differences:

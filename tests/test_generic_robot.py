@@ -1,11 +1,19 @@
-"""The generic layer knows no robot: a robot defined here, in the tests, runs through
-`simulate`, `loads`, the netCDF writer and the figures without any change to the package.
+"""The generic layer knows no robot: a robot defined here, in the tests, runs without any
+change to the package through `simulate`, `loads`, the netCDF writer and the figures, through
+`nonholo.evaluate.run` (the summary) and a sweep (registered in `nonholo.robots.ROBOTS`, the
+sweep configs' registry of robot kinds, for the test's duration), and (slow) through
+`nonholo.envelope.speed_envelope` and `nonholo.sensitivities`, each checked against closed
+forms of the unicycle.
 
 The test robot is a unicycle: one driven wheel at A (radius r), a frictionless ball castor
 at C = A - l e(gamma) that carries no force, the sensor E = A + l1 e(gamma), and a yaw moment
 from a reaction wheel. q = [x_A, y_A, gamma, alpha]; constraints (no lateral slip, rolling):
 
     -x' sin(gamma) + y' cos(gamma) = 0,      x' cos(gamma) + y' sin(gamma) - r alpha' = 0
+
+Its mass sits at A and the castor carries nothing, so the ground force on the wheel is m a_A:
+m v' along the wheel and m v gamma' across it (rolling resistance is a moment f m g on the
+spin, not a ground force).
 """
 
 from typing import ClassVar
@@ -14,13 +22,19 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 import xarray as xr
 
 import nonholo as nh
 from conftest import assert_close
+from nonholo.evaluate import OK, run
 from nonholo.io import motion_dataset, write_dataset
 from nonholo.loads import loads
+from nonholo.robots import ROBOTS
 from nonholo.robots.base import AbstractRobot, Actuator, Coordinate, Part, e
+from nonholo.sweep.compute import Evaluator
+from nonholo.sweep.config import sweep_from_dict
+from nonholo.sweep.params import apply
 
 
 def _f():
@@ -59,6 +73,7 @@ class Unicycle(AbstractRobot):
     )
     contacts: ClassVar[tuple[Part, ...]] = (Part("w", "the driven wheel"),)
     smooth_sign_coordinates: ClassVar[tuple[str, ...]] = ("alpha",)
+    kinematic_fields: ClassVar[tuple[str, ...]] = ("r", "l1")  # what its geometry depends on
 
     def initial_state(self, path, s0):
         s0 = jnp.asarray(s0, dtype=float)
@@ -120,7 +135,7 @@ def _unicycle():
                     sign_width=1e-3)  # fmt: skip
 
 
-def test_a_robot_defined_in_the_tests_runs_through_everything(tmp_path):
+def test_a_robot_defined_in_the_tests_runs_through_simulate_loads_files_and_figures(tmp_path):
     robot = _unicycle()
     sc = nh.paper_scenario()
     t = jnp.linspace(0.0, 40.0, 801)
@@ -156,3 +171,128 @@ def test_a_robot_defined_in_the_tests_runs_through_everything(tmp_path):
     assert [p.name for p in written] == ["fig5_path.png", "kinematics.png", "fig8_loads.png"]
     for p in written:
         assert p.stat().st_size > 10_000, f"{p.name} missing or empty"
+
+
+# -- the summary, a sweep, the envelope and the sensitivities --------------------------------
+#: A short run in a sweep file's terms: a line of 0.5 m, a quarter circle of 1 m to the left, a
+#: line of 1 m; A from rest to 0.5 m/s in 1 s, 3 s at 0.5 m/s, to rest in 1 s (2.0 m); 41
+#: instants. Axes: the speed scale c and mu (a 2 x 2 grid).
+SHORT = {
+    "robot": {"kind": "unicycle"},
+    "scenario": {
+        "path": {"segments": [
+            {"kind": "line", "length": 0.5},
+            {"kind": "arc", "radius": 1.0, "angle_deg": 90.0, "turn": "left"},
+            {"kind": "line", "length": 1.0},
+        ]},
+        "profile": {"kind": "knots", "t": [0.0, 1.0, 4.0, 5.0], "v": [0.0, 0.5, 0.5, 0.0]},
+    },
+    "sampling": {"dt": 0.125},
+    "solver": {"rtol": 1e-10, "atol": 1e-10},
+    "axes": [{"param": "profile.speed_scale", "label": "c", "values": [1.0, 2.0]},
+             {"param": "robot.mu", "label": "mu", "values": [0.3, 0.6]}],
+}  # fmt: skip
+DISTANCE, BRAKING, ACCEL, DURATION = 2.0, 4.0, 0.5, 5.0  # m, s, m/s^2, s (at c = 1)
+
+run_jit = eqx.filter_jit(run)
+
+
+def _short_plan(monkeypatch):
+    """The sweep plan of `SHORT`, the unicycle registered as a robot kind while the test runs
+    (sweep configs name their robot by kind, `nonholo.robots.ROBOTS`)."""
+    monkeypatch.setitem(ROBOTS, "unicycle", _unicycle)
+    return sweep_from_dict(SHORT)
+
+
+def _solo(plan, r, n):
+    """Run ``r`` of the plan computed on its own (`nonholo.evaluate.run`, its parameters set
+    by `apply`) on ``n`` instants over its duration: (c, mu, the `Run`)."""
+    values = {p: float(v[r]) for p, v in plan.run_values().items()}
+    robot, sc = apply(plan.robot, plan.scenario, {p: jnp.asarray(v) for p, v in values.items()})
+    t = jnp.linspace(0.0, sc.profile.duration, n)
+    return values["profile.speed_scale"], values["robot.mu"], run_jit(robot, sc, t, plan.settings)
+
+
+def _peak_slip_by_hand(result, c, mu):
+    """|m a_A| / (mu m g) where the braking (ACCEL c^2) sets in, at t = BRAKING / c (a grid
+    instant), with the run's own speed v and frame rate gamma' there: a_A = (-ACCEL c^2,
+    v gamma') in body axes."""
+    m, _ = result.grid()
+    i = int(np.argmin(np.abs(np.asarray(m.t) - BRAKING / c)))
+    v, gd = float(m.v_A[i]), float(m.rate("gamma")[i])
+    return float(np.hypot(ACCEL * c**2, v * gd)) / (mu * 9.81)
+
+
+def test_the_unicycle_runs_through_the_summary_and_a_sweep(monkeypatch):
+    """The sweep of `SHORT` against each run on its own, and each run's summary against the
+    unicycle's closed forms: from rest to rest the actuators' energy is the rolling
+    resistance's work f m g sigma / r (the yaw moment and the spin inertia give back what they
+    take); the peak slip ratio sits where the braking sets in (`_peak_slip_by_hand`); the
+    travel time is 5 / c s."""
+    plan = _short_plan(monkeypatch)
+    assert plan.robot_kind == "unicycle" and plan.num_runs == 4
+    ev = Evaluator(plan)
+    assert ev.num_chunks == 1
+    swept = ev.evaluate(0)
+    robot = plan.robot
+    work = float(robot.f * robot.m * robot.g) * DISTANCE / float(robot.r)  # 4.7088 J
+    for r in range(plan.num_runs):
+        c, mu, result = _solo(plan, r, ev.num_samples)
+        s, what = result.summary, f"unicycle run {r} (c = {c}, mu = {mu})"
+        assert int(s.status) == OK == int(swept["status"][r]), what
+        # Measured: 6.3e-10 (c = 1) and 2.5e-9 (c = 2) relative, short: it grows as c^2, as
+        # the kinetic energy does (what the quadrature leaves of the kinetic energy's rate,
+        # whose integral from rest to rest is 0).
+        assert_close(s.energy, work, rtol=1e-7, name=f"{what}: energy", unit="J")
+        # Measured: 2.9e-16 relative; the time exactly.
+        assert_close(s.peak_slip_ratio[0], _peak_slip_by_hand(result, c, mu), rtol=1e-14,
+                     name=f"{what}: peak slip ratio", unit="1")  # fmt: skip
+        assert_close(s.peak_slip_time[0], BRAKING / c, atol=1e-12,
+                     name=f"{what}: time of the peak slip ratio", unit="s")  # fmt: skip
+        assert_close(s.travel_time, DURATION / c, rtol=1e-15, name=f"{what}: travel time",
+                     unit="s")  # fmt: skip
+        # The sweep's results (a speed family per geometry, mu rescaled) against the solo
+        # run's. Measured: 2.0e-16 relative at most.
+        for name, solo in (("peak_slip_ratio_w", s.peak_slip_ratio[0]), ("energy", s.energy),
+                           ("peak_wheel_torque", s.peak_torque[0]),
+                           ("peak_yaw_torque", s.peak_torque[1]),
+                           ("rms_wheel_motor_torque", s.rms_motor_torque[0]),
+                           ("peak_power", s.peak_power), ("travel_time", s.travel_time)):
+            assert_close(swept[name][r], solo, rtol=1e-14, name=f"{what}: swept {name}",
+                         unit="SI")  # fmt: skip
+
+
+@pytest.mark.slow  # two programs of their own (the envelope's search, forward-mode
+# sensitivities), ~1.5 min here
+def test_the_unicycle_runs_through_the_envelope_and_the_sensitivities(monkeypatch):
+    """Every ground force is m a_A, so in the run played c times as fast it is c^2 times its
+    value at c = 1 at every sample, and the unicycle cannot tip (no load transfer): its
+    slip-safe speed scale is v* = 1 / sqrt(peak slip ratio at c = 1). The energy
+    f m g sigma / r is proportional to f and free of mu, the peak slip ratio m |a_A| / (mu m g)
+    free of f and proportional to 1 / mu: elasticities 1, 0 and 0, -1."""
+    from nonholo import sensitivities as S
+    from nonholo.envelope import FOUND, speed_envelope
+
+    plan = _short_plan(monkeypatch)
+    n = Evaluator(plan).num_samples
+    c, mu, result = _solo(plan, 1, n)  # c = 1, mu = 0.6: the base robot's
+    assert (c, mu) == (1.0, float(plan.robot.mu)) == (1.0, 0.6)
+    t = jnp.linspace(0.0, DURATION, n)
+    env = eqx.filter_jit(speed_envelope)(plan.robot, plan.scenario, plan.settings, t)
+    assert int(env.status) == FOUND, int(env.status)
+    # Measured: 2.8e-9 relative (the search stops at rtol 1e-8).
+    assert_close(env.v_star, 1.0 / np.sqrt(_peak_slip_by_hand(result, c, mu)), rtol=1e-7,
+                 name="unicycle: v*", unit="1")  # fmt: skip
+
+    metrics, params = ["energy", "peak_slip_ratio_w"], ["robot.f", "robot.mu"]
+    ds = S.sensitivities(plan.robot, plan.scenario, metrics, params, dt=plan.dt,
+                         settings=plan.settings)  # fmt: skip
+    assert ds.attrs["status"] == "ok" and ds.attrs["robot"] == "unicycle"
+    # Measured: 0.0 (bit for bit) against the solo run's summary; 1e-14 admits a reordering.
+    s = result.summary
+    assert_close(ds.value.values, [s.energy, s.peak_slip_ratio[0]], rtol=1e-14,
+                 name="unicycle: metric values", unit="J, 1")  # fmt: skip
+    # Measured: 6.3e-10 (energy against f: the f-free share of the energy above), the others
+    # 0.0.
+    assert_close(ds.elasticity.values, [[1.0, 0.0], [0.0, -1.0]], atol=1e-8,
+                 name="unicycle: elasticities (energy, slip) x (f, mu)", unit="1")  # fmt: skip

@@ -120,6 +120,20 @@ def test_paper_peak_frame_rate_and_steering_on_A1(paper_three):
     assert 11.0 < float(m.t[i]) < 13.0, f"peak frame rate at t={float(m.t[i])} s, paper ~12 s"
     j = int(jnp.argmax(jnp.where(on_A1, m.coord("phi"), -jnp.inf)))
     assert_close(m.coord("phi")[j], 0.353, rtol=0.01, name="peak steering angle on A1", unit="rad")
+    assert 11.0 < float(m.t[j]) < 13.0, f"peak steering angle at t={float(m.t[j])} s, paper ~12 s"
+
+
+def test_paper_frame_rate_on_A2(paper_three):
+    """README and docs/models.md (agreement with the paper): on the right arc A2 (R = 3 m,
+    1.0 m/s) the frame rate reaches 0.344 rad/s, the paper's text says 0.324. A2 is the run's
+    only right turn, so its peak is the run's most negative frame rate. Measured: 0.343730
+    rad/s at t = 27.0 s (not settled: the steady state is 0.3446); the tolerance is the
+    printed digits'."""
+    m = paper_three
+    i = int(jnp.argmin(m.rate("gamma")))
+    assert 22.4 < float(m.t[i]) < 30.0, f"peak right-turn rate at t={float(m.t[i])} s, not on A2"
+    assert_close(-m.rate("gamma")[i], 0.344, atol=5e-4, name="peak frame rate on A2",
+                 unit="rad/s")  # fmt: skip
 
 
 def test_paper_E_enters_A2_at_22_4_s(paper_three):
@@ -133,6 +147,16 @@ def test_paper_two_wheel_frame_rate_plateau(paper_two):
     m = paper_two
     plateau = m.rate("gamma")[int(_at(m, 12.0))]
     assert_close(plateau, 0.251, rtol=0.01, name="two-wheel frame-rate plateau on A1", unit="rad/s")
+
+
+@pytest.mark.parametrize("l1, plateau", [(0.13, 0.2505), (0.22, 0.2515)])
+def test_paper_two_wheel_plateau_pins_l1_only_loosely(simulate_jit, ts, l1, plateau):
+    """README (fitted values): the plateau at t = 12 s moves by 1e-3 rad/s from l1 = 0.13 m
+    to 0.22 m (0.20 m, the fit: 0.25126). Measured: 0.250530 and 0.251526 rad/s; the tolerance
+    is the printed digits'. (l1 is an array leaf: the paper run's program, no new compile.)"""
+    m = simulate_jit(nh.pioneer_2dx(l1=l1), nh.paper_scenario(), ts, nh.PRECISE)
+    assert_close(m.rate("gamma")[int(_at(m, 12.0))], plateau, atol=5e-5,
+                 name=f"two-wheel frame rate at t = 12 s, l1 = {l1} m", unit="rad/s")  # fmt: skip
 
 
 # -- independent integration in time ----------------------------------------------------------

@@ -1,6 +1,7 @@
-"""The factored evaluation of sweeps: each run equals the same run computed alone, the
-friction axis is a broadcast, results do not change when the sampling step halves, and an
-infeasible member of a chunk is flagged without disturbing its chunk-mates."""
+"""The factored evaluation of sweeps: each run equals the same run computed alone (with its
+friction coefficient applied to the robot, not rescaled), results do not change when the
+sampling step halves, and an infeasible member of a chunk is flagged without disturbing its
+chunk-mates."""
 
 import dataclasses
 
@@ -82,12 +83,18 @@ def test_chunks_computed_at_once_equal_chunks_one_after_the_other(grid_results):
 
 
 def test_every_run_equals_its_solo_run(grid_results):
-    """Random runs of the sweep against `run` of the same robot and scenario on the same
-    instants (solo: the friction coefficient applied to the robot, not broadcast)."""
+    """Runs of the sweep against `run` of the same robot and scenario on the same instants
+    (solo: the friction coefficient applied to the robot; the sweep computes each geometry's
+    loads once and rescales the slip ratios by mu_0 / mu). The five runs take every value of
+    every axis, each friction coefficient among them, so this also checks the friction
+    axis."""
     ev, res = grid_results
     plan = ev.plan
     values = plan.run_values()
-    for r in np.random.default_rng(1).choice(plan.num_runs, 5, replace=False):
+    runs = [0, 5, 10, 17, 23]  # (R1, c, m1, mu) indices 0000, 0012, 0111, 1012, 1112
+    for p, v in values.items():
+        assert set(v[runs]) == set(v), f"the solo runs miss a value of {p}"
+    for r in runs:
         robot, sc = apply(plan.robot, plan.scenario,
                           {p: jnp.asarray(v[r]) for p, v in values.items()})  # fmt: skip
         t = jnp.linspace(0.0, sc.profile.duration, ev.num_samples)
@@ -100,17 +107,6 @@ def test_every_run_equals_its_solo_run(grid_results):
         binding = int(np.argmax(np.asarray(s.peak_slip_ratio)))
         assert int(res["binding_wheel"][r]) == binding
         assert bool(res["slips"][r]) == bool(np.max(np.asarray(s.peak_slip_ratio)) >= 1)
-
-
-def test_friction_axis_is_a_broadcast(grid_results):
-    """Loads do not depend on mu: slip ratios scale as 1 / mu, everything else is equal."""
-    ev, res = grid_results
-    ratio = res["peak_slip_ratio"].reshape(ev.plan.shape)
-    mu = np.array([0.15, 0.3, 0.6])
-    assert_close(ratio * mu, (ratio * mu)[..., :1], rtol=1e-12, name="slip ratio x mu",
-                 unit="1")  # fmt: skip
-    energy = res["energy"].reshape(ev.plan.shape)
-    assert_close(energy, energy[..., :1], rtol=0.0, name="energy over mu", unit="J")
 
 
 @pytest.mark.heavy  # a second program (another sample count) and, dealt apart, the grid's
