@@ -10,14 +10,12 @@
   envelope speeds do not move with dt;
 - the closed-form envelope on the robots' friction cones against the search, with load
   transfer;
-- gradients through a kinematic parameter (the geometry solve's adjoint, `Geometry.state`
-  and the peak refinement) and the friction coefficient against central differences.
+- (the gradient checks through a path radius and mu: tests/test_short_gradients.py).
 
 Most cases run on a short path (line, arc, line; ~40 samples), which compiles in a fraction
 of the paper path's time.
 """
 
-import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -228,81 +226,29 @@ def test_envelope_statuses_pass_failures_through_and_derivatives_are_nan_without
             assert np.isnan(float(v[i])) and np.isnan(float(dv[i])), name
 
 
-# -- 7. gradients through the geometry solve, Geometry.state and the peak refinement ----------
-FORWARD = nh.SolverSettings(1e-10, 1e-10, adjoint=dfx.ForwardMode())
-#: Relative central-difference steps of (R1, mu), with Richardson extrapolation (h, h/2).
-FD_STEP = 1e-3
-#: Tolerances of the gradient checks, 14-23x the worst error measured (2.2e-6 and 7.2e-5,
-#: both d energy / d R1, whose elasticity is ~1e-3: the floor of the relative error).
-RTOL_GRADIENT = {"three_wheel": 5e-5, "two_wheel": 1e-3}
-
-
-def _gradient_case(kind):
-    """Outputs of one short run as a function of (R1, mu): every contact's peak slip ratio
-    (refined inside its piece: its derivative needs the polished peak location), the
-    energy and every actuator's RMS motor moment (the quadrature on the moving events)."""
-    make = nh.robocar_c80 if kind == "three_wheel" else nh.pioneer_2dx
-
-    def f(x):
-        robot = eqx.tree_at(lambda r: r.mu, make(), x[1])
-        # gentler acceleration, faster on the arc: the peaks sit on the arc and move with R1
-        sc = eqx.tree_at(lambda s: s.profile, short_scenario(x[0]),
-                         nh.KnotProfile([0.0, 2.5, 5.0, 6.5], [0.0, 1.2, 1.2, 0.0]))
-        s = run(robot, sc, T_SHORT, FORWARD).summary
-        return jnp.concatenate([s.peak_slip_ratio, s.energy[None], s.rms_motor_torque])
-
-    return f
-
-
-@pytest.mark.parametrize("kind", ["three_wheel", "two_wheel"])
-def test_gradients_through_a_radius_and_mu_match_central_differences(kind):
-    """d(outputs)/d(R1, mu) by forward mode through the geometry solve (diffrax.ForwardMode)
-    against central differences of the same outputs, Richardson-extrapolated from steps
-    1e-3 and 5e-4 relative. R1 changes the
-    geometry: the solve's tangent, the join's time and `Geometry.state` all enter."""
-    f = _gradient_case(kind)
-    x0 = jnp.asarray([1.2, 0.3])
-    J = np.asarray(eqx.filter_jit(jax.jacfwd(f))(x0))  # (outputs, 2)
-    steps = FD_STEP * np.asarray(x0)
-    pts = [np.asarray(x0) + s * frac * steps[j] * np.eye(2)[j]
-           for j in range(2) for frac in (1.0, 0.5) for s in (1.0, -1.0)]  # fmt: skip
-    f_jit = eqx.filter_jit(f)
-    F = np.stack([np.asarray(f_jit(jnp.asarray(p))) for p in pts]).reshape(2, 2, 2, -1)
-    central = (F[:, :, 0] - F[:, :, 1]) / (2.0 * np.array([1.0, 0.5])[None, :, None]
-                                            * steps[:, None, None])  # (param, h, out)
-    fd = (4.0 * central[:, 1] - central[:, 0]) / 3.0  # Richardson: O(h^4)
-    value = np.asarray(f_jit(x0))
-    # relative to |fd|, floored at 1e-3 |output| / theta (an elasticity of 1e-3)
-    scale = np.maximum(np.abs(fd.T), 1e-3 * np.abs(value)[:, None] / np.asarray(x0)[None, :])
-    err = np.abs(J - fd.T) / scale
-    print(kind, "worst relative gradient error", err.max(), "\n", err)
-    assert np.all(np.isfinite(J))
-    assert err.max() <= RTOL_GRADIENT[kind], err
-
-
 # -- 1. the closed form on the friction cones, with load transfer -----------------------------
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["three_wheel", "two_wheel"])
 def test_closed_form_equals_the_search_with_load_transfer(kind):
-    """h_z in {0, 0.5, 1.0} x mu in {0.2, 0.45} on the paper path with R1 = 1.2 m (201
-    samples): the closed form on the robot's friction cones (`affine_loads`) against the
-    safeguarded search on the same sampled margin (`sampled_margin`), in one program vmapped
-    over the six cases. The old closed form, which took the wheels' forces as affine where
-    the split by the loads was not, gave 2.1511 against 2.2389 for the C80 at h_z = 1,
-    mu = 0.45; both agree now (measured within 2.4e-11 relative, the search's rtol 1e-10)."""
+    """h_z in {0, 0.5, 1.0} x mu in {0.2, 0.45} on the short path (41 samples): the closed
+    form on the robot's friction cones (`affine_loads`) against the safeguarded search on
+    the same sampled margin (`sampled_margin`), in one program vmapped over the six cases.
+    The old closed form, which took the wheels' forces as affine where the split by the
+    loads was not, gave 2.1511 against 2.2389 for the C80 on the paper path (R1 = 1.2 m,
+    h_z = 1, mu = 0.45, 201 samples); both give 1.7443075 now, and on the paper path all
+    twelve cases agreed within 2.4e-11 relative (the search's rtol 1e-10)."""
     from nonholo.envelope import affine_loads, envelope_on_family, sampled_margin
     from nonholo.evaluate import speed_family
     from nonholo.geometry import solve_path_geometry
 
     make = nh.robocar_c80 if kind == "three_wheel" else nh.pioneer_2dx
-    sc = nh.paper_scenario(R1=1.2)
-    t = jnp.linspace(0.0, 40.0, 201)
+    sc, t = short_scenario(), T_SHORT
     cases = [(h_z, mu) for h_z in (0.0, 0.5, 1.0) for mu in (0.2, 0.45)]
 
     def one(h_z, mu):
         robot = eqx.tree_at(lambda r: (r.h_z, r.mu), make(), (h_z, mu))
-        geometry = solve_path_geometry(robot, sc.path, sc.profile.distance(40.0) * (1 + 1e-12),
-                                       SETTINGS)  # fmt: skip
+        end = sc.profile.distance(sc.profile.duration) * (1 + 1e-12)
+        geometry = solve_path_geometry(robot, sc.path, end, SETTINGS)
         family = speed_family(robot, sc, geometry, t)
         cf = closed_form_envelope(affine_loads(robot, family), mu)
         env = envelope_on_family(robot, sc, geometry, family, 0.05, 5.0, 1e-10,

@@ -130,7 +130,7 @@ def test_derivative_inputs_of_every_kind_of_name():
     assert parameter_columns(plan, []).shape == (4, 0)
 
 
-@pytest.mark.slow  # two compiles (values, then the reverse pass): minutes on 2 cores
+@pytest.mark.heavy  # two compiles (values, then the reverse pass): 5-6 min on 2 cores
 def test_envelope_of_path_and_knot_names_and_the_peak_of_each_points_profile(tmp_path,
                                                                              monkeypatch):
     """`nonholo envelope` with derivatives in path.x0, profile.v.1 and profile.t.2 (which

@@ -24,7 +24,8 @@ def motion_dataset(motion: Motion, robot, scenario_name: str, loads=None) -> xr.
     for name, (values, units, long_name) in series.items():
         data[name] = xr.Variable("t", np.asarray(values), {"units": units, "long_name": long_name})
     ds = xr.Dataset(data, coords={"t": xr.Variable("t", t, {"units": "s", "long_name": "time"})})
-    params = {f"param_{k}": float(np.asarray(v)) for k, v in _parameters(robot).items()}
+    params = {f"param_{k}": v if isinstance(v, str) else float(np.asarray(v))
+              for k, v in _parameters(robot).items()}  # fmt: skip
     ds.attrs.update(
         robot=robot.kind,
         scenario=scenario_name,
