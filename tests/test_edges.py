@@ -267,12 +267,15 @@ def test_closed_form_equals_the_search_with_load_transfer(kind):
 # -- 5. the smallest load is refined like the peaks: tip-bound v* independent of dt ----------
 @pytest.mark.slow
 def test_a_tip_bound_speed_does_not_move_with_dt():
-    """The speed scale at which the tall C80 (h_z = 1.5 m) first lifts a wheel on the paper
-    path (the tip margin alone, `Summary.tip_margin`), at dt 0.1 s and 0.025 s: equal to
-    1e-8 relative, because the smallest normal load is refined inside its smooth piece
-    (the inner wheel 3 on the arc A2). Taken on the samples alone it moved by O(dt^2)."""
+    """The speed scale at which the tall C80 (h_z = 1.5 m) first lifts a wheel (the tip
+    margin alone, `Summary.tip_margin`) on the short path, braking from 2 s on, as E enters
+    the arc: the inner wheel's load is smallest inside that smooth piece (the speed falls as
+    the turn builds up). At dt 0.1 s and 0.025 s: equal to 1e-8 relative, because the
+    smallest normal load is refined inside its piece (measured 1.1e-16: 1.41858144081151).
+    Taken on the samples alone it moved with dt: 1.41911 against 1.41861 (3.5e-4)."""
     robot = nh.robocar_c80(h_z=1.5)
-    sc = nh.paper_scenario()
+    sc = eqx.tree_at(lambda s: s.profile, short_scenario(),
+                     nh.KnotProfile([0.0, 1.5, 2.0, 6.5], [0.0, 1.0, 1.0, 0.0]))  # fmt: skip
     tip = lambda r: r.summary.tip_margin
 
     def v_star(t):
@@ -280,10 +283,9 @@ def test_a_tip_bound_speed_does_not_move_with_dt():
         return e.v_star, e.status, e.run.summary.min_load_ratio, e.run.summary.min_load_time
 
     f = eqx.filter_jit(v_star)
-    coarse, fine = f(jnp.linspace(0.0, 40.0, 401)), f(jnp.linspace(0.0, 40.0, 1601))
+    coarse, fine = f(jnp.linspace(0.0, 6.5, 66)), f(jnp.linspace(0.0, 6.5, 261))
     for r in (coarse, fine):
         assert ENVELOPE_STATUS[int(r[1])] == "found"
-        assert int(jnp.argmin(r[2])) == 1, "the inner wheel 3 of A2 lifts first"
-    print("tip-bound v*", float(coarse[0]), float(fine[0]), "at", np.asarray(fine[3]))
+        assert int(jnp.argmin(r[2])) == 0, "the inner wheel 2 of the left arc lifts first"
     assert_close(coarse[0], fine[0], rtol=1e-8, name="tip-bound v* at dt 0.1 against 0.025 s",
                  unit="1")  # fmt: skip
