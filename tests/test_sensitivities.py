@@ -58,7 +58,7 @@ CASES = {
 def _reference(robot, scenario, params, metrics):
     """Metrics as a function of the parameter vector, evaluated apart from the API (v*: the
     envelope search to rtol 1e-12, the API's is 1e-8)."""
-    table = S._summary_metrics(robot)
+    table = S.summary_metrics(robot)
     n = S.num_samples(float(scenario.profile.duration), DT)
 
     @eqx.filter_jit

@@ -49,7 +49,7 @@ import optimistix as optx
 
 from .evaluate import run
 from .geometry import SolverSettings
-from .sensitivities import _jacobian, _settings_for, _summary_metrics, base_values, num_samples
+from .sensitivities import base_values, jacobian, num_samples, settings_for, summary_metrics
 from .sweep import params as P
 
 
@@ -90,7 +90,7 @@ class DesignProblem(eqx.Module):
 
     def __check_init__(self):
         P.validate_names(self.params, self.robot, self.scenario)
-        table = _summary_metrics(self.robot)
+        table = summary_metrics(self.robot)
         if not self.objective:
             raise ValueError("objective: no metric named")
         for m in self.objective:
@@ -155,7 +155,7 @@ def _figures(problem: DesignProblem, theta, n: int):
             g.append((1.0 - x / low)[None])
         if high is not None:
             g.append((x / high - 1.0)[None])
-    table = _summary_metrics(robot)
+    table = summary_metrics(robot)
     J = jnp.stack([table[m][0](s) for m in problem.objective])
     return J, s.travel_time, jnp.concatenate(g), s.ok
 
@@ -165,7 +165,7 @@ def _figures(problem: DesignProblem, theta, n: int):
 def _forward(problem: DesignProblem) -> DesignProblem:
     """The problem with the geometry solved by `diffrax.ForwardMode` (forward-mode autodiff:
     a handful of design variables, one scalar objective)."""
-    return eqx.tree_at(lambda p: p.settings, problem, _settings_for(problem.settings, "forward"))
+    return eqx.tree_at(lambda p: p.settings, problem, settings_for(problem.settings, "forward"))
 
 
 def constraint_names(problem: DesignProblem) -> list[str]:
@@ -203,7 +203,7 @@ class DesignResult(eqx.Module):
 def _figures_and_jacobian(problem: DesignProblem, theta0, u, n: int):
     """The figures at ``theta0 exp(u)`` and the Jacobians of the objective's metrics and of
     the constraints with respect to ``u`` (forward mode: one tangent per design variable,
-    `nonholo.sensitivities._jacobian`). One compile per problem structure: it serves the
+    `nonholo.sensitivities.jacobian`). One compile per problem structure: it serves the
     start, every BFGS step, the optimum and `check`."""
     K = len(problem.objective)
 
@@ -211,7 +211,7 @@ def _figures_and_jacobian(problem: DesignProblem, theta0, u, n: int):
         J, T, g, ok = _figures(problem, theta0 * jnp.exp(u), n)
         return jnp.concatenate([J, g]), (T, ok)
 
-    value, jac, (T, ok) = _jacobian(f, u, None, "forward")
+    value, jac, (T, ok) = jacobian(f, u, None, "forward")
     return value[:K], T, value[K:], ok, jac[:K], jac[K:]
 
 

@@ -64,7 +64,7 @@ EXTERNAL_METRICS = {
 }  # fmt: skip
 
 
-def _summary_metrics(robot) -> dict[str, tuple[Callable[[Summary], jax.Array], str, str]]:
+def summary_metrics(robot) -> dict[str, tuple[Callable[[Summary], jax.Array], str, str]]:
     """``name -> (extract from a Summary, units, description)``, named as a sweep's result
     variables (`nonholo.sweep.compute.result_variables`) from the robot's declarations."""
     out: dict = {}
@@ -94,13 +94,13 @@ def _summary_metrics(robot) -> dict[str, tuple[Callable[[Summary], jax.Array], s
 
 def metric_names(robot) -> tuple[str, ...]:
     """Every metric name for this robot (``v_star`` included: see `EXTERNAL_METRICS`)."""
-    return (*_summary_metrics(robot), *EXTERNAL_METRICS)
+    return (*summary_metrics(robot), *EXTERNAL_METRICS)
 
 
 def metric_units(name: str, robot) -> str:
     if name in EXTERNAL_METRICS:
         return EXTERNAL_METRICS[name][2]
-    return _summary_metrics(robot)[name][1]
+    return summary_metrics(robot)[name][1]
 
 
 def _external(name: str):
@@ -153,7 +153,7 @@ def choose_mode(robot, params: Sequence[str], mode: str = "auto", num_outputs: i
     return mode
 
 
-def _settings_for(settings: SolverSettings, mode: str) -> SolverSettings:
+def settings_for(settings: SolverSettings, mode: str) -> SolverSettings:
     """The solver settings with the adjoint that ``mode`` differentiates through."""
     adjoint = dfx.ForwardMode() if mode == "forward" else dfx.RecursiveCheckpointAdjoint()
     return eqx.tree_at(lambda s: s.adjoint, settings, adjoint)
@@ -192,7 +192,7 @@ class _Problem(eqx.Module):
                                                          self.settings))  # fmt: skip
 
 
-def _jacobian(f, x, geometry, mode: str):
+def jacobian(f, x, geometry, mode: str):
     """Value, Jacobian in ``x`` and aux of ``f(x, geometry) -> (vector, aux)``, the run
     traced once. Forward mode takes one `jax.jvp` per parameter in a `jax.lax.map`
     (sequential), not `jax.jacfwd` (a vmap): batching the tangents would batch the
@@ -214,7 +214,7 @@ def _jacobian(f, x, geometry, mode: str):
 
 @eqx.filter_jit
 def _metric_jacobian(problem: _Problem, x, metrics: tuple[str, ...], mode: str):
-    table = _summary_metrics(problem.robot)
+    table = summary_metrics(problem.robot)
 
     def f(x, geometry):
         robot, scenario, t, result, geo = problem.run(x, geometry)
@@ -229,7 +229,7 @@ def _metric_jacobian(problem: _Problem, x, metrics: tuple[str, ...], mode: str):
         return jnp.stack(vals), (s.status, s.ok)
 
     geometry = None if _geometry_params(problem.robot, problem.params) else problem.geometry(x)
-    value, J, (status, ok) = _jacobian(f, x, geometry, mode)
+    value, J, (status, ok) = jacobian(f, x, geometry, mode)
     return value, J, status, ok
 
 
@@ -262,7 +262,7 @@ def sensitivities(
     mode = choose_mode(robot, params, mode, len(metrics))
     x0 = base_values(robot, scenario, params)
     n = num_samples(duration if duration is not None else float(scenario.profile.duration), dt)
-    problem = _Problem(robot, scenario, _settings_for(settings, mode), params, n, duration)
+    problem = _Problem(robot, scenario, settings_for(settings, mode), params, n, duration)
     value, J, status, ok = _metric_jacobian(problem, jnp.asarray(x0), metrics, mode)
     value, J = np.asarray(value), np.asarray(J)
     ok = bool(ok)
@@ -310,7 +310,7 @@ def default_params(plan) -> list[str]:
 
 def default_metrics(robot) -> list[str]:
     """Every summary metric of the robot (not the external ones)."""
-    return list(_summary_metrics(robot))
+    return list(summary_metrics(robot))
 
 
 def from_plan(plan, metrics: Sequence[str] | None = None, params: Sequence[str] | None = None,
@@ -333,15 +333,15 @@ def _series_jacobian(problem: _Problem, x, series: str, mode: str):
         return table[series][0], (t, result.summary.ok)
 
     geometry = None if _geometry_params(problem.robot, problem.params) else problem.geometry(x)
-    value, J, (t, ok) = _jacobian(f, x, geometry, mode)
+    value, J, (t, ok) = jacobian(f, x, geometry, mode)
     return t, value, J, ok
 
 
 def series_names(robot, scenario) -> tuple[str, ...]:
     """The time-series names of a run (as ``timeseries.nc``), traced abstractly."""
-    from .sweep.config import _series_names
+    from .sweep.config import output_series_names
 
-    return _series_names(robot)
+    return output_series_names(robot)
 
 
 def series_jacobian(
@@ -371,7 +371,7 @@ def series_jacobian(
     n = num_samples(base_T, dt)
     mode = choose_mode(robot, params, mode, n)
     x0 = base_values(robot, scenario, params)
-    problem = _Problem(robot, scenario, _settings_for(settings, mode), params, n, duration)
+    problem = _Problem(robot, scenario, settings_for(settings, mode), params, n, duration)
     t, value, J, ok = _series_jacobian(problem, jnp.asarray(x0), series, mode)
     J = np.asarray(J)
     if not bool(ok):

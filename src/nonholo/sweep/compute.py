@@ -176,7 +176,7 @@ def _summary_outputs(robot, s, mu_ratio) -> dict:
     return out
 
 
-def _duration(plan, robot, scenario):
+def run_duration(plan, robot, scenario):
     return plan.duration if plan.duration is not None else scenario.profile.duration
 
 
@@ -348,7 +348,7 @@ class Evaluator:
 
             def end_distance(ev):
                 robot_e, sc_e = apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
-                return sc_e.profile.distance(_duration(plan, robot_e, sc_e))
+                return sc_e.profile.distance(run_duration(plan, robot_e, sc_e))
 
             sigma_end = jnp.max(jax.vmap(end_distance)(ev_block))
             return solve_path_geometry(robot_g, sc_g.path, sigma_end, settings)
@@ -367,7 +367,7 @@ class Evaluator:
                     s = run_scaled(robot_e, sc_g, geometry, fam, scale, polish=False).summary
                 else:
                     robot_e, sc_e = apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
-                    t = jnp.linspace(0.0, _duration(plan, robot_e, sc_e), n)
+                    t = jnp.linspace(0.0, run_duration(plan, robot_e, sc_e), n)
                     s = run_on_geometry(robot_e, sc_e, geometry, t, polish=False).summary
                 if not broadcast_mu:  # zip / lhs: each run's own mu is already applied
                     return jax.vmap(lambda m: _summary_outputs(robot_e, s, 1.0))(mu)

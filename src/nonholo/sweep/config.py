@@ -257,7 +257,7 @@ def _error(source: str, key: str, msg: str) -> ConfigError:
     return ConfigError(f"invalid sweep {source}:\n  {key}: {msg}")
 
 
-def _series_names(robot: AbstractRobot) -> tuple[str, ...]:
+def output_series_names(robot: AbstractRobot) -> tuple[str, ...]:
     """The names of ``timeseries.nc`` (`Motion.series` and `Loads.series`), from the robot's
     declarations; the number of multipliers from the shape of its load constraints (traced
     abstractly, nothing compiled)."""
@@ -596,7 +596,7 @@ def sweep_from_dict(
 
     # Outputs.
     series = tuple(dict.fromkeys(spec.outputs.series))
-    known = _series_names(robot)
+    known = output_series_names(robot)
     for j, name in enumerate(spec.outputs.series):
         if name not in known:
             raise _error(

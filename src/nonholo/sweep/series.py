@@ -20,7 +20,7 @@ import numpy as np
 import xarray as xr
 
 from ..evaluate import STATUS, run
-from .compute import _duration
+from .compute import run_duration
 from .params import apply
 
 SERIES_FILE = "series.nc"
@@ -47,7 +47,7 @@ def series_dataset(plan, num_samples: int) -> xr.Dataset:
     for r in idx:
         robot, scenario = apply(plan.robot, plan.scenario,
                                 {p: jnp.asarray(v[r]) for p, v in values.items()})  # fmt: skip
-        t = jnp.linspace(0.0, _duration(plan, robot, scenario), num_samples)
+        t = jnp.linspace(0.0, run_duration(plan, robot, scenario), num_samples)
         result = _run(robot, scenario, t, plan.settings)
         motion, loads = result.grid()
         series = dict(motion.series())
