@@ -447,7 +447,7 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     # The smallest load ratios, refined inside their pieces as the peaks are.
     lr = slice(nw + nu + 2, nw + nu + 2 + nw)
     min_load_ratio = -peak[lr]
-    lifted = min_load_ratio <= 0.0
+    lifted = ok & (min_load_ratio <= 0.0)  # a failed run says nothing about its wheels
     summary = Summary(
         peak_slip_ratio=nan(peak[:nw]), peak_slip_time=nan(peak_t[:nw]),
         peak_slip_s_E=nan(peak_s_E[:nw]), peak_slip_component=component,
