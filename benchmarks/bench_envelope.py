@@ -27,10 +27,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import nonholo as nh
-from nonholo.envelope import FOUND, affine_loads, closed_form_envelope, envelope_on_family
-from nonholo.evaluate import speed_family
-from nonholo.geometry import SolverSettings, solve_path_geometry
-from nonholo.sweep.params import apply
+from nonholo._analyses.envelope import FOUND, affine_loads, closed_form_envelope, envelope_on_family
+from nonholo._evaluation.runs import speed_family
+from nonholo._model.geometry import SolverSettings, solve_path_geometry
+from nonholo._model.params import apply
 
 LOWER, UPPER = 0.05, 5.0
 
@@ -74,14 +74,20 @@ def main() -> None:
         cf, steps, residual = jax.block_until_ready(closed(radii, mus))
         times.append(time.perf_counter() - start)
     status = np.asarray(cf.status)
-    print(f"machine: {platform.machine()} {platform.processor() or ''} "
-          f"{os.cpu_count()} cpus, jax {jax.__version__} {jax.default_backend()}")
-    print(f"grid {args.n} x {args.n} (R1 in [1.2, 6] m, mu in [0.1, 0.6]), "
-          f"{args.samples} grid samples at scale 1")
-    print(f"closed form: compile {compile_s:.1f} s, compute {statistics.median(times):.3f} s "
-          f"(median of {args.repeats}), ODE solves {args.n} (one geometry per radius, "
-          f"{int(np.sum(np.asarray(steps)))} solver steps in all), "
-          f"affinity residual {float(np.max(np.asarray(residual))):.1e}")
+    print(
+        f"machine: {platform.machine()} {platform.processor() or ''} "
+        f"{os.cpu_count()} cpus, jax {jax.__version__} {jax.default_backend()}"
+    )
+    print(
+        f"grid {args.n} x {args.n} (R1 in [1.2, 6] m, mu in [0.1, 0.6]), "
+        f"{args.samples} grid samples at scale 1"
+    )
+    print(
+        f"closed form: compile {compile_s:.1f} s, compute {statistics.median(times):.3f} s "
+        f"(median of {args.repeats}), ODE solves {args.n} (one geometry per radius, "
+        f"{int(np.sum(np.asarray(steps)))} solver steps in all), "
+        f"affinity residual {float(np.max(np.asarray(residual))):.1e}"
+    )
     print(f"  statuses: found {np.sum(status == FOUND)}, others {np.sum(status != FOUND)}")
 
     if args.search:
@@ -111,9 +117,11 @@ def main() -> None:
         ref = np.asarray(cf.v_star)[np.ix_(idx, idx)]
         ok = np.isfinite(vs) & np.isfinite(ref)
         diff = np.max(np.abs(vs[ok] - ref[ok]) / ref[ok]) if np.any(ok) else float("nan")
-        print(f"search (refined peaks, rtol 1e-8) on {k} x {k}: compile {compile_s:.1f} s, "
-              f"compute {compute:.3f} s = {1e3 * compute / k**2:.1f} ms per point; "
-              f"largest relative difference from the closed form {diff:.1e}")
+        print(
+            f"search (refined peaks, rtol 1e-8) on {k} x {k}: compile {compile_s:.1f} s, "
+            f"compute {compute:.3f} s = {1e3 * compute / k**2:.1f} ms per point; "
+            f"largest relative difference from the closed form {diff:.1e}"
+        )
 
 
 if __name__ == "__main__":

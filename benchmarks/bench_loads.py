@@ -37,7 +37,7 @@ def main() -> None:
     import jax.numpy as jnp
 
     import nonholo as nh
-    from nonholo.loads import loads
+    from nonholo._model.loads import loads
 
     rng = np.random.default_rng(0)
     n, chunk = args.n, min(args.chunk, args.n)

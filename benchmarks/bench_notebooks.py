@@ -36,8 +36,12 @@ def main() -> int:
     for name in names:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="nonholo-nb-cache-")
         nb = jupytext.read(REPO / "notebooks" / f"{name}.ipynb")
-        client = nbclient.NotebookClient(nb, timeout=900, kernel_name="python3",
-                                         resources={"metadata": {"path": str(REPO / "notebooks")}})
+        client = nbclient.NotebookClient(
+            nb,
+            timeout=900,
+            kernel_name="python3",
+            resources={"metadata": {"path": str(REPO / "notebooks")}},
+        )
         start = time.perf_counter()
         client.execute()
         elapsed = time.perf_counter() - start

@@ -5,12 +5,12 @@ of scipy.integrate.solve_ivp over a few of the config's runs.
 
 - compute: `Evaluator(plan).compile()` (timed apart), then `evaluate(i)` for every chunk,
   ``--threads`` of them at once as the local executor computes them
-  (`nonholo.sweep.executors.evaluate_chunks`; each returns numpy arrays, so the device work
+  (`nonholo._runners.executors.evaluate_chunks`; each returns numpy arrays, so the device work
   is finished); median of ``--repeats``,
   with the process's user and system CPU seconds over the same passes (system time is
   mostly page faults: nonholo keeps freed memory, `nonholo.keep_freed_memory`;
   ``NONHOLO_MALLOC=default`` measures glibc's defaults).
-- runner (``--store``): `nonholo.sweep.runner.run_sweep` with the local executor into a
+- runner (``--store``): `nonholo._runners.runner.run_sweep` with the local executor into a
   fresh temporary store, the writes included, its compile time kept apart.
 - command (``--command``): the whole ``nonholo sweep CONFIG --out TMP --no-progress`` in a
   fresh process, twice, with an empty cache folder (``NONHOLO_CACHE_DIR``): cold (traces and
@@ -43,8 +43,6 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("EQX_ON_ERROR", "nan")  # as `nonholo sweep` (before equinox loads)
-# nonholo before numpy: its host-memory settings (`nonholo.keep_freed_memory`) must precede
-# the threads numpy starts, as they do in the `nonholo` command.
 import nonholo  # noqa: E402, I001
 
 import numpy as np  # noqa: E402
@@ -113,8 +111,8 @@ def _check_three_wheel_loads(plan, p: dict, out: dict) -> float:
     the same samples (the reference's q, qd, qdd): the two inverse dynamics agree."""
     import jax
 
-    from nonholo.loads import loads_at
-    from nonholo.sweep.params import apply
+    from nonholo._model.loads import loads_at
+    from nonholo._model.params import apply
 
     u_np, _ = three_wheel_loads(p, out["q"], out["qd"], out["qdd"])
     robot, _ = apply(plan.robot, plan.scenario, {f"robot.{f}": v for f, v in p.items()})
@@ -161,8 +159,14 @@ def _scipy_loop(plan, n: int) -> tuple[float, int, str] | None:
     if not three:
         return per_run_s, n, "kinematics only"
     worst = _check_three_wheel_loads(plan, robot_p, out)
-    return per_run_s, n, (f"kinematics + inverse dynamics at each sample; moments within "
-                          f"{worst:.1e} N m of nonholo's on the same samples")
+    return (
+        per_run_s,
+        n,
+        (
+            f"kinematics + inverse dynamics at each sample; moments within "
+            f"{worst:.1e} N m of nonholo's on the same samples"
+        ),
+    )
 
 
 def _scipy_two_wheel_run(robot_p: dict, R1: float, R2: float, rtol: float, atol: float):
@@ -221,24 +225,33 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("config", type=Path, help="a sweep config, e.g. sweeps/million.toml")
     ap.add_argument("--repeats", type=int, default=1, help="timed passes over all chunks")
-    ap.add_argument("--threads", type=int, default=None,
-                    help="chunks at once (default: the local executor's)")
+    ap.add_argument(
+        "--threads", type=int, default=None, help="chunks at once (default: the local executor's)"
+    )
     ap.add_argument("--store", action="store_true", help="also time the runner with writes")
     ap.add_argument("--scipy-runs", type=int, default=5, help="runs of the scipy loop (5)")
-    ap.add_argument("--command", action="store_true",
-                    help="also time the whole command, cold and warm, in fresh processes")
-    ap.add_argument("--xla-profile", type=int, metavar="N", default=0,
-                    help="only profile N chunks: time per nonholo function (xla_profile.py)")
+    ap.add_argument(
+        "--command",
+        action="store_true",
+        help="also time the whole command, cold and warm, in fresh processes",
+    )
+    ap.add_argument(
+        "--xla-profile",
+        type=int,
+        metavar="N",
+        default=0,
+        help="only profile N chunks: time per nonholo function (xla_profile.py)",
+    )
     args = ap.parse_args()
 
     import jax
 
-    malloc_tuned = nonholo.keep_freed_memory()  # applied when nonholo was imported
+    malloc_tuned = nonholo.keep_freed_memory()  # as the `nonholo` command does
 
-    from nonholo.sweep import executors
-    from nonholo.sweep.config import load_sweep
-    from nonholo.sweep.runner import run_sweep
-    from nonholo.sweep.store import prepare_store
+    from nonholo._files.store import prepare_store
+    from nonholo._files.sweep_file import load_sweep
+    from nonholo._runners import executors
+    from nonholo._runners.runner import run_sweep
 
     plan = load_sweep(args.config)
     evaluator = executors.BACKEND.evaluator(plan)

@@ -48,9 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import nonholo as nh
-from nonholo import plotting
-from nonholo.evaluate import run
-from nonholo.io import run_dataset
+from nonholo import plotting, run, run_dataset
 
 start = time.perf_counter()
 t = jnp.linspace(0.0, 40.0, 4001)  # the paper's 40 s run at dt = 10 ms
@@ -60,7 +58,7 @@ for kind in ("three_wheel", "two_wheel"):
     robot = nh.robot_preset(kind)
     result = eqx.filter_jit(run)(robot, scenario, t, nh.PRECISE)
     runs[kind] = (robot, result, run_dataset(result, robot, "paper"))
-    print(kind, nh.evaluate.STATUS[int(result.summary.status)])
+    print(kind, nh.STATUS[int(result.summary.status)])
 print(f"solved both robots in {time.perf_counter() - start:.1f} s (compile included)")
 
 # %% [markdown]

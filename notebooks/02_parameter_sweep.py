@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 from nonholo import plotting
-from nonholo.sweep.store import open_results
+from nonholo.sweep import open_results
 
 start = time.perf_counter()
 config = Path("..") / "sweeps" / "notebook_small.toml"

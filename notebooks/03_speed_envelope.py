@@ -46,11 +46,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import nonholo as nh
+from nonholo import run, solve_path_geometry, speed_family
 from nonholo.envelope import ENVELOPE_STATUS, affine_loads, closed_form_envelope
-from nonholo.evaluate import run, speed_family
 from nonholo.fastest import fastest_profile
-from nonholo.geometry import solve_path_geometry
-from nonholo.sweep.params import apply
+from nonholo.params import apply
 
 start = time.perf_counter()
 settings = nh.SolverSettings(rtol=1e-10, atol=1e-10)

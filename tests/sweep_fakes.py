@@ -1,5 +1,5 @@
-"""A stand-in sweep plan and evaluator with the interface of `nonholo.sweep.config` and
-`nonholo.sweep.compute`, computing a cheap closed form with numpy, so that the store, the
+"""A stand-in sweep plan and evaluator with the interface of `nonholo._files.sweep_file` and
+`nonholo._runners.compute`, computing a cheap closed form with numpy, so that the store, the
 runner, the executors and the CLI are tested on their own.
 
 Config files are a small TOML (unknown keys refused with `ConfigError`, like the real one):
@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nonholo.config import ConfigError
+from nonholo._files.scenario_file import ConfigError
 
 G = 9.81
 
@@ -260,7 +260,7 @@ def expected(plan) -> dict[str, np.ndarray]:
 
 
 def backend():
-    from nonholo.sweep.executors import Backend
+    from nonholo._runners.executors import Backend
 
     return Backend(load=load_plan, evaluator=FakeEvaluator)
 
@@ -268,7 +268,7 @@ def backend():
 if __name__ == "__main__":
     import sweep_fakes  # this file under its module name, so that dask can ship its functions
     from nonholo import cli
-    from nonholo.sweep import executors
+    from nonholo._runners import executors
 
     executors.BACKEND = sweep_fakes.backend()
     cli.main()

@@ -12,7 +12,7 @@ import xarray as xr
 
 import nonholo as nh
 from conftest import assert_close
-from nonholo.config import ConfigError, load_scenario
+from nonholo._files.scenario_file import ConfigError, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -133,12 +133,16 @@ def test_two_wheel_from_scenario_file(tmp_path):
         (["--robot", "two_wheel", "--set", "h_z"], "--set: expected NAME=VALUE"),
         (["--robot", "three_wheel", "--set", "m1=-1"], "--set: ThreeWheelRobot.m1 must lie in"),
         # not a numeric parameter: was a TypeError traceback (robot_preset's own argument)
-        (["--robot", "three_wheel", "--set", "kind=1"],
-         "--set: robocar_c80: unknown parameter 'kind' of three_wheel; accepted: l, h, h_z, "
-         "l2, k, r, m1, m2, m4, I_x2, I_x4, I_z1, I_z2, M_o, f, mu, i_N, i_s, g, sign_width"),
+        (
+            ["--robot", "three_wheel", "--set", "kind=1"],
+            "--set: robocar_c80: unknown parameter 'kind' of three_wheel; accepted: l, h, h_z, "
+            "l2, k, r, m1, m2, m4, I_x2, I_x4, I_z1, I_z2, M_o, f, mu, i_N, i_s, g, sign_width",
+        ),
         # inf is refused: the accepted range is open there (was "[0, inf]")
-        (["--robot", "three_wheel", "--set", "h_z=-1"],
-         "--set: ThreeWheelRobot.h_z must lie in [0, inf), got -1.0"),
+        (
+            ["--robot", "three_wheel", "--set", "h_z=-1"],
+            "--set: ThreeWheelRobot.h_z must lie in [0, inf), got -1.0",
+        ),
     ],
 )
 def test_bad_input_exits_2_without_traceback(tmp_path, args, message):

@@ -75,7 +75,8 @@ def test_every_preset_parameter_is_in_its_table_with_its_value(preset):
         value = getattr(robot, name)
         if isinstance(value, str):  # a choice of model (axle_share): the table quotes it
             assert rows[name].strip() == f'"{value}"', (
-                f"{preset}.{name}: docs/models.md says {rows[name]!r}, the preset has {value!r}")
+                f"{preset}.{name}: docs/models.md says {rows[name]!r}, the preset has {value!r}"
+            )
             continue
         actual = float(np.asarray(value))
         documented = _number(rows[name])

@@ -10,8 +10,8 @@ import pytest
 
 import nonholo as nh
 from conftest import assert_close
-from nonholo.lagrange import forward_dynamics
-from nonholo.loads import loads
+from nonholo._model.dynamics import forward_dynamics
+from nonholo._model.loads import loads
 
 loads_jit = eqx.filter_jit(loads)
 
@@ -184,7 +184,7 @@ def test_ground_forces_balance_the_bodies_accelerations(run_and_loads):
 def test_forward_dynamics_under_the_closed_form_moments_gives_the_kinematic_accelerations(
     paper_three,
 ):
-    """The forward dynamics (`nonholo.lagrange.forward_dynamics`), driven by the moments of
+    """The forward dynamics (`nonholo._model.dynamics.forward_dynamics`), driven by the moments of
     the closed reduced form (`_closed_form`, docs/models.md, written out in this file), gives
     back the accelerations of the kinematics along the whole paper run."""
     robot, m = nh.robocar_c80(), paper_three

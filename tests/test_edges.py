@@ -24,16 +24,16 @@ import pytest
 
 import nonholo as nh
 from conftest import assert_close
-from nonholo.envelope import (
+from nonholo._analyses.envelope import (
     ENVELOPE_STATUS,
     AffineLoads,
     closed_form_envelope,
     speed_envelope,
 )
-from nonholo.evaluate import STATUS, run
-from nonholo.io import slip_report
-from nonholo.loads import loads
-from nonholo.sweep.compute import _summary_outputs
+from nonholo._evaluation.runs import STATUS, run
+from nonholo._files.datasets import slip_report
+from nonholo._model.loads import loads
+from nonholo._runners.compute import _summary_outputs
 
 SETTINGS = nh.SolverSettings(1e-10, 1e-10)
 
@@ -76,11 +76,17 @@ def test_differential_shares_the_drive_moment_equally(paper_three, c80_paper_loa
     for j, sign in ((0, -1.0), (1, 1.0)):
         alpha_dd = psi_dd + sign * ratio * gamma_dd
         F = (0.5 * M_n - float(robot.I_z2) * alpha_dd - float(robot.f) * N_static[j]) / float(
-            robot.r)
+            robot.r
+        )
         # measured 2.3e-13 N against forces of up to 433 N (the spin-inertia term that the
         # equal split of the lumped force lacked reaches 11.7 N on this run)
-        assert_close(np.asarray(L.friction[:, j, 0])[moving], F[moving], atol=1e-11,
-                     name=f"circumferential friction of wheel {j + 2} (h_z = {h_z})", unit="N")
+        assert_close(
+            np.asarray(L.friction[:, j, 0])[moving],
+            F[moving],
+            atol=1e-11,
+            name=f"circumferential friction of wheel {j + 2} (h_z = {h_z})",
+            unit="N",
+        )
 
 
 @pytest.mark.parametrize("h_z", [0.0, 0.5])
@@ -93,8 +99,13 @@ def test_rigid_axle_shares_its_lateral_force_in_halves(paper_three, c80_paper_lo
     gamma, phi = np.asarray(paper_three.q[:, 2]), np.asarray(paper_three.q[:, 5])
     lateral = -lam[:, 0] * np.sin(gamma) + lam[:, 1] * np.cos(gamma)
     for j in (0, 1):
-        assert_close(L.friction[:, j, 1], 0.5 * lateral, atol=1e-12,  # measured 1.4e-14 N
-                     name=f"transverse friction of wheel {j + 2} (h_z = {h_z})", unit="N")
+        assert_close(
+            L.friction[:, j, 1],
+            0.5 * lateral,
+            atol=1e-12,  # measured 1.4e-14 N
+            name=f"transverse friction of wheel {j + 2} (h_z = {h_z})",
+            unit="N",
+        )
     along = lam[:, 2] * np.cos(gamma + phi) + lam[:, 3] * np.sin(gamma + phi)
     assert_close(L.friction[:, 2, 0], along, atol=1e-11, name="circumferential friction of "
                  "wheel 4", unit="N")  # fmt: skip
@@ -131,7 +142,7 @@ def test_pioneer_wheels_keep_their_own_circumferential_forces(paper_two):
 def test_the_c80_motor_speed_is_the_differential_input():
     """The design's motor-speed limit bounds i_N psi' (the differential's input) for the C80
     and i_N alpha_{2,3}' for the Pioneer's two motors."""
-    from nonholo.design import speed_actuators
+    from nonholo._analyses.design import speed_actuators
 
     assert speed_actuators(nh.robocar_c80()) == [0]  # M_n drives psi
     assert speed_actuators(nh.pioneer_2dx()) == [0, 1]
@@ -237,9 +248,9 @@ def test_closed_form_equals_the_search_with_load_transfer(kind):
     loads was not, gave 2.1511 against 2.2389 for the C80 on the paper path (R1 = 1.2 m,
     h_z = 1, mu = 0.45, 201 samples); both give 1.7443075 now, and on the paper path all
     twelve cases agreed within 2.4e-11 relative (the search's rtol 1e-10)."""
-    from nonholo.envelope import affine_loads, envelope_on_family, sampled_margin
-    from nonholo.evaluate import speed_family
-    from nonholo.geometry import solve_path_geometry
+    from nonholo._analyses.envelope import affine_loads, envelope_on_family, sampled_margin
+    from nonholo._evaluation.runs import speed_family
+    from nonholo._model.geometry import solve_path_geometry
 
     make = nh.robocar_c80 if kind == "three_wheel" else nh.pioneer_2dx
     sc, t = short_scenario(), T_SHORT

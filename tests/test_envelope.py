@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 import nonholo as nh
-from nonholo.envelope import (
+from nonholo._analyses.envelope import (
     speed_envelope,
 )
-from nonholo.geometry import SolverSettings
-from nonholo.sweep.params import apply
+from nonholo._model.geometry import SolverSettings
+from nonholo._model.params import apply
 
 ROOT = Path(__file__).resolve().parents[1]
 SETTINGS = SolverSettings(1e-10, 1e-10)
@@ -57,8 +57,12 @@ def test_derivatives_match_central_differences():
     f = lambda x: _envelope("three_wheel", {**base, **dict(zip(names, x, strict=True))}).v_star
     grad = np.asarray(jax.jit(jax.grad(f))(jnp.asarray(x0)))
     steps = np.array([DERIVATIVES[n] for n in names]) * np.abs(x0)
-    rows = [x0 + sign * frac * steps[j] * np.eye(len(names))[j]
-            for j in range(len(names)) for frac in (1.0, 0.5) for sign in (1.0, -1.0)]
+    rows = [
+        x0 + sign * frac * steps[j] * np.eye(len(names))[j]
+        for j in range(len(names))
+        for frac in (1.0, 0.5)
+        for sign in (1.0, -1.0)
+    ]
     vals = np.asarray(jax.jit(lambda X: jax.lax.map(f, X))(jnp.asarray(np.stack(rows))))
     vals = vals.reshape(len(names), 2, 2)
     fd_h = (vals[:, 0, 0] - vals[:, 0, 1]) / (2 * steps)
@@ -66,8 +70,10 @@ def test_derivatives_match_central_differences():
     fd = (4 * fd_h2 - fd_h) / 3
     rel = np.abs(grad - fd) / np.abs(fd)
     for j, n in enumerate(names):
-        print(f"d v*/d {n}: implicit {grad[j]!r}, central {fd_h[j]!r} (h), {fd_h2[j]!r} (h/2), "
-              f"extrapolated {fd[j]!r}, rel {rel[j]:.1e}")
+        print(
+            f"d v*/d {n}: implicit {grad[j]!r}, central {fd_h[j]!r} (h), {fd_h2[j]!r} (h/2), "
+            f"extrapolated {fd[j]!r}, rel {rel[j]:.1e}"
+        )
     assert rel.max() < 1e-4
 
 
@@ -128,21 +134,25 @@ def _status_run(tmp_path, name, axes, iterations, derivatives):
 
 # With a derivative column the command compiles the reverse pass too (about twice the time):
 # heavy; the statuses alone are slow.
-@pytest.mark.parametrize("with_derivative", [pytest.param(False, marks=pytest.mark.slow),
-                                             pytest.param(True, marks=pytest.mark.heavy)])
+@pytest.mark.parametrize(
+    "with_derivative",
+    [pytest.param(False, marks=pytest.mark.slow), pytest.param(True, marks=pytest.mark.heavy)],
+)
 def test_every_status_through_the_cli(tmp_path, with_derivative):
     """Each status of `ENVELOPE_STATUS` from `nonholo envelope`: a first arc too tight for the
     C80 (infeasible), a floor too slippery for any speed (slips_at_lower: wheel 4's rolling
     resistance alone exceeds mu N), the paper's floor (found), a grippy one that never slips
     up to 5x (no_slip_up_to_upper), a tall C80 whose unloading wheel slips before it lifts
     (found, cause slip); one Newton step allowed: the next test."""
-    axes = ('[sweep]\nmode = "zip"\n'
-            '[[axes]]\nparam = "path.segments.1.radius"\nlabel = "R1"\n'
-            'values = [0.3, 2.0, 2.0, 2.0, 2.0]\n'
-            '[[axes]]\nparam = "path.segments.1.angle"\nlabel = "angle"\n'
-            f'values = [{np.pi!r}, {np.pi / 2!r}, {np.pi / 2!r}, {np.pi / 2!r}, {np.pi / 2!r}]\n'
-            '[[axes]]\nparam = "robot.mu"\nlabel = "mu"\nvalues = [0.2, 0.01, 0.2, 5.0, 0.6]\n'
-            '[[axes]]\nparam = "robot.h_z"\nlabel = "h_z"\nvalues = [0, 0, 0, 0, 1.5]\n')
+    axes = (
+        '[sweep]\nmode = "zip"\n'
+        '[[axes]]\nparam = "path.segments.1.radius"\nlabel = "R1"\n'
+        "values = [0.3, 2.0, 2.0, 2.0, 2.0]\n"
+        '[[axes]]\nparam = "path.segments.1.angle"\nlabel = "angle"\n'
+        f"values = [{np.pi!r}, {np.pi / 2!r}, {np.pi / 2!r}, {np.pi / 2!r}, {np.pi / 2!r}]\n"
+        '[[axes]]\nparam = "robot.mu"\nlabel = "mu"\nvalues = [0.2, 0.01, 0.2, 5.0, 0.6]\n'
+        '[[axes]]\nparam = "robot.h_z"\nlabel = "h_z"\nvalues = [0, 0, 0, 0, 1.5]\n'
+    )
     derivatives = 'derivatives = ["robot.mu"]' if with_derivative else ""
     ds, statuses = _status_run(tmp_path, "a", axes, 60, derivatives)
     # a half circle of 0.3 m is too tight for the C80 (tests/test_status.py)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import nonholo as nh
-from nonholo.envelope import (
+from nonholo._analyses.envelope import (
     FOUND,
     affine_loads,
     closed_form_envelope,
@@ -18,9 +18,9 @@ from nonholo.envelope import (
     limit_margin,
     sampled_margin,
 )
-from nonholo.evaluate import run_scaled, speed_family
-from nonholo.geometry import SolverSettings, solve_path_geometry
-from nonholo.sweep.params import apply
+from nonholo._evaluation.runs import run_scaled, speed_family
+from nonholo._model.geometry import SolverSettings, solve_path_geometry
+from nonholo._model.params import apply
 
 SETTINGS = SolverSettings(1e-10, 1e-10)
 
@@ -32,8 +32,13 @@ def _robot(kind):
 # Both grids are heavy (~140 s and ~280 s on 2 cores): CI stays within its time budget.
 # tests/test_envelope.py checks the search's statuses through the command line (slow), and
 # the default suite checks the closed form and the search on single cases.
-@pytest.mark.parametrize("kind", [pytest.param("three_wheel", marks=pytest.mark.heavy),
-                                  pytest.param("two_wheel", marks=pytest.mark.heavy)])
+@pytest.mark.parametrize(
+    "kind",
+    [
+        pytest.param("three_wheel", marks=pytest.mark.heavy),
+        pytest.param("two_wheel", marks=pytest.mark.heavy),
+    ],
+)
 def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
     """Over 20 radii x 20 friction coefficients: the bracketed Newton search against the
     closed form on the same samples (`sampled_margin`), and against 60 halvings of a bracket
@@ -77,11 +82,13 @@ def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
         bisected = jax.lax.fori_loop(0, 60, halve, (jnp.asarray(lower), top))[0]
         return sampled.v_star, sampled.status, refined.v_star, refined.status, bisected
 
-    residual, cf, cf_status = (np.stack(x) for x in zip(*(
-        [np.asarray(y) for y in closed(r)] for r in radii), strict=True))
+    residual, cf, cf_status = (
+        np.stack(x) for x in zip(*([np.asarray(y) for y in closed(r)] for r in radii), strict=True)
+    )
     rows = [[np.asarray(y) for y in searched(r, m)] for r in radii for m in mus]
-    vs, vs_status, vr, vr_status, vb = (np.array(x).reshape(radii.size, mus.size)
-                                        for x in zip(*rows, strict=True))
+    vs, vs_status, vr, vr_status, vb = (
+        np.array(x).reshape(radii.size, mus.size) for x in zip(*rows, strict=True)
+    )
     print(kind, "affinity residual", float(np.max(residual)), "statuses",
           np.unique(vr_status, return_counts=True))  # fmt: skip
     assert float(np.max(residual)) < 1e-12  # measured 8e-15 (C80), 5e-15 (Pioneer)
@@ -92,8 +99,15 @@ def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
     # the bisection's bracket ends within 2^-60 of its width of the root: compare where the
     # root lies below the bracket top
     rel_b = np.abs(vb[found] - vr[found]) / vr[found]
-    print(kind, "closed form vs search", rel_cf.max(), "bisection vs search", rel_b.max(),
-          "refined below sampled by at most", np.max((vs[found] - vr[found]) / vs[found]))
+    print(
+        kind,
+        "closed form vs search",
+        rel_cf.max(),
+        "bisection vs search",
+        rel_b.max(),
+        "refined below sampled by at most",
+        np.max((vs[found] - vr[found]) / vs[found]),
+    )
     assert rel_cf.max() < 1e-8  # measured 2.3e-10 (C80), 4.0e-11 (Pioneer)
     assert rel_b.max() < 1e-6  # measured 2.3e-10 (C80), 4.0e-11 (Pioneer)
     # refinement only adds peaks (to the searches' accuracy: measured 2.3e-10 apart at worst)
@@ -116,8 +130,8 @@ def test_derivative_inputs_of_every_kind_of_name():
     """Each run's value of each differentiated parameter: an axis's, else the base's, by the
     sweep's own lookup (the command's own one raised IndexError on path.x0 and TypeError on
     profile.v.1 and profile.t.2). Host side only."""
-    from nonholo.sweep.config import sweep_from_dict
-    from nonholo.sweep.envelope import envelope_options, parameter_columns
+    from nonholo._files.sweep_file import sweep_from_dict
+    from nonholo._runners.envelope_grid import envelope_options, parameter_columns
 
     data = {**_LOOKUP_CONFIG, "axes": [*_LOOKUP_CONFIG["axes"],
                                       {"param": "robot.mu", "values": [0.2, 0.3]}]}  # fmt: skip
@@ -125,14 +139,20 @@ def test_derivative_inputs_of_every_kind_of_name():
     opts = envelope_options(plan)
     cols = parameter_columns(plan, [*opts["derivatives"], "robot.mu"])
     # runs in C order of (v3, mu): (1.2, 0.2), (1.2, 0.3), (1.5, 0.2), (1.5, 0.3)
-    np.testing.assert_array_equal(cols, [[0.0, 0.5, 18.5, 1.2, 0.2], [0.0, 0.5, 18.5, 1.2, 0.3],
-                                         [0.0, 0.5, 18.5, 1.5, 0.2], [0.0, 0.5, 18.5, 1.5, 0.3]])
+    np.testing.assert_array_equal(
+        cols,
+        [
+            [0.0, 0.5, 18.5, 1.2, 0.2],
+            [0.0, 0.5, 18.5, 1.2, 0.3],
+            [0.0, 0.5, 18.5, 1.5, 0.2],
+            [0.0, 0.5, 18.5, 1.5, 0.3],
+        ],
+    )
     assert parameter_columns(plan, []).shape == (4, 0)
 
 
 @pytest.mark.heavy  # two compiles (values, then the reverse pass): 5-6 min on 2 cores
-def test_envelope_of_path_and_knot_names_and_the_peak_of_each_points_profile(tmp_path,
-                                                                             monkeypatch):
+def test_envelope_of_path_and_knot_names_and_the_peak_of_each_points_profile(tmp_path, monkeypatch):
     """`nonholo envelope` with derivatives in path.x0, profile.v.1 and profile.t.2 (which
     crashed it) runs, and v_A_peak is the peak of the profile each point evaluates: under a
     profile.v.3 axis of 1.2 and 1.5 m/s, v* times 1.2 and 1.5 (it was v* times the base
@@ -141,7 +161,7 @@ def test_envelope_of_path_and_knot_names_and_the_peak_of_each_points_profile(tmp
     from typer.testing import CliRunner
 
     from nonholo import cli
-    from nonholo.sweep import runner
+    from nonholo._runners import runner
 
     monkeypatch.setattr(runner, "configure_jax", lambda cache_dir: None)  # the session's
     (tmp_path / "c.toml").write_text(

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 import nonholo as nh
-from nonholo.config import scenario_from_dict
-from nonholo.evaluate import run
-from nonholo.fastest import cone_interval, fastest_profile, linear_interval, scenario_toml
-from nonholo.geometry import SolverSettings, solve_path_geometry
-from nonholo.profiles import TimeScaledProfile
+from nonholo._analyses.fastest import cone_interval, fastest_profile, linear_interval, scenario_toml
+from nonholo._evaluation.runs import run
+from nonholo._files.scenario_file import scenario_from_dict
+from nonholo._model.geometry import SolverSettings, solve_path_geometry
+from nonholo._model.profiles import TimeScaledProfile
 
 ROOT = Path(__file__).resolve().parents[1]
 SETTINGS = SolverSettings(1e-10, 1e-10)

@@ -11,9 +11,9 @@ import pytest
 
 import nonholo as nh
 from conftest import assert_close
-from nonholo.forward import simulate_forward
-from nonholo.loads import loads
-from nonholo.metrics import peak_rate
+from nonholo._evaluation.metrics import peak_rate
+from nonholo._model.forward import simulate_forward
+from nonholo._model.loads import loads
 
 SETTINGS = nh.SolverSettings(rtol=1e-8, atol=1e-8, max_steps=100_000)
 TS = jnp.linspace(0.0, 40.0, 401)

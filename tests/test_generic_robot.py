@@ -1,6 +1,6 @@
 """The generic layer knows no robot: a robot defined here, in the tests, runs without any
 change to the package through `simulate`, `loads`, the netCDF writer and the figures, through
-`nonholo.evaluate.run` (the summary) and a sweep (registered in `nonholo.robots.ROBOTS`, the
+`nonholo.run` (the summary) and a sweep (registered in `nonholo.robots.ROBOTS`, the
 sweep configs' registry of robot kinds, for the test's duration), and (slow) through
 `nonholo.envelope.speed_envelope` and `nonholo.sensitivities`, each checked against closed
 forms of the unicycle.
@@ -27,14 +27,14 @@ import xarray as xr
 
 import nonholo as nh
 from conftest import assert_close
-from nonholo.evaluate import OK, run
-from nonholo.io import motion_dataset, write_dataset
-from nonholo.loads import loads
-from nonholo.robots import ROBOTS
-from nonholo.robots.base import AbstractRobot, Actuator, Coordinate, Part, e
-from nonholo.sweep.compute import Evaluator
-from nonholo.sweep.config import sweep_from_dict
-from nonholo.sweep.params import apply
+from nonholo._evaluation.runs import OK, run
+from nonholo._files.datasets import motion_dataset, write_dataset
+from nonholo._files.sweep_file import sweep_from_dict
+from nonholo._model.loads import loads
+from nonholo._model.params import apply
+from nonholo._model.robots import ROBOTS
+from nonholo._model.robots.base import AbstractRobot, Actuator, Coordinate, Part, e
+from nonholo._runners.compute import Evaluator
 
 
 def _f():
@@ -205,7 +205,7 @@ def _short_plan(monkeypatch):
 
 
 def _solo(plan, r, n):
-    """Run ``r`` of the plan computed on its own (`nonholo.evaluate.run`, its parameters set
+    """Run ``r`` of the plan computed on its own (`nonholo.run`, its parameters set
     by `apply`) on ``n`` instants over its duration: (c, mu, the `Run`)."""
     values = {p: float(v[r]) for p, v in plan.run_values().items()}
     robot, sc = apply(plan.robot, plan.scenario, {p: jnp.asarray(v) for p, v in values.items()})
@@ -253,11 +253,15 @@ def test_the_unicycle_runs_through_the_summary_and_a_sweep(monkeypatch):
                      unit="s")  # fmt: skip
         # The sweep's results (a speed family per geometry, mu rescaled) against the solo
         # run's. Measured: 2.0e-16 relative at most.
-        for name, solo in (("peak_slip_ratio_w", s.peak_slip_ratio[0]), ("energy", s.energy),
-                           ("peak_wheel_torque", s.peak_torque[0]),
-                           ("peak_yaw_torque", s.peak_torque[1]),
-                           ("rms_wheel_motor_torque", s.rms_motor_torque[0]),
-                           ("peak_power", s.peak_power), ("travel_time", s.travel_time)):
+        for name, solo in (
+            ("peak_slip_ratio_w", s.peak_slip_ratio[0]),
+            ("energy", s.energy),
+            ("peak_wheel_torque", s.peak_torque[0]),
+            ("peak_yaw_torque", s.peak_torque[1]),
+            ("rms_wheel_motor_torque", s.rms_motor_torque[0]),
+            ("peak_power", s.peak_power),
+            ("travel_time", s.travel_time),
+        ):
             assert_close(swept[name][r], solo, rtol=1e-14, name=f"{what}: swept {name}",
                          unit="SI")  # fmt: skip
 
@@ -271,7 +275,7 @@ def test_the_unicycle_runs_through_the_envelope_and_the_sensitivities(monkeypatc
     f m g sigma / r is proportional to f and free of mu, the peak slip ratio m |a_A| / (mu m g)
     free of f and proportional to 1 / mu: elasticities 1, 0 and 0, -1."""
     from nonholo import sensitivities as S
-    from nonholo.envelope import FOUND, speed_envelope
+    from nonholo._analyses.envelope import FOUND, speed_envelope
 
     plan = _short_plan(monkeypatch)
     n = Evaluator(plan).num_samples

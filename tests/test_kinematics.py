@@ -161,7 +161,8 @@ def test_paper_two_wheel_plateau_pins_l1_only_loosely(simulate_jit, ts, l1, plat
 
 # -- independent integration in time ----------------------------------------------------------
 @pytest.mark.parametrize(
-    "robot", [nh.robocar_c80(), pytest.param(nh.pioneer_2dx(), marks=pytest.mark.heavy)],
+    "robot",
+    [nh.robocar_c80(), pytest.param(nh.pioneer_2dx(), marks=pytest.mark.heavy)],
     ids=lambda r: r.kind,
 )
 def test_time_domain_integration_agrees(robot, ts):
@@ -350,7 +351,7 @@ def test_the_state_at_a_distance_inverts_any_solvers_dense_output():
     1e-12 on 801 distances of the paper path (measured: 3.8e-9; held to 100x)."""
     import diffrax as dfx
 
-    from nonholo.geometry import solve_path_geometry
+    from nonholo._model.geometry import solve_path_geometry
 
     robot, path = nh.pioneer_2dx(), nh.paper_scenario().path
     q = jnp.linspace(0.0, 22.5, 801)

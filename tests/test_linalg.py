@@ -1,4 +1,4 @@
-"""The small dense solve in plain XLA operations (`nonholo._linalg`): values against numpy's
+"""The small dense solve in plain XLA operations (`nonholo._model.linalg`): values against numpy's
 LAPACK solve, derivatives against the closed form, singular systems non-finite, and no
 LAPACK custom call left in a robot's compiled inverse dynamics (batched LAPACK calls
 deadlocked XLA:CPU's thread pool inside vmapped runs)."""
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import nonholo as nh
-from nonholo import _linalg
+from nonholo._model import linalg as _linalg
 
 
 def _systems(n, count=300, seed=0):
@@ -61,8 +61,8 @@ def test_singular_is_non_finite_and_pivoting_handles_zero_diagonals():
 def test_no_lapack_call_in_a_robots_batched_run(make):
     """A whole run (geometry, loads, peaks, the speed family's reaction inverses), vmapped
     over two dynamic variants, compiles without a LAPACK custom call."""
-    from nonholo.evaluate import run_on_geometry, run_scaled, speed_family
-    from nonholo.geometry import solve_path_geometry
+    from nonholo._evaluation.runs import run_on_geometry, run_scaled, speed_family
+    from nonholo._model.geometry import solve_path_geometry
 
     robot, scenario = make(), nh.paper_scenario()
     t = jnp.linspace(0.0, 40.0, 41)
@@ -84,10 +84,10 @@ def test_no_lapack_call_in_a_robots_batched_run(make):
 def test_reduced_reaction_solve_equals_the_whole_system(kind):
     """Each robot's actuators drive coordinates of their own (`actuated_coordinates`, checked
     against `actuation`), so the inverse dynamics eliminates only the multipliers' square
-    system (`nonholo.lagrange.solve_reactions`): the same solution as numpy's LAPACK solve of
+    system (`nonholo._model.dynamics.solve_reactions`): the same solution as numpy's LAPACK solve of
     the whole system [B A^T] x = b, and the assembled inverse the whole system's inverse, on
     random configurations (measured: 9e-16 relative; condition numbers up to 90)."""
-    from nonholo.lagrange import reaction_inverse_matrix, reaction_matrix, solve_reactions
+    from nonholo._model.dynamics import reaction_inverse_matrix, reaction_matrix, solve_reactions
 
     robot = nh.robocar_c80() if kind == "three_wheel" else nh.pioneer_2dx()
     actuated = type(robot).actuated_coordinates
@@ -104,8 +104,11 @@ def test_reduced_reaction_solve_equals_the_whole_system(kind):
     x = np.asarray(solve(q, rhs))
     scale = np.max(np.abs(ref), axis=1, keepdims=True)
     assert np.max(np.abs(x - ref) / scale) <= 1e-13
-    inv = np.asarray(jax.jit(jax.vmap(
-        lambda q: reaction_inverse_matrix(robot.load_constraints, B, q, actuated)))(q))
+    inv = np.asarray(
+        jax.jit(
+            jax.vmap(lambda q: reaction_inverse_matrix(robot.load_constraints, B, q, actuated))
+        )(q)
+    )
     ref_inv = np.linalg.inv(C)
     assert np.max(np.abs(inv - ref_inv)) <= 1e-13 * np.max(np.abs(ref_inv))
     with pytest.raises(ValueError, match="actuated coordinates"):

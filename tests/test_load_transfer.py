@@ -12,12 +12,12 @@ import pytest
 
 import nonholo as nh
 from conftest import assert_close
-from nonholo.evaluate import run, run_on_geometry
-from nonholo.geometry import solve_path_geometry
-from nonholo.loads import loads
-from nonholo.robots.base import AbstractRobot
-from nonholo.sweep import params as P
-from nonholo.sweep.compute import _summary_outputs
+from nonholo import params as P
+from nonholo._evaluation.runs import run, run_on_geometry
+from nonholo._model.geometry import solve_path_geometry
+from nonholo._model.loads import loads
+from nonholo._model.robots.base import AbstractRobot
+from nonholo._runners.compute import _summary_outputs
 
 loads_jit = eqx.filter_jit(loads)
 run_jit = eqx.filter_jit(run)
@@ -281,7 +281,7 @@ def test_height_is_a_checked_dynamics_axis(make):
 
 @pytest.mark.parametrize("kind", ["three_wheel", "two_wheel"])
 def test_loads_scale_with_the_speed_as_the_speed_family_assumes(kind):
-    """The contracts `nonholo.evaluate.run_scaled` builds on, at random states of a tall
+    """The contracts `nonholo.run_scaled` builds on, at random states of a tall
     variant: the normal loads at rates c qd and accelerations c^2 qdd are static + c^2 (their
     value at (qd, qdd) - static) (`dynamic_normal_loads`), and the friction is linear in the
     multipliers under given loads (`friction_forces`)."""

@@ -11,7 +11,7 @@ import pytest
 
 import nonholo as nh
 from conftest import assert_close
-from nonholo.loads import loads
+from nonholo._model.loads import loads
 
 loads_jit = eqx.filter_jit(loads)
 

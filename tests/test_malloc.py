@@ -1,4 +1,5 @@
-"""`nonholo._malloc`: glibc keeps freed memory for XLA's next call (no JAX computation)."""
+"""`nonholo.keep_freed_memory`: glibc keeps freed memory for XLA's next call, when asked (the
+`nonholo` command asks); importing nonholo leaves the allocator alone (no JAX computation)."""
 
 import os
 import platform
@@ -35,9 +36,11 @@ def test_the_environment_turns_it_off():
 
 
 HEAP = """
-import ctypes
-import nonholo  # noqa: F401 (first, as the command imports it)
+import ctypes, os
+import nonholo
 import numpy as np
+if os.environ.get("KEEP") == "1":
+    nonholo.keep_freed_memory()  # as the `nonholo` command does
 
 class Info(ctypes.Structure):  # glibc's struct mallinfo2 (size_t fields)
     _fields_ = [(name, ctypes.c_size_t) for name in (
@@ -67,7 +70,16 @@ def test_a_large_block_comes_from_the_heap_and_stays_there_when_freed():
     mapped and zeroed again, page by page); kept, it comes from the heap, and the heap keeps
     it when freed, for the next call's temporaries."""
     mib = 2**20
-    mapped, free = _heap(NONHOLO_MALLOC="default")
+    mapped, free = _heap(KEEP="1", NONHOLO_MALLOC="default")
     assert mapped >= 64 * mib and free < 64 * mib, (mapped, free)
-    mapped, free = _heap()
+    mapped, free = _heap(KEEP="1")
     assert mapped < 64 * mib and free >= 64 * mib, (mapped, free)
+
+
+@glibc
+def test_importing_nonholo_leaves_the_allocator_alone():
+    """No side effect on import: after ``import nonholo`` (and its use), glibc's defaults
+    still hold, exactly as in a process that never asked."""
+    mib = 2**20
+    mapped, free = _heap(KEEP="0")
+    assert mapped >= 64 * mib and free < 64 * mib, (mapped, free)

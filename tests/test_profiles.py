@@ -8,7 +8,7 @@ from scipy.integrate import quad
 
 import nonholo as nh
 from conftest import assert_close, one_sided_derivatives
-from nonholo.config import ConfigError, scenario_from_dict
+from nonholo._files.scenario_file import ConfigError, scenario_from_dict
 
 # Finite-difference steps, relative to each parameter's magnitude (at least 1). Errors measured
 # on x86-64 (jax 0.10.2) as |autodiff - fd| / max(|fd|, 1), second-order stencils:

@@ -15,8 +15,8 @@ import pytest
 
 import nonholo as nh
 from conftest import assert_close
-from nonholo.evaluate import run
-from nonholo.loads import loads
+from nonholo._evaluation.runs import run
+from nonholo._model.loads import loads
 
 SETTINGS = nh.SolverSettings(rtol=1e-10, atol=1e-10)
 
@@ -150,7 +150,7 @@ def test_gradients_of_peaks_and_energy_match_finite_differences():
 def test_lobatto_rule_is_exact_up_to_its_degree(interior):
     """The Gauss-Lobatto rule with ``interior`` nodes besides the ends integrates x^k on
     [0, 1] to 1 / (k + 1) up to k = 2 interior + 1 (1: Simpson's rule), and not beyond."""
-    from nonholo.sampling import lobatto_rule
+    from nonholo._evaluation.sampling import lobatto_rule
 
     x, w, w_end = lobatto_rule(interior)
     assert np.all((x > 0) & (x < 1)) and len(x) == interior
@@ -177,7 +177,7 @@ def test_refine_max_finds_the_stationary_point(name, f, lo, hi, t_star):
     """Brent's search plus the secant polish puts the maximum of a smooth unimodal function
     on its analytic location to 1e-12 of the bracket (measured 0 to 6e-14), with the
     default step count; a vmapped batch gives the same as each alone."""
-    from nonholo.sampling import refine_max
+    from nonholo._evaluation.sampling import refine_max
 
     t = float(refine_max(f, jnp.asarray(lo), jnp.asarray(hi)))
     assert abs(t - t_star) <= 1e-12 * (hi - lo), (name, t - t_star)
@@ -191,7 +191,7 @@ def test_refine_max_without_polish_returns_the_value_found(name, f, lo, hi, t_st
     computed beside it. The location within 1e-6 of the bracket (measured 5e-8 for the
     spike, the worst case), the value within 1e-11 of the maximum's (measured 7e-13, the
     spike: a maximum is flat), the extra outputs those of the point returned."""
-    from nonholo.sampling import refine_max
+    from nonholo._evaluation.sampling import refine_max
 
     value = lambda t: (f(t), (2.0 * t, jnp.stack([t, f(t)])))
     t, v, (double, pair) = refine_max(value, jnp.asarray(lo), jnp.asarray(hi), polish=False)
@@ -204,8 +204,8 @@ def test_refine_max_without_polish_returns_the_value_found(name, f, lo, hi, t_st
 def test_a_run_without_polish_refuses_derivatives():
     """A run evaluated with ``polish=False`` has peaks found on stopped copies: differentiating
     it raises instead of returning a zero derivative (traced only: nothing compiles)."""
-    from nonholo.evaluate import run_on_geometry
-    from nonholo.geometry import SolverSettings, solve_path_geometry
+    from nonholo._evaluation.runs import run_on_geometry
+    from nonholo._model.geometry import SolverSettings, solve_path_geometry
 
     robot = nh.robocar_c80()
     t = jnp.linspace(0.0, 40.0, 21)
@@ -226,7 +226,7 @@ def test_a_run_without_polish_refuses_derivatives():
 def test_refine_max_on_a_monotone_bracket_stays_inside_it():
     """A value that rises through the whole bracket: the search ends near its upper end and
     never leaves it (the caller then keeps the end sample, which is larger)."""
-    from nonholo.sampling import refine_max
+    from nonholo._evaluation.sampling import refine_max
 
     t = float(refine_max(lambda t: t, jnp.asarray(0.0), jnp.asarray(1.0)))
     assert 0.99 < t < 1.0
@@ -239,7 +239,7 @@ def test_drive_moment_peak_equals_its_own_search():
     peak is taken from that actuator's search: the same value, to rounding, as a robot that
     declares no such actuator and searches the drive moment on its own (the paper run, and
     one 1.7x as fast)."""
-    from nonholo.robots.three_wheel import ThreeWheelRobot
+    from nonholo._model.robots.three_wheel import ThreeWheelRobot
 
     class Searched(ThreeWheelRobot):
         drive_actuator = None

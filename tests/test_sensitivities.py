@@ -1,7 +1,7 @@
 """Design sensitivities (`nonholo.sensitivities`): every gradient against central finite
-differences of an independent evaluation (`nonholo.evaluate.run` and, for v*,
+differences of an independent evaluation (`nonholo.run` and, for v*,
 `nonholo.envelope.speed_envelope` at a 1e4 times tighter search, with the parameters set by
-`nonholo.sweep.params.apply`, jitted on their own), the elasticity against a central
+`nonholo.params.apply`, jitted on their own), the elasticity against a central
 difference in log space, and bad names refused before any compile.
 
 The gradient checks (one reverse-mode compile through the geometry solve per robot, 3-4 min
@@ -19,10 +19,10 @@ import pytest
 import nonholo as nh
 from conftest import assert_close
 from nonholo import sensitivities as S
-from nonholo.config import ConfigError
-from nonholo.envelope import FOUND, speed_envelope
-from nonholo.evaluate import run
-from nonholo.sweep.params import apply
+from nonholo._analyses.envelope import FOUND, speed_envelope
+from nonholo._evaluation.runs import run
+from nonholo._files.scenario_file import ConfigError
+from nonholo._model.params import apply
 
 #: Tight tolerances, so that the solver's error stays far below the finite differences'.
 SETTINGS = nh.SolverSettings(rtol=1e-12, atol=1e-12)
@@ -189,6 +189,7 @@ def test_forward_and_reverse_mode_agree_and_series_jacobian():
         r = eqx.tree_at(lambda b: b.m1, robot, m1)
         res = run(r, scenario, jnp.linspace(0.0, 40.0, n), SETTINGS)
         return res.grid()[1].drive_motor
+
     h = 1e-4 * 980.0
     fd = (np.asarray(series(980.0 + h)) - np.asarray(series(980.0 - h))) / (2 * h)
     # M_n is affine in m1: the central difference is exact up to rounding.
@@ -243,7 +244,7 @@ def test_cli_bad_names_exit_2(tmp_path, args, message):
 @pytest.mark.heavy
 def test_design_optimisation_improves_and_a_fresh_run_meets_the_limits():
     """The C80 design (i_N, r, speed scale; r changes the geometry) shortens the travel time,
-    and a fresh `nonholo.evaluate.run` of the optimum, read through its `Summary` alone,
+    and a fresh `nonholo.run` of the optimum, read through its `Summary` alone,
     meets every limit. Measured: 40 s -> 24.34 s in 15 BFGS steps (r grows to 0.39 m: no
     bound here; notebook 04 bounds it). This and the two-wheeled design: 85 s here together."""
     from nonholo import design

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import nonholo as nh
-from nonholo.evaluate import run
+from nonholo._evaluation.runs import run
 from test_edges import T_SHORT, short_scenario
 
 FORWARD = nh.SolverSettings(1e-10, 1e-10, adjoint=dfx.ForwardMode())
@@ -32,8 +32,11 @@ def _outputs(kind):
     def f(x):
         robot = eqx.tree_at(lambda r: r.mu, make(), x[1])
         # gentler acceleration, faster on the arc: the peaks sit on the arc and move with R1
-        sc = eqx.tree_at(lambda s: s.profile, short_scenario(x[0]),
-                         nh.KnotProfile([0.0, 2.5, 5.0, 6.5], [0.0, 1.2, 1.2, 0.0]))
+        sc = eqx.tree_at(
+            lambda s: s.profile,
+            short_scenario(x[0]),
+            nh.KnotProfile([0.0, 2.5, 5.0, 6.5], [0.0, 1.2, 1.2, 0.0]),
+        )
         s = run(robot, sc, T_SHORT, FORWARD).summary
         return jnp.concatenate([s.peak_slip_ratio, s.energy[None], s.rms_motor_torque])
 
@@ -57,8 +60,9 @@ def test_gradients_through_a_radius_and_mu_match_central_differences(kind):
            for j in range(2) for frac in (1.0, 0.5) for s in (1.0, -1.0)]  # fmt: skip
     F = np.stack([np.asarray(jvp(jnp.asarray(p), jnp.asarray(eye[0]))[0])
                   for p in pts]).reshape(2, 2, 2, -1)  # fmt: skip
-    central = (F[:, :, 0] - F[:, :, 1]) / (2.0 * np.array([1.0, 0.5])[None, :, None]
-                                            * steps[:, None, None])  # (param, h, out)
+    central = (F[:, :, 0] - F[:, :, 1]) / (
+        2.0 * np.array([1.0, 0.5])[None, :, None] * steps[:, None, None]
+    )  # (param, h, out)
     fd = (4.0 * central[:, 1] - central[:, 0]) / 3.0  # Richardson: O(h^4)
     value = np.asarray(value)
     # relative to |fd|, floored at 1e-3 |output| / theta (an elasticity of 1e-3)

@@ -1,4 +1,4 @@
-"""The factored evaluation along the time-scaled family (`nonholo.evaluate.run_scaled`): a
+"""The factored evaluation along the time-scaled family (`nonholo.run_scaled`): a
 variant at speed scale c with other dynamic parameters, evaluated from the scale-1 motion
 and the inverted reaction matrices, equals the same run evaluated from scratch
 (`run_on_geometry` on the scaled profile, its own linear solves) for both robots."""
@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import nonholo as nh
-from nonholo.evaluate import run_on_geometry, run_scaled, speed_family
-from nonholo.geometry import SolverSettings, solve_path_geometry
-from nonholo.profiles import TimeScaledProfile
-from nonholo.sweep.params import apply
+from nonholo._evaluation.runs import run_on_geometry, run_scaled, speed_family
+from nonholo._model.geometry import SolverSettings, solve_path_geometry
+from nonholo._model.params import apply
+from nonholo._model.profiles import TimeScaledProfile
 
 # Dynamic parameters changed in the variants (kinematic ones must stay those of the family).
 DYNAMIC = {"three_wheel": ("robot.m1", "robot.M_o"), "two_wheel": ("robot.m1", "robot.i_N")}
@@ -72,12 +72,13 @@ def test_scaled_runs_equal_runs_from_scratch(kind):
         # location (time, s_E) is looser: where the maximum is nearly flat (wheel 4 at scale
         # 1.7: the times differ by 9e-8 s, 6-7e-9 relative, s_E by 1.1e-8 relative, while the
         # peak values agree to 1e-12) it follows the values' rounding, which the XLA LU
-        # (`nonholo._linalg`) does differently from LAPACK (2e-15 before it).
+        # (`nonholo._model.linalg`) does differently from LAPACK (2e-15 before it).
         if name.startswith("peak_") and name.endswith(("_time", "_s_E")):
             assert rel < 2e-7, f"{name}: relative difference {rel:.3e}"
             continue
         worst = max(worst, rel)
         assert rel < 1e-12, f"{name}: relative difference {rel:.3e}"
-    assert np.array_equal(np.asarray(solo.peak_slip_component),
-                          np.asarray(fast.peak_slip_component))
+    assert np.array_equal(
+        np.asarray(solo.peak_slip_component), np.asarray(fast.peak_slip_component)
+    )
     print(f"{kind}: worst relative difference {worst:.2e}")

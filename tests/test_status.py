@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import nonholo as nh
-from nonholo.evaluate import INFEASIBLE, OK, run
-from nonholo.loads import loads
+from nonholo._evaluation.runs import INFEASIBLE, OK, run
+from nonholo._model.loads import loads
 
 SETTINGS = nh.SolverSettings(rtol=1e-8, atol=1e-8)
 T = jnp.linspace(0.0, 20.0, 201)

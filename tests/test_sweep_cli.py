@@ -17,9 +17,9 @@ from typer.testing import CliRunner
 
 import sweep_fakes as fakes
 from nonholo import cli
-from nonholo.sweep import executors, runner
-from nonholo.sweep.runner import run_sweep
-from nonholo.sweep.store import SweepStore, open_results, prepare_store, store_path
+from nonholo._files.store import SweepStore, open_results, prepare_store, store_path
+from nonholo._runners import executors, runner
+from nonholo._runners.runner import run_sweep
 
 TESTS = Path(__file__).resolve().parent
 SRC = TESTS.parent / "src"
@@ -408,7 +408,7 @@ def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
     vectorises another batch width differently in the last bits: measured <= 5e-16
     relative before the geometry was solved in E's arc length, 2.3e-14 since, in the RMS
     steering moment: the last bits of each state's Newton inversion differ). This hung
-    before the runs lost their LAPACK calls (`nonholo._linalg`).
+    before the runs lost their LAPACK calls (`nonholo._model.linalg`).
     The sharded run's chunks hold one geometry each (``chunk = 6``: 3 evaluations of 2
     friction values), which two devices cannot split evenly: the run axis is padded.
     Both runs also write the `[outputs] series` of three evenly spread runs (their values
@@ -480,8 +480,12 @@ values = [0.2, 0.5]
         ("unknown parameter", "robot.mu", "robot.muu", "axes.1.param"),
         ("zip lengths", 'mode = "grid"', 'mode = "zip"', "zip axes need equal lengths"),
         ("dt", "dt = 0.1", "dt = 0.0", "sampling.dt"),
-        ("unknown robot", 'kind = "three_wheel"', 'kind = "four_wheel"',  # was unfilled
-         "robot.kind: unknown robot 'four_wheel'; accepted: three_wheel, two_wheel"),
+        (
+            "unknown robot",
+            'kind = "three_wheel"',
+            'kind = "four_wheel"',  # was unfilled
+            "robot.kind: unknown robot 'four_wheel'; accepted: three_wheel, two_wheel",
+        ),
     ],
 )
 def test_bad_real_config_exits_2_naming_the_key(tmp_path, monkeypatch, mistake, old, new, key):

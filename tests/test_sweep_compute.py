@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from conftest import assert_close
-from nonholo.evaluate import INFEASIBLE, OK, run
-from nonholo.sweep.compute import Evaluator
-from nonholo.sweep.config import sweep_from_dict
-from nonholo.sweep.executors import evaluate_chunks
-from nonholo.sweep.params import apply
+from nonholo._evaluation.runs import INFEASIBLE, OK, run
+from nonholo._files.sweep_file import sweep_from_dict
+from nonholo._model.params import apply
+from nonholo._runners.compute import Evaluator
+from nonholo._runners.executors import evaluate_chunks
 
 run_jit = eqx.filter_jit(run)
 
@@ -206,7 +206,7 @@ def test_series_of_evenly_spread_runs_equal_their_solo_runs(grid_results):
     """`[outputs] series`: the series of the chosen runs are those of the same runs computed
     alone on the same instants, labelled with their axis values; a series' largest |value|
     on the grid never exceeds the sweep's refined peak of that run."""
-    from nonholo.sweep.series import series_dataset, series_indices
+    from nonholo._runners.series import series_dataset, series_indices
 
     ev, res = grid_results
     plan = dataclasses.replace(ev.plan, series=("v_A", "drive_torque", "slip_ratio_4"),
@@ -262,8 +262,8 @@ def test_the_traced_program_is_kept_in_the_cache_and_read_back(grid_results):
     changed = _grid(0.2)
     changed["robot"]["overrides"] = {"m4": 55.0}
     assert Evaluator(sweep_from_dict(changed)).program_key() != key
-    code = ("import json, sys; from nonholo.sweep.compute import Evaluator; "
-            "from nonholo.sweep.config import sweep_from_dict; "
+    code = ("import json, sys; from nonholo._runners.compute import Evaluator; "
+            "from nonholo._files.sweep_file import sweep_from_dict; "
             "print(Evaluator(sweep_from_dict(json.loads(sys.argv[1]))).program_key())")  # fmt: skip
     proc = subprocess.run([sys.executable, "-c", code, json.dumps(_grid(0.2))],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
@@ -272,6 +272,7 @@ def test_the_traced_program_is_kept_in_the_cache_and_read_back(grid_results):
 
     path.write_bytes(b"not a program")
     with pytest.MonkeyPatch.context() as mp:  # a read-only cache folder: computed all the same
+
         def refuse(self, data):
             raise OSError("read-only file system")
 

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 import nonholo as nh
-from nonholo import profiles
-from nonholo.config import ConfigError
+from nonholo._files.scenario_file import ConfigError
+from nonholo._model import profiles
 from nonholo.sweep import (
     apply,
     classify,
@@ -30,7 +30,7 @@ from nonholo.sweep import (
 SWEEPS = pathlib.Path(__file__).resolve().parents[1] / "sweeps"
 TimeScaledProfile = getattr(profiles, "TimeScaledProfile", None)
 needs_time_scaled = pytest.mark.skipif(
-    TimeScaledProfile is None, reason="nonholo.profiles.TimeScaledProfile has not landed yet"
+    TimeScaledProfile is None, reason="nonholo._model.profiles.TimeScaledProfile has not landed yet"
 )
 
 
@@ -194,7 +194,7 @@ def test_current_value_reads_back_every_kind_of_name():
     """The one lookup of every verb (`nonholo envelope` had its own, which raised IndexError
     on path.x0 and TypeError on the knot vectors): each value `apply` sets is read back,
     and the paper's own numbers where nothing is set."""
-    from nonholo.sweep.params import current_value, robot_fields
+    from nonholo._model.params import current_value, robot_fields
 
     robot, sc = nh.robocar_c80(), nh.paper_scenario()
     base = {"path.x0": 0.0, "path.heading0": 0.0, "profile.v.1": 0.5, "profile.t.2": 18.5,
@@ -211,8 +211,11 @@ def test_current_value_reads_back_every_kind_of_name():
     trap = nh.Scenario(nh.Path([nh.Line(1.0)]), nh.TrapezoidProfile(1.0, 2.0, 3.0, 4.0))
     assert current_value(robot, trap, "profile.distance") == 4.0  # the field is distance_
     assert current_value(robot, trap, "profile.decel") == 3.0
-    with pytest.raises(ConfigError, match=r"'profile.v.7'; accepted profile\.v\.\* names .*: "
-                                          r"profile\.v\.0, .*, profile\.v\.6$"):
+    with pytest.raises(
+        ConfigError,
+        match=r"'profile.v.7'; accepted profile\.v\.\* names .*: "
+        r"profile\.v\.0, .*, profile\.v\.6$",
+    ):
         current_value(robot, sc, "profile.v.7")
     assert robot_fields(robot)[:3] == ("l", "h", "h_z") and "kind" not in robot_fields(robot)
     assert len(robot_fields(robot)) == 20 and len(robot_fields(nh.pioneer_2dx())) == 20

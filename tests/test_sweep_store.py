@@ -11,9 +11,7 @@ import pytest
 import xarray as xr
 
 import sweep_fakes as fakes
-from nonholo.sweep import executors
-from nonholo.sweep.runner import run_sweep
-from nonholo.sweep.store import (
+from nonholo._files.store import (
     ChunkWriter,
     StoreError,
     SweepStore,
@@ -24,6 +22,8 @@ from nonholo.sweep.store import (
     prepare_store,
     store_path,
 )
+from nonholo._runners import executors
+from nonholo._runners.runner import run_sweep
 
 
 def _sweep(tmp_path, name="out", **config):
@@ -296,7 +296,7 @@ def test_figures_draw_for_every_layout(tmp_path, mode, labels):
 
 
 def test_cache_dir_precedence(monkeypatch, tmp_path):
-    from nonholo.sweep.runner import cache_dir
+    from nonholo._runners.runner import cache_dir
 
     for var in ("NONHOLO_CACHE_DIR", "JAX_COMPILATION_CACHE_DIR", "XDG_CACHE_HOME"):
         monkeypatch.delenv(var, raising=False)

@@ -1,53 +1,82 @@
 """nonholo: a JAX differentiable, vectorised simulator of nonholonomic wheeled mobile robots.
 
+The package is layered, each layer a private folder that imports only from the ones below:
+
+    _model/       paths, speed profiles, robots, scenario, geometry in distance, motion,
+                  Lagrange dynamics, wheel loads, forward dynamics, parameter names
+    _evaluation/  sampling of a run, runs and their summaries, speed families
+    _analyses/    slip-safe envelopes, the fastest profile, sensitivities, design
+    _files/       scenario and sweep files, results stores, datasets, figures
+    _runners/     the sweep program, executors, the sweep and envelope drivers
+    cli.py        the ``nonholo`` command
+
+The public API is what this module lists (`__all__`) and the namespaces `nonholo.robots`,
+`nonholo.params`, `nonholo.envelope`, `nonholo.fastest`, `nonholo.sensitivities`,
+`nonholo.design`, `nonholo.sweep` and `nonholo.plotting`. Names load on first use, so that
+``import nonholo`` costs little more than ``import jax``.
+
 Importing nonholo enables float64 in JAX (``jax_enable_x64``) unless the environment variable
-``JAX_ENABLE_X64`` is set, in which case the user's choice stands. On Linux with glibc it also
-keeps freed host memory in the process for XLA's next call (`keep_freed_memory`; the
-environment variable ``NONHOLO_MALLOC=default`` keeps glibc's defaults).
+``JAX_ENABLE_X64`` is set, in which case the user's choice stands. It changes nothing else in
+the process; `keep_freed_memory` (which the ``nonholo`` command calls) tunes glibc's malloc
+for XLA's CPU buffers.
 """
 
+import importlib
 import importlib.metadata
 import os
 
-from ._malloc import keep_freed_memory as keep_freed_memory
-
-# Before jax and numpy load: their threads take the allocator's settings when they start.
-keep_freed_memory()
-
-import jax  # noqa: E402
+import jax
 
 if "JAX_ENABLE_X64" not in os.environ:
     jax.config.update("jax_enable_x64", True)
 
-from .geometry import PRECISE as PRECISE  # noqa: E402
-from .geometry import GeometrySolution as GeometrySolution  # noqa: E402
-from .geometry import SolverSettings as SolverSettings  # noqa: E402
-from .geometry import solve_geometry as solve_geometry  # noqa: E402
-from .geometry import solve_time_domain as solve_time_domain  # noqa: E402
-from .motion import Motion as Motion  # noqa: E402
-from .motion import simulate as simulate  # noqa: E402
-from .paths import AbstractSegment as AbstractSegment  # noqa: E402
-from .paths import Arc as Arc  # noqa: E402
-from .paths import Bloss as Bloss  # noqa: E402
-from .paths import Clothoid as Clothoid  # noqa: E402
-from .paths import Line as Line  # noqa: E402
-from .paths import Path as Path  # noqa: E402
-from .paths import paper_path as paper_path  # noqa: E402
-from .profiles import AbstractProfile as AbstractProfile  # noqa: E402
-from .profiles import KnotProfile as KnotProfile  # noqa: E402
-from .profiles import TimeScaledProfile as TimeScaledProfile  # noqa: E402
-from .profiles import TrapezoidProfile as TrapezoidProfile  # noqa: E402
-from .profiles import paper_profile as paper_profile  # noqa: E402
-from .robots import AbstractRobot as AbstractRobot  # noqa: E402
-from .robots import ThreeWheelRobot as ThreeWheelRobot  # noqa: E402
-from .robots import TwoWheelRobot as TwoWheelRobot  # noqa: E402
-from .robots import pioneer_2dx as pioneer_2dx  # noqa: E402
-from .robots import robocar_c80 as robocar_c80  # noqa: E402
-from .robots import robot_preset as robot_preset  # noqa: E402
-from .scenario import Scenario as Scenario  # noqa: E402
-from .scenario import paper_scenario as paper_scenario  # noqa: E402
+#: Each public name and the private module that defines it.
+_API = {
+    "nonholo._model.paths": (
+        "AbstractSegment", "Arc", "Bloss", "Clothoid", "Line", "Path", "paper_path"),
+    "nonholo._model.profiles": (
+        "AbstractProfile", "KnotProfile", "TimeScaledProfile", "TrapezoidProfile",
+        "paper_profile"),
+    "nonholo._model.scenario": ("Scenario", "paper_scenario"),
+    "nonholo._model.robots": (
+        "AbstractRobot", "ThreeWheelRobot", "TwoWheelRobot", "pioneer_2dx", "robocar_c80",
+        "robot_preset"),
+    "nonholo._model.geometry": (
+        "PRECISE", "Geometry", "GeometrySolution", "SolverSettings", "solve_geometry",
+        "solve_path_geometry", "solve_time_domain"),
+    "nonholo._model.motion": ("Motion", "simulate"),
+    "nonholo._model.loads": ("Loads", "loads", "slip_ratio"),
+    "nonholo._model.forward": ("ForwardRun", "simulate_forward"),
+    "nonholo._evaluation.runs": (
+        "STATUS", "Run", "SpeedFamily", "Summary", "run", "run_on_geometry", "run_scaled",
+        "series_names", "speed_family"),
+    "nonholo._errors": ("ConfigError",),
+    "nonholo._files.scenario_file": ("LoadedScenario", "load_scenario", "scenario_from_dict"),
+    "nonholo._files.datasets": ("motion_dataset", "run_dataset", "slip_report", "write_dataset"),
+    "nonholo._malloc": ("keep_freed_memory",),
+}  # fmt: skip
+_WHERE = {name: module for module, names in _API.items() for name in names}
+_NAMESPACES = ("cli", "design", "envelope", "fastest", "params", "plotting", "robots",
+               "sensitivities", "sweep")  # fmt: skip
+
+__all__ = sorted(_WHERE)
 
 try:
     __version__ = importlib.metadata.version("nonholo")
 except importlib.metadata.PackageNotFoundError:  # pragma: no cover - not installed
     __version__ = "0.0.0"
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        value = getattr(importlib.import_module(_WHERE[name]), name)
+    elif name in _NAMESPACES:
+        value = importlib.import_module(f"{__name__}.{name}")
+    else:
+        raise AttributeError(f"module 'nonholo' has no attribute {name!r}")
+    globals()[name] = value  # once loaded, a plain attribute
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__) | set(_NAMESPACES))

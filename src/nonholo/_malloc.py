@@ -10,8 +10,8 @@ of a sweep's compute time went to page faults (system time 0.3 s of 0.6 s for th
 `keep_freed_memory` sets, through ``mallopt(3)``: no trimming of a heap's top, no block
 mapped on its own however large, and 256 MiB of padding on each growth of the main heap. The
 process's resident size then stays near its peak instead of falling between calls (in the
-sweeps measured, the peak itself did not grow). Importing nonholo calls it, before jax and
-numpy load.
+sweeps measured, the peak itself did not grow). The ``nonholo`` command and its dask workers
+call it; importing nonholo does not (a Python user calls ``nonholo.keep_freed_memory()``).
 
 What it cannot do: a thread's own arena (glibc gives threads arenas of their own) grows in
 heaps of at most 64 MiB, so a block larger than that, there, is still mapped and unmapped on
@@ -19,7 +19,7 @@ every call. XLA packs a call's temporaries into one such block: a chunk whose te
 stay under 64 MiB (``radius_speed_friction``'s 54 MiB) gains, a larger one does not
 (``two_wheel_design`` evaluated 100 geometries at a time: 5.6 MiB per geometry as measured
 with 10 and 16 per chunk; sweeps evaluate at most 10 geometries at a time for this reason,
-`nonholo.sweep.compute.MAX_GEOMETRIES`, and where each has a single run solve up to 100
+`compute.MAX_GEOMETRIES`, and where each has a single run solve up to 100
 together but evaluate them 2 at a time: 30 MiB for two_wheel_design's chunks). One arena
 for all threads (``M_ARENA_MAX = 1``) would cover those too, but was measured to slow
 XLA's compile by ~20%, which outweighs it for most sweeps. It is a no-op where the C

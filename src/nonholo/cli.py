@@ -23,7 +23,7 @@ out = Console()
 
 
 def _robot_kinds() -> tuple[str, ...]:
-    from nonholo.robots import ROBOTS
+    from nonholo._model.robots import ROBOTS
 
     return tuple(ROBOTS)
 
@@ -71,8 +71,11 @@ def simulate(
     ] = False,
     set_: Annotated[
         list[str] | None,
-        typer.Option("--set", help="robot parameter NAME=VALUE over the preset (SI units; "
-                     "repeatable), e.g. --set h_z=0.5 --set mu=0.3"),
+        typer.Option(
+            "--set",
+            help="robot parameter NAME=VALUE over the preset (SI units; "
+            "repeatable), e.g. --set h_z=0.5 --set mu=0.3",
+        ),
     ] = None,
 ) -> None:
     """Run one scenario: writes OUT/timeseries.nc and the figures (paper Figs. 5-8).
@@ -90,9 +93,10 @@ def simulate(
         import jax.numpy as jnp
 
         import nonholo as nh
-        from nonholo.config import ConfigError, load_scenario
-        from nonholo.evaluate import STATUS, run
-        from nonholo.io import run_dataset, slip_report, write_dataset
+        from nonholo._errors import ConfigError
+        from nonholo._evaluation.runs import STATUS, run
+        from nonholo._files.datasets import run_dataset, slip_report, write_dataset
+        from nonholo._files.scenario_file import load_scenario
 
     kinds = _robot_kinds()
     if robot not in kinds:
@@ -112,8 +116,8 @@ def simulate(
             _fail(f"--set: expected NAME=VALUE with a finite number, got {item!r}")
     # the names a sweep's [robot] overrides accept: the preset's numeric parameters (kind,
     # the preset's name and the static structure are not)
-    from nonholo.robots import ROBOTS
-    from nonholo.sweep.params import robot_fields
+    from nonholo._model.params import robot_fields
+    from nonholo._model.robots import ROBOTS
 
     builder = ROBOTS[robot]
     accepted = robot_fields(builder())
@@ -194,9 +198,7 @@ def sweep(
     ] = False,
     executor: Annotated[str, typer.Option(help="where chunks run: local | dask")] = "local",
     workers: Annotated[int, typer.Option(help="dask LocalCluster worker processes")] = 2,
-    threads: Annotated[
-        int, typer.Option(help="chunks computed at once by the local executor")
-    ] = 2,
+    threads: Annotated[int, typer.Option(help="chunks computed at once by the local executor")] = 2,
     scheduler: Annotated[
         str | None, typer.Option(help="address of a running dask scheduler (tcp://host:port)")
     ] = None,
@@ -232,9 +234,9 @@ def sweep(
         _fail("--scheduler needs --executor dask")
 
     with err.status("importing JAX ..."):
-        from nonholo.config import ConfigError
-        from nonholo.sweep import executors, runner
-        from nonholo.sweep.store import StoreError, prepare_store
+        from nonholo._errors import ConfigError
+        from nonholo._files.store import StoreError, prepare_store
+        from nonholo._runners import executors, runner
 
         if executor == "dask" and not executors.DaskExecutor.available():
             _fail("--executor dask needs dask.distributed: pip install 'nonholo[dask]'")
@@ -291,7 +293,7 @@ def sweep(
         raise typer.Exit(code=130)
     _print_path(store.path)
     if getattr(plan, "series", None) and getattr(plan, "series_runs", 0):
-        from nonholo.sweep.series import write_series
+        from nonholo._runners.series import write_series
 
         with err.status(f"time series of {plan.series_runs} runs ..."):
             path = write_series(plan, evaluator.num_samples, out_dir)
@@ -302,7 +304,7 @@ def sweep(
 
 def _draw(out_dir: FsPath, x: str | None = None, y: str | None = None) -> None:
     from nonholo import plotting
-    from nonholo.sweep.store import open_results
+    from nonholo._files.store import open_results
 
     fig_dir = out_dir.parent if out_dir.suffix == ".zarr" else out_dir  # OUT/results.zarr
     with err.status("drawing figures ..."):
@@ -327,7 +329,7 @@ def export(
     ] = False,
 ) -> None:
     """Write a sweep's results as one netCDF file (flags as CF flag_values/flag_meanings)."""
-    from nonholo.sweep.store import StoreError, export_netcdf
+    from nonholo._files.store import StoreError, export_netcdf
 
     try:
         path = export_netcdf(out_dir, to, allow_partial=allow_partial)
@@ -346,7 +348,7 @@ def plot(
     ] = None,
 ) -> None:
     """Redraw a sweep's figures (OUT/slip_ratio.png, OUT/torque.png) from OUT/results.zarr."""
-    from nonholo.sweep.store import StoreError
+    from nonholo._files.store import StoreError
 
     try:
         _draw(out_dir, x, y)
@@ -357,8 +359,10 @@ def plot(
 @app.command()
 @_reflowed
 def envelope(
-    config: Annotated[FsPath, typer.Argument(help="sweep config with an \\[envelope] table, "
-                                              "e.g. sweeps/envelope.toml")],  # fmt: skip
+    config: Annotated[
+        FsPath,
+        typer.Argument(help="sweep config with an \\[envelope] table, e.g. sweeps/envelope.toml"),
+    ],  # fmt: skip
     out_dir: Annotated[
         FsPath, typer.Option("--out", help="output folder: envelope.zarr and the figures")
     ],
@@ -377,10 +381,10 @@ def envelope(
     if out_dir.exists() and not out_dir.is_dir():
         _fail(f"--out {out_dir} is an existing file, not a folder")
     with err.status("importing JAX ..."):
-        from nonholo.config import ConfigError
-        from nonholo.sweep import envelope as envmod
-        from nonholo.sweep import runner
-        from nonholo.sweep.config import load_sweep
+        from nonholo._errors import ConfigError
+        from nonholo._files.sweep_file import load_sweep
+        from nonholo._runners import envelope_grid as envmod
+        from nonholo._runners import runner
 
         runner.configure_jax(runner.cache_dir(None, enabled=cache))
     try:
@@ -395,14 +399,16 @@ def envelope(
     with Progress(console=err, transient=True) as bar:
         task = bar.add_task("envelopes", total=plan.num_runs)
         results, compile_s, compute_s = envmod.compute_envelopes(
-            plan, opts, progress=lambda k: bar.advance(task, k))
+            plan, opts, progress=lambda k: bar.advance(task, k)
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     kept = []
     if opts["fastest"]:
         with Progress(console=err, transient=True) as bar:
             task = bar.add_task("fastest profiles", total=plan.num_runs)
             times, kept, failures = envmod.compute_fastest(
-                plan, opts, out_dir, progress=lambda k: bar.advance(task, k))
+                plan, opts, out_dir, progress=lambda k: bar.advance(task, k)
+            )
         results["fastest_travel_time"] = times
         for f in failures:
             err.print(f"[yellow]no fastest profile[/] {escape(str(f))}")
@@ -414,7 +420,7 @@ def envelope(
         ds.to_zarr(target, mode="w", consolidated=True)  # written once: open_zarr reads it
     status = results["status"]
     rows = [("envelopes", str(plan.num_runs))]
-    from nonholo.envelope import ENVELOPE_STATUS
+    from nonholo._analyses.envelope import ENVELOPE_STATUS
 
     for k, name in enumerate(ENVELOPE_STATUS):
         if np.any(status == k):
@@ -424,11 +430,14 @@ def envelope(
     if plan.num_runs <= 12:  # a few points: each one's result
         wheels = plan.robot.wheel_contacts
         for i in range(plan.num_runs):
-            line = (f"  point {i}: v* = {results['v_star'][i]:.6g} "
-                    f"({ENVELOPE_STATUS[int(status[i])]}")
+            line = (
+                f"  point {i}: v* = {results['v_star'][i]:.6g} ({ENVELOPE_STATUS[int(status[i])]}"
+            )
             if int(status[i]) == 0:
-                line += (f", wheel {wheels[int(results['binding_wheel'][i])]} at s_E = "
-                         f"{results['binding_s_E'][i]:.3f} m")
+                line += (
+                    f", wheel {wheels[int(results['binding_wheel'][i])]} at s_E = "
+                    f"{results['binding_s_E'][i]:.3f} m"
+                )
             line += ")"
             if "fastest_travel_time" in results:
                 line += f", fastest profile {results['fastest_travel_time'][i]:.3f} s"
@@ -445,9 +454,14 @@ def envelope(
 @app.command()
 @_reflowed
 def sensitivities(
-    config: Annotated[FsPath, typer.Argument(help="sweep config (TOML): robot, scenario, "
-                                             "sampling, solver; its axes are the default "
-                                             "parameters")],
+    config: Annotated[
+        FsPath,
+        typer.Argument(
+            help="sweep config (TOML): robot, scenario, "
+            "sampling, solver; its axes are the default "
+            "parameters"
+        ),
+    ],
     metric: Annotated[
         list[str] | None, typer.Option("--metric", help="metric name (repeat); default: all")
     ] = None,
@@ -466,8 +480,8 @@ def sensitivities(
         _fail(f"--out {out_file} is a folder, not a file")
     with err.status("importing JAX ..."):
         from nonholo import sensitivities as sens
-        from nonholo.config import ConfigError
-        from nonholo.sweep.config import load_sweep
+        from nonholo._errors import ConfigError
+        from nonholo._files.sweep_file import load_sweep
     try:
         plan = load_sweep(config)
     except ConfigError as e:
@@ -500,7 +514,7 @@ def sensitivities(
     # A pipe or file gets the whole table (rich would squeeze it into 80 columns).
     (out if out.is_terminal else Console(width=180)).print(table)
     if out_file is not None:
-        from nonholo.io import write_dataset
+        from nonholo._files.datasets import write_dataset
 
         write_dataset(ds, out_file)
         _print_path(out_file)
@@ -510,6 +524,9 @@ def sensitivities(
 
 
 def main() -> None:
+    from nonholo._malloc import keep_freed_memory
+
+    keep_freed_memory()  # the command's host-memory settings (docs/cli.md, "Host memory")
     try:
         app()
     except KeyboardInterrupt:  # pragma: no cover

@@ -1,0 +1,537 @@
+r"""The fastest slip-safe speed profile along a path (time-optimal path parameterisation).
+
+The geometry is solved once in the distance $\sigma$ travelled by A (`nonholo`);
+any speed profile is then a function $v(\sigma)$, and with $u = v^2$ and $a = dv/dt =
+\tfrac12\,du/d\sigma$ every sample's kinematics is affine in $(u, a)$:
+
+    qd = z'(sigma) v,     qdd = z''(sigma) u + z'(sigma) a.
+
+The inverse dynamics is linear in qdd and quadratic in qd, so each wheel's friction force
+and normal load are affine in $(u, a)$ at fixed $\sigma$, as long as the passive forces are
+constant (smooth signs saturated):
+
+    F_w = F0 + u F1 + a F2,     N_w = N0 + u N1 + a N2.
+
+The no-slip condition $\|F_w\| \le \mu N_w$ is then a second-order cone in $(u, a)$ and
+the tip condition $N_w \ge 0$ a half-plane. This module
+
+1. lays a grid in $\sigma$ from rest to rest (the joins of the path inserted as knots; at a
+   join both one-sided geometries bind both intervals that meet there, because the
+   simulator may pair either side's acceleration with either side's geometry),
+2. extracts the affine coefficients at every grid point from three evaluations of the
+   model and checks affinity at a fourth (`FastestProfile.affinity_residual`),
+3. computes the maximum-velocity curve $u_{max}(\sigma)$ (bisection on $u$ with the
+   closed-form admissible interval of $a$, `cone_interval`),
+4. runs a backward pass for the largest stoppable $u_i$ and a forward pass that takes the
+   largest admissible acceleration on each interval (`jax.lax.scan`), the acceleration of
+   interval $i$ admissible at both of its ends,
+
+optionally with limits on the motor moments (affine in $(u, a)$ as well: half-planes),
+
+and returns the profile as a `nonholo.KnotProfile` (piecewise-constant
+acceleration in distance is speed linear in time between knots).
+
+**Cones.** Under the robots' default axle split (`axle_share = "equal"`: the drive's
+circumferential forces as the hardware shares them, the lateral force in halves) every
+wheel's force and load are affine in $(u, a)$: one cone per wheel. Under the optimistic
+split of the three-wheeled robot (its lumped axle force in proportion to the two loads, not
+affine when `h_z` > 0), $\|F_2\| \le \mu N_2$ and $\|F_3\| \le \mu N_3$ hold exactly when
+$\|F_{2z}\| \le \mu (N_2 + N_3)$ and $N_2, N_3 \ge 0$: one cone on the lumped force and the
+summed load (`AbstractRobot.friction_cones`). The two-wheeled robot's optimistic split
+shares only the lateral force by the loads, which is no cone for `h_z` > 0: that case is
+refused.
+
+**Low speeds.** The passive forces use tanh(rate / sign_width). Where a rate is within
+`SATURATED_WIDTHS` widths of zero the resistance lies between 0 and its saturated value;
+the loads are affine in each resistance's factor, and the cone is convex, so the profile
+is made safe for the whole range by requiring both ends (passive force on and off) at
+every knot where a rate may be that small (at rest, and at the first and last knots of the
+profile). The set of such knots follows from the speeds, so the search is repeated with
+the set of the previous profile until it no longer grows (`FastestProfile.passes`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._model.dynamics import inverse_dynamics
+from .._model.geometry import SolverSettings, solve_path_geometry
+from .._model.motion import kinematics_at
+from .._model.profiles import KnotProfile
+from .._model.robots.base import AbstractRobot
+from .._model.scenario import Scenario
+from .._types import Array, Float
+from .envelope import AFFINE_RTOL
+
+#: A resisted rate at least this many smooth-sign widths from zero counts as saturated
+#: (tanh(20) = 1 - 8e-18).
+SATURATED_WIDTHS = 20.0
+#: Bisection steps on u (a bracket [0, v_cap^2] narrowed 2^-60 times).
+BISECTIONS = 60
+#: Most searches with a grown set of low-speed knots.
+MAX_PASSES = 6
+
+
+class FastestProfile(eqx.Module):
+    """The fastest slip-safe profile of one (robot, scenario) and what it was built from
+    (SI units; grid of ``n`` knots in the distance of A).
+
+    - `profile`: the `KnotProfile` (knot times `t`, speeds `v`); `travel_time` (s)
+    - `sigma` (m): the grid; `a` (m/s^2, n-1): the acceleration on each interval
+    - `v_max` (m/s): the maximum-velocity curve (largest speed with an admissible
+      acceleration at each knot, both sides); `v_stop` (m/s): the largest speed from which
+      the robot can still stop at the end (the backward pass)
+    - `affinity_residual`: largest relative misfit of the affine model at a fourth point
+    - `low_speed` (n, 2, k): where the resistance of each smooth-sign coordinate was taken
+      both on and off (each knot's left and right side); `passes`: searches run
+    """
+
+    profile: KnotProfile
+    travel_time: Array
+    sigma: Float[Array, " n"]
+    a: Float[Array, " m"]
+    v_max: Float[Array, " n"]
+    v_stop: Float[Array, " n"]
+    affinity_residual: Array
+    low_speed: Array
+    passes: int = eqx.field(static=True)
+
+
+# -- cones ------------------------------------------------------------------------------------
+def friction_cones(robot: AbstractRobot, q, qd, qdd, lam) -> tuple[Array, Array, Array]:
+    """The friction cones of one sample (`AbstractRobot.friction_cones`): force (nc, 2) and
+    load (nc,) of each cone, and the normal load of every wheel (nw,) for the tip condition."""
+    return robot.friction_cones(q, qd, qdd, lam)
+
+
+def _check_robot(robot: AbstractRobot) -> None:
+    problem = robot.friction_cones_problem()
+    if problem is not None:
+        raise ValueError(f"fastest_profile: {problem}")
+
+
+# -- closed-form intervals of the acceleration ------------------------------------------------
+def linear_interval(c0, c1) -> tuple[Array, Array]:
+    """The interval of ``a`` with ``c0 + a c1 >= 0`` as (lo, hi); empty as lo > hi."""
+    inf = jnp.inf
+    safe = jnp.where(c1 != 0, c1, 1.0)
+    root = -c0 / safe
+    lo = jnp.where(c1 > 0, root, jnp.where((c1 == 0) & (c0 < 0), inf, -inf))
+    hi = jnp.where(c1 < 0, root, jnp.where((c1 == 0) & (c0 < 0), -inf, inf))
+    return lo, hi
+
+
+def cone_interval(P, D, m0, m1) -> tuple[Array, Array]:
+    r"""The interval of ``a`` with $\|P + a D\| \le m_0 + a m_1$ (P, D: (..., 2); m0, m1:
+    (...)) as (lo, hi), empty as lo > hi. The set is convex (a second-order cone cut by a
+    line); it is the part of $\{A a^2 + B a + C \le 0\}$, $A = D\cdot D - m_1^2$,
+    $B = 2(P\cdot D - m_0 m_1)$, $C = P\cdot P - m_0^2$, on the side $m_0 + a m_1 \ge 0$:
+
+    - $A > 0$: between the roots; none for a negative discriminant
+    - $A < 0$ (then $m_1 \ne 0$): the unbounded branch in the direction of $m_1$, beyond
+      the root on that side; the whole half-line for a negative discriminant
+    - $A = 0$: the linear inequality $B a + C \le 0$
+
+    Roots in the stable form $q = -(B + \mathrm{sign}(B)\sqrt{B^2 - 4AC})/2$, $q/A$, $C/q$.
+    """
+    inf = jnp.inf
+    A = jnp.sum(D * D, -1) - m1**2
+    B = 2.0 * (jnp.sum(P * D, -1) - m0 * m1)
+    C = jnp.sum(P * P, -1) - m0**2
+    disc = B**2 - 4.0 * A * C
+    sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+    qq = -0.5 * (B + jnp.where(B >= 0, sq, -sq))
+    nz = lambda x: jnp.where(x != 0, x, 1.0)
+    r1 = jnp.where(A != 0, qq / nz(A), inf)
+    r2 = jnp.where(qq != 0, C / nz(qq), jnp.where(C == 0, 0.0, -inf))
+    r_lo, r_hi = jnp.minimum(r1, r2), jnp.maximum(r1, r2)
+    # A > 0
+    lo_p = jnp.where(disc >= 0, r_lo, inf)
+    hi_p = jnp.where(disc >= 0, r_hi, -inf)
+    # A < 0: the branch along m1
+    neg_all = disc < 0
+    lo_n = jnp.where(m1 > 0, jnp.where(neg_all, -inf, r_hi), -inf)
+    hi_n = jnp.where(m1 > 0, inf, jnp.where(neg_all, inf, r_lo))
+    # A == 0: B a + C <= 0
+    lo_z, hi_z = linear_interval(-C, -B)
+    lo = jnp.where(A > 0, lo_p, jnp.where(A < 0, lo_n, lo_z))
+    hi = jnp.where(A > 0, hi_p, jnp.where(A < 0, hi_n, hi_z))
+    hl_lo, hl_hi = linear_interval(m0, m1)
+    return jnp.maximum(lo, hl_lo), jnp.minimum(hi, hl_hi)
+
+
+# -- affine coefficients ----------------------------------------------------------------------
+class _Coefficients(eqx.Module):
+    """Affine model of one knot side, each as [constant, per u, per a] with no passive force:
+    cone forces F (3, nc, 2) and loads N (3, nc), the wheels' loads T (3, nw) and the
+    actuator moments U (3, nu); the friction Pj (k, nc, 2) and moments Uj (k, nu) of each
+    smooth-sign coordinate's saturated resistance, those coordinates' rates per unit speed
+    z1 (k,), and the relative residual of the fit."""
+
+    F: Array
+    N: Array
+    T: Array
+    U: Array
+    Pj: Array
+    Uj: Array
+    z1: Array
+    residual: Array
+
+
+def _coefficients(robot, scenario, y, piece) -> _Coefficients:
+    z, z1, z2 = kinematics_at(robot, scenario, y, 1.0, 0.0, piece)
+    q, d1, d2 = z[1:], z1[1:], z2[1:]
+    B = robot.actuation()
+    nq = q.shape[0]
+    idx = [robot.coordinate_names.index(c) for c in robot.smooth_sign_coordinates]
+    # saturated resistances: the sign of each rate (a rate of exactly 0 gives 0)
+    Q_sat = robot.passive_forces(q, d1 * 1e12)
+
+    def model(v, a, Q):
+        qd, qdd = d1 * v, d2 * v**2 + d1 * a
+        u, lam, _ = inverse_dynamics(robot.kinetic_energy, robot.load_constraints,
+                                     lambda q, qd: Q, B, q, qd, qdd,
+                                     type(robot).actuated_coordinates)  # fmt: skip
+        return (*friction_cones(robot, q, qd, qdd, lam), u)
+
+    zero = jnp.zeros(nq)
+    g10, g20, g11 = model(1.0, 0.0, zero), model(2.0, 0.0, zero), model(1.0, 1.0, zero)
+    per_u = [(b - a_) / 3.0 for a_, b in zip(g10, g20, strict=True)]
+    const = [a_ - p for a_, p in zip(g10, per_u, strict=True)]
+    per_a = [c - a_ for a_, c in zip(g10, g11, strict=True)]
+    F, N, T, U = (jnp.stack([c, p, d]) for c, p, d in zip(const, per_u, per_a, strict=True))
+    # passive parts, one coordinate at a time, and the check at a fourth point with all on
+    parts = [model(0.0, 0.0, zero.at[j].set(Q_sat[j])) for j in idx]
+    Pj = jnp.stack([g[0] - const[0] for g in parts]) if idx else jnp.zeros((0,) + F.shape[1:])
+    Uj = jnp.stack([g[3] - const[3] for g in parts]) if idx else jnp.zeros((0,) + U.shape[1:])
+    v4, a4 = 1.5, -0.7
+    g4 = model(v4, a4, Q_sat)
+    u4 = v4**2
+    fit = (
+        F[0] + jnp.sum(Pj, 0) + u4 * F[1] + a4 * F[2],
+        N[0] + u4 * N[1] + a4 * N[2],
+        T[0] + u4 * T[1] + a4 * T[2],
+        U[0] + jnp.sum(Uj, 0) + u4 * U[1] + a4 * U[2],
+    )
+    rel = lambda m, g: jnp.max(jnp.abs(m - g)) / (jnp.max(jnp.abs(g)) + 1.0)  # noqa: E731
+    # forces against the largest load, moments against the largest moment (each + 1 N, N m)
+    scale = jnp.max(jnp.abs(N[0])) + 1.0
+    res = jnp.maximum(jnp.max(jnp.stack([jnp.max(jnp.abs(m - g)) for m, g in
+                                         zip(fit[:3], g4[:3], strict=True)])) / scale,
+                      rel(fit[3], g4[3]))  # fmt: skip
+    return _Coefficients(F=F, N=N, T=T, U=U, Pj=Pj, Uj=Uj, z1=d1[jnp.asarray(idx, int)] if idx
+                         else jnp.zeros(0), residual=res)  # fmt: skip
+
+
+def _interval(c: _Coefficients, on: Array, mu, limits, u, e) -> tuple[Array, Array]:
+    """Admissible accelerations at one knot side for speed squared ``u`` at the start of the
+    interval and ``e`` = 0 (the interval's start) or 2 h (its end, where u + e a applies).
+    ``on`` (nv, k): the factors of the resistances at each vertex that is required (NaN
+    rows: not required); ``limits`` (nu,): largest |moment| of each actuator (inf: none)."""
+    F, N, T, U = c.F, c.N, c.T, c.U
+    need = ~jnp.any(jnp.isnan(on), axis=1)  # (nv,)
+    fac = jnp.nan_to_num(on)
+    F0 = F[0][None] + jnp.einsum("vk,knc->vnc", fac, c.Pj)  # (nv, nc, 2)
+    P = F0 + u * F[1][None]
+    D = jnp.broadcast_to(F[2] + e * F[1], P.shape)
+    m0 = mu * (N[0] + u * N[1])
+    m1 = mu * (N[2] + e * N[1])
+    lo, hi = cone_interval(P, D, jnp.broadcast_to(m0, P.shape[:-1]),
+                           jnp.broadcast_to(m1, P.shape[:-1]))  # fmt: skip
+    # |U| <= limit: two half-planes per actuator and vertex
+    U0 = U[0][None] + fac @ c.Uj + u * U[1][None]  # (nv, nu)
+    U1 = jnp.broadcast_to(U[2] + e * U[1], U0.shape)
+    lo_p, hi_p = linear_interval(limits - U0, -U1)
+    lo_m, hi_m = linear_interval(limits + U0, U1)
+    lo = jnp.concatenate([lo, lo_p, lo_m], axis=1)
+    hi = jnp.concatenate([hi, hi_p, hi_m], axis=1)
+    lo = jnp.max(jnp.where(need[:, None], lo, -jnp.inf))
+    hi = jnp.min(jnp.where(need[:, None], hi, jnp.inf))
+    tlo, thi = linear_interval(T[0] + u * T[1], T[2] + e * T[1])
+    return jnp.maximum(lo, jnp.max(tlo)), jnp.minimum(hi, jnp.min(thi))
+
+
+def _bisect_largest(feasible, hi) -> Array:
+    """Largest u in [0, hi] with ``feasible(u)`` (feasible at 0 assumed, down-closed);
+    the result is always a tested feasible value (or 0)."""
+
+    def body(_, lohi):
+        lo, hi_ = lohi
+        mid = 0.5 * (lo + hi_)
+        ok = feasible(mid)
+        return jnp.where(ok, mid, lo), jnp.where(ok, hi_, mid)
+
+    top = feasible(hi)
+    lo, _ = jax.lax.fori_loop(0, BISECTIONS, body, (jnp.zeros_like(hi), hi))
+    return jnp.where(top, hi, lo)
+
+
+def _vertices(on_mask, verts):
+    """(n, 2, nv, k) factors, NaN for vertices not required: a vertex with a coordinate's
+    resistance off is required where that coordinate is flagged low-speed."""
+    off = verts == 0.0  # (nv, k)
+    need = jnp.all(~off[None, None] | on_mask[:, :, None, :], axis=-1)  # (n, 2, nv)
+    return jnp.where(need[..., None], verts[None, None], jnp.nan)
+
+
+_solve = eqx.filter_jit(solve_path_geometry)
+
+
+@eqx.filter_jit
+def _coefficients_on_grid(robot, scenario, geometry, sigma, piece):
+    """Coefficients at every knot, both sides: leaves (n, 2, ...)."""
+    y = jax.vmap(geometry.state)(sigma)
+    one = lambda y, p: _coefficients(robot, scenario, y, p)
+    return jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, 0))(y, piece)
+
+
+@eqx.filter_jit
+def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
+    """Max-velocity curve, backward and forward pass for one set of required vertices."""
+    h = jnp.diff(sigma)
+    right = jax.tree.map(lambda x: x[:, 1], coef)
+    left = jax.tree.map(lambda x: x[:, 0], coef)
+    on_r, on_l = on[:, 1], on[:, 0]
+
+    def at_knot(cr, cl, onr, onl):
+        def feasible(u):
+            lo1, hi1 = _interval(cr, onr, mu, limits, u, 0.0)
+            lo2, hi2 = _interval(cl, onl, mu, limits, u, 0.0)
+            return jnp.maximum(lo1, lo2) <= jnp.minimum(hi1, hi2)
+
+        return _bisect_largest(feasible, u_cap)
+
+    u_max = jax.vmap(at_knot)(right, left, on_r, on_l)
+    take = lambda tree, sl: jax.tree.map(lambda x: x[sl], tree)  # noqa: E731
+    # Each interval's acceleration is required at both of its ends with both one-sided
+    # geometries there (the same but at joins): a sample at a knot that is also a join may
+    # pair either side's acceleration with either side's geometry (`sampling`).
+    both = jax.tree.map(lambda r, l: jnp.stack([r, l], 1), right, left)
+    on_both = jnp.stack([on_r, on_l], 1)
+    starts, ends = take(both, slice(0, -1)), take(both, slice(1, None))
+    on_s, on_e = on_both[:-1], on_both[1:]
+
+    def window(c_s, c_e, o_s, o_e, hh, u, k_next):
+        lo1, hi1 = jax.vmap(lambda c, o: _interval(c, o, mu, limits, u, 0.0))(c_s, o_s)
+        lo2, hi2 = jax.vmap(lambda c, o: _interval(c, o, mu, limits, u, 2.0 * hh))(c_e, o_e)
+        lo = jnp.maximum(jnp.maximum(jnp.max(lo1), jnp.max(lo2)), -u / (2.0 * hh))
+        hi = jnp.minimum(jnp.minimum(jnp.min(hi1), jnp.min(hi2)), (k_next - u) / (2.0 * hh))
+        return lo, hi
+
+    def back(k_next, xs):
+        c_s, c_e, o_s, o_e, hh, um = xs
+        feasible = lambda u: jnp.less_equal(*window(c_s, c_e, o_s, o_e, hh, u, k_next))
+        k = _bisect_largest(feasible, um)
+        return k, k
+
+    _, ks = jax.lax.scan(back, jnp.zeros(()), (starts, ends, on_s, on_e, h, u_max[:-1]),
+                         reverse=True)  # fmt: skip
+    k = jnp.concatenate([ks, jnp.zeros(1)])
+
+    def fwd(u, xs):
+        c_s, c_e, o_s, o_e, hh, k_next = xs
+        lo, hi = window(c_s, c_e, o_s, o_e, hh, u, k_next)
+        u_next = jnp.clip(u + 2.0 * hh * hi, 0.0, k_next)
+        a = (u_next - u) / (2.0 * hh)
+        return u_next, (u_next, a, lo <= hi)
+
+    _, (u_next, a, ok) = jax.lax.scan(fwd, jnp.zeros(()), (starts, ends, on_s, on_e, h, k[1:]))
+    u = jnp.concatenate([jnp.zeros(1), u_next])
+    return u, a, u_max, k, jnp.all(ok)
+
+
+def _grid(joins: np.ndarray, end: float, n: int) -> np.ndarray:
+    """Uniform grid of ``n`` knots on [0, end] with the joins inside inserted (a join within
+    1e-9 of the spacing of a knot replaces it)."""
+    base = np.linspace(0.0, end, n)
+    spacing = end / (n - 1)
+    for j in joins:
+        if not 0.0 < j < end:
+            continue
+        near = np.argmin(np.abs(base - j))
+        if abs(base[near] - j) < 1e-9 * spacing:
+            base[near] = j
+        else:
+            base = np.sort(np.append(base, j))
+    return base
+
+
+def fastest_profile(
+    robot: AbstractRobot,
+    scenario: Scenario,
+    settings: SolverSettings,
+    n: int = 2001,
+    margin: float = 1e-3,
+    distance: float | None = None,
+    v_cap: float = 5.0,
+    motor_torque_limits=None,
+) -> FastestProfile:
+    """The fastest profile of A from rest to rest along ``scenario``'s path on which no
+    wheel slips or tips (module docstring); ``scenario.profile`` is not used.
+
+    - ``n``: knots of the uniform grid in distance (the joins are added), 3 .. 200001
+    - ``margin``: the cones use mu (1 - margin), in [0, 0.5): covers the growth of the
+      loads between knots, O(spacing^2) (docs/models.md: measured)
+    - ``distance``: the distance of A (m), by default where E reaches the path's end
+    - ``v_cap``: largest speed considered (m/s), (0, 100]
+    - ``motor_torque_limits``: largest |moment| at each actuator's motor (N m; the moment at
+      the joint over its gear ratio), in the order of ``robot.actuator_names``; > 0, inf for
+      none; None (default): no limit. They are linear in (v^2, a) too, and get the margin
+
+    Host-side driver (compiles two programs); not itself jittable."""
+    _check_robot(robot)
+    if not isinstance(n, int) or not 3 <= n <= 200_001:
+        raise ValueError(f"fastest_profile: n must be an integer in [3, 200001], got {n!r}")
+    if not 0.0 <= margin < 0.5:
+        raise ValueError(f"fastest_profile: margin must lie in [0, 0.5), got {margin}")
+    if not 0.0 < v_cap <= 100.0:
+        raise ValueError(f"fastest_profile: v_cap must lie in (0, 100] m/s, got {v_cap}")
+    nu = len(robot.actuator_names)
+    if motor_torque_limits is None:
+        limits = np.full(nu, np.inf)
+    else:
+        limits = np.asarray(motor_torque_limits, dtype=float)
+        if limits.shape != (nu,) or np.any(np.isnan(limits)) or np.any(limits <= 0):
+            raise ValueError(
+                f"fastest_profile: motor_torque_limits must be {nu} numbers > 0 (inf: none), "
+                f"one per actuator {robot.actuator_names}, got {motor_torque_limits!r}"
+            )
+    limits = jnp.asarray(limits * np.asarray(robot.gear_ratios()) * (1.0 - margin))
+    path = scenario.path
+    reach = 2.0 * float(path.length) + 10.0
+    geometry = _solve(robot, path, reach, settings)
+    joins = np.asarray(geometry.joins)
+    stop = float(geometry.sigma_stop)
+    end_E = float(joins[-1]) if joins[-1] < reach else math.nan
+    end = end_E if distance is None else float(distance)
+    if not np.isfinite(end) or end <= 0:
+        raise ValueError("fastest_profile: E does not reach the path's end (infeasible path?)")
+    if not end <= min(stop, reach):
+        raise ValueError(
+            f"fastest_profile: distance must lie in (0, {min(stop, reach):g}] m (the robot's "
+            f"kinematics turns singular beyond), got {end:g}"
+        )
+    sigma = _grid(joins, end, n)
+    is_join = np.isin(sigma, joins)
+    piece_r = np.asarray(geometry.piece(jnp.asarray(sigma), False))
+    piece_l = np.where(is_join, np.asarray(geometry.piece(jnp.asarray(sigma), True)), piece_r)
+    pieces = jnp.asarray(np.stack([piece_l, piece_r], 1))
+    coef = _coefficients_on_grid(robot, scenario, geometry, jnp.asarray(sigma), pieces)
+    residual = float(jnp.max(coef.residual))
+    if not residual <= AFFINE_RTOL:
+        raise ValueError(
+            f"fastest_profile: the loads of {type(robot).__name__} are not affine in (v^2, a) "
+            f"(relative residual {residual:.3g} > {AFFINE_RTOL:g}); the method needs them so"
+        )
+    k = coef.z1.shape[-1]
+    # resistances that move a friction force at all (a driven coordinate's goes to its motor)
+    pj = np.asarray(coef.Pj)
+    scale = float(np.max(np.abs(np.asarray(coef.N[:, :, 0])))) + 1e-300
+    active = [j for j in range(k) if np.max(np.abs(pj[:, :, j])) > 1e-12 * scale]
+    if motor_torque_limits is not None:  # a resistance moves the moments of its actuator
+        uj = np.abs(np.asarray(coef.Uj))
+        active = sorted(set(active) | {j for j in range(k) if np.max(uj[:, :, j]) > 1e-12})
+    verts = np.ones((2 ** len(active), k))
+    for r, combo in enumerate(itertools.product((1.0, 0.0), repeat=len(active))):
+        verts[r, active] = combo
+    verts = jnp.asarray(verts)
+    z1 = np.abs(np.asarray(coef.z1))  # (n, 2, k)
+    width = SATURATED_WIDTHS * float(robot.sign_width)
+    # a rate that changes sign between two knots passes through zero: both knots flagged
+    sgn = np.sign(np.asarray(coef.z1))
+    flip = sgn[1:, 0] != sgn[:-1, 1]
+    low = np.zeros(z1.shape, bool)
+    low[:-1, 1] |= flip
+    low[1:, 0] |= flip
+    mu = robot.mu * (1.0 - margin)
+    u_cap = jnp.asarray(v_cap**2)
+    sig = jnp.asarray(sigma)
+    passes = 0
+    while True:
+        passes += 1
+        on = _vertices(jnp.asarray(low), verts)
+        u, a, u_max, kk, ok = _search(coef, on, mu, limits, sig, u_cap)
+        v = np.sqrt(np.maximum(np.asarray(u), 0.0))
+        grown = low.copy()
+        grown[:, :, active] |= z1[:, :, active] * v[:, None, None] < width
+        if np.array_equal(grown, low) or passes >= MAX_PASSES:
+            break
+        low = grown
+    if not bool(ok):
+        raise ValueError(
+            "fastest_profile: no admissible acceleration at some knot: even at rest the loads "
+            "there exceed mu N, lift a wheel or exceed motor_torque_limits (e.g. a drive limit "
+            "below what overcomes the rolling resistance), or a solve failed"
+        )
+    h = np.diff(sigma)
+    vs = v[:-1] + v[1:]
+    if np.any(vs <= 0):
+        raise ValueError("fastest_profile: the robot cannot move on some interval (zero "
+                         "admissible speed); check mu and the path")  # fmt: skip
+    t = np.concatenate([[0.0], np.cumsum(2.0 * h / vs)])
+    profile = KnotProfile(t, v)
+    return FastestProfile(
+        profile=profile, travel_time=jnp.asarray(t[-1]), sigma=sig, a=a,
+        v_max=jnp.sqrt(u_max), v_stop=jnp.sqrt(kk), affinity_residual=jnp.asarray(residual),
+        low_speed=jnp.asarray(low), passes=passes,
+    )  # fmt: skip
+
+
+# -- scenario files ---------------------------------------------------------------------------
+def _segment_toml(seg) -> str:
+    from .._model.paths import Arc, Bloss, Clothoid, Line
+
+    if isinstance(seg, Line):
+        return f'{{ kind = "line", length = {float(seg.length)!r} }}'
+    if isinstance(seg, Arc):
+        return (f'{{ kind = "arc", radius = {float(seg.radius)!r}, angle_deg = '
+                f'{math.degrees(float(seg.angle))!r}, turn = "{seg.turn}" }}')  # fmt: skip
+    if isinstance(seg, Clothoid | Bloss):
+        kind = "clothoid" if isinstance(seg, Clothoid) else "bloss"
+        return (f'{{ kind = "{kind}", length = {float(seg.length)!r}, kappa0 = '
+                f'{float(seg.kappa0)!r}, kappa1 = {float(seg.kappa1)!r} }}')  # fmt: skip
+    raise ValueError(f"scenario_toml: no TOML form for segment {type(seg).__name__}")
+
+
+def scenario_toml(scenario: Scenario, fastest: FastestProfile, dt: float | None = None,
+                  header: str = "") -> str:  # fmt: skip
+    """A scenario file (`nonholo`) with ``scenario``'s path and the fastest profile's
+    knots, sampled every ``dt`` s or a little less, so that the grid ends on the last knot
+    (default: the median knot interval, at most 0.01 s; the simulator samples both sides of
+    every knot besides)."""
+    t = np.asarray(fastest.profile.t)
+    v = np.asarray(fastest.profile.v)
+    if dt is None:
+        dt = float(min(0.01, np.median(np.diff(t))))
+    # a whole number of steps to the last knot: the sampled grid ends at the arrival
+    dt = float(t[-1]) / math.ceil(float(t[-1]) / dt)
+    path = scenario.path
+    segs = ",\n".join(f"  {_segment_toml(s)}" for s in path.segments)
+    lines = [f"# {line}" for line in header.splitlines()] + [
+        "[path]",
+        f"x0 = {float(path.x0)!r}",
+        f"y0 = {float(path.y0)!r}",
+        f"heading0_deg = {math.degrees(float(path.heading0))!r}",
+        f"segments = [\n{segs},\n]",
+        "",
+        "[profile]",
+        'kind = "knots"',
+        f"t = [{', '.join(repr(float(x)) for x in t)}]",
+        f"v = [{', '.join(repr(float(x)) for x in v)}]",
+        "",
+        "[sampling]",
+        f"dt = {dt!r}",
+        f"duration = {float(t[-1])!r}",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+__all__ = ["FastestProfile", "cone_interval", "fastest_profile", "friction_cones",
+           "linear_interval", "scenario_toml"]  # fmt: skip

@@ -1,0 +1,514 @@
+r"""A whole run, sampled by the one policy of `sampling`, and its summary.
+
+    run(robot, scenario, t, settings)                   solve the geometry, then run_on_geometry
+    run_on_geometry(robot, scenario, geometry, t)       no solve: a profile (or a dynamics
+                                                        variant) on an already solved geometry
+
+The kinematics is driftless, so a geometry (path + kinematic parameters) solved once serves
+every speed profile, mass, gear ratio and friction coefficient: `run_on_geometry` is the
+factored evaluation that sweeps and envelopes vmap over. Its results equal `run`'s.
+
+Per run (`Summary`): the peak slip ratio of each contact with where and when it peaks and
+which friction component dominates there, the peak moment of each actuator at the joint and
+at the motor, RMS motor moments, the drive moment, energy and peak power of the actuators,
+the travel time, the fraction of moving samples whose steering/rolling resistance sits in
+the smooth sign's regularised band, and a status (`STATUS`).
+"""
+
+from __future__ import annotations
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+
+from .._model.dynamics import lagrangian_terms
+from .._model.geometry import Geometry, SolverSettings, solve_path_geometry
+from .._model.loads import (
+    REGULARISED_WIDTHS,
+    Loads,
+    loads_at,
+    loads_from_solution,
+    reaction_inverse,
+    slip_ratio,
+)
+from .._model.motion import Motion, check_times, kinematics_at, motion_at
+from .._model.scenario import Scenario
+from .._types import Array, Bool, Float, Int
+from .sampling import (
+    RANK_LEFT,
+    RANK_RIGHT,
+    Samples,
+    event_samples,
+    integrate,
+    quadrature_nodes,
+    refine_max,
+    sample_weights,
+)
+
+#: Status codes of a run (CF flag_values 0..3 in datasets).
+STATUS = ("ok", "infeasible", "solver_failed", "non_finite")
+OK, INFEASIBLE, SOLVER_FAILED, NON_FINITE = range(4)
+#: Friction components, as `Summary.peak_slip_component` numbers them.
+COMPONENTS = ("circumferential", "transverse")
+
+
+class Summary(eqx.Module):
+    """Per-run figures (SI units). Peaks are the largest absolute values over the run
+    (grid, events and refinement, `sampling`); arrays follow the robot's
+    declarations: ``nw`` contacts, ``nu`` actuators.
+
+    - `peak_slip_ratio` (nw,): largest |friction| / (mu N) of each contact (slips at 1);
+      `peak_slip_time` (s), `peak_slip_s_E` (m) where it peaks; `peak_slip_component`: the
+      larger friction component there (index into `COMPONENTS`)
+    - `peak_torque` (nu,) |moment| at the joint (N m), `peak_torque_time` (s);
+      `peak_motor_torque` (nu,) the same over the gear ratio; `rms_motor_torque` (nu,)
+    - `peak_drive_torque`, `peak_drive_motor_torque`, `rms_drive_motor_torque` (N m)
+    - `energy` (J): integral of the actuators' power; `peak_power` (W): largest |power|
+    - `travel_time` (s): time of the profile's last knot
+    - `min_load_ratio` (nw,): smallest normal load of each contact over the run divided by
+      its static value (`robot.normal_loads()`), refined inside smooth pieces as the peaks
+      are, `min_load_time` (s) when; `tip_margin`: the smallest of them. 1 without load
+      transfer (``h_z = 0``); a wheel lifts at 0 and the robot tips
+    - `lifted` (nw,): the contact's load reached zero somewhere (min_load_ratio <= 0): the
+      model's assumptions fail there as they do for a slipping wheel; its slip ratio is
+      then +inf
+    - `regularised_fraction`: share of the moving grid samples (v_A > 0) where a resisted
+      rate lies within a few smooth-sign widths of zero (moments there depend on the width)
+    - `status` (index into `STATUS`), `ok`, `num_steps` (ODE steps of the geometry);
+      `stop_s_E` (m): where E was when an infeasible run's kinematics turned singular (NaN
+      otherwise)
+    """
+
+    peak_slip_ratio: Float[Array, " nw"]
+    peak_slip_time: Float[Array, " nw"]
+    peak_slip_s_E: Float[Array, " nw"]
+    peak_slip_component: Int[Array, " nw"]
+    peak_torque: Float[Array, " nu"]
+    peak_torque_time: Float[Array, " nu"]
+    peak_motor_torque: Float[Array, " nu"]
+    rms_motor_torque: Float[Array, " nu"]
+    peak_drive_torque: Array
+    peak_drive_motor_torque: Array
+    rms_drive_motor_torque: Array
+    energy: Array
+    peak_power: Array
+    travel_time: Array
+    min_load_ratio: Float[Array, " nw"]
+    min_load_time: Float[Array, " nw"]
+    lifted: Bool[Array, " nw"]
+    tip_margin: Array
+    regularised_fraction: Array
+    status: Int[Array, ""]
+    ok: Bool[Array, ""]
+    num_steps: Array
+    stop_s_E: Array
+    robot_type: type = eqx.field(static=True)
+
+    @property
+    def binding_contact(self) -> Array:
+        """Index of the contact with the largest peak slip ratio."""
+        return jnp.argmax(self.peak_slip_ratio)
+
+    @property
+    def slip_margin(self) -> Array:
+        """1 - the largest peak slip ratio over the contacts (slips below 0)."""
+        return 1.0 - jnp.max(self.peak_slip_ratio)
+
+
+class Run(eqx.Module):
+    """A run: its samples (the user's grid first, then both sides of every event), the
+    motion and loads at them, and the summary. `grid()` is the user's grid alone."""
+
+    samples: Samples
+    motion: Motion
+    loads: Loads
+    summary: Summary
+
+    def grid(self) -> tuple[Motion, Loads]:
+        n = self.samples.num_grid
+        cut = lambda tree: jax.tree.map(
+            lambda x: x[:n] if eqx.is_array(x) and x.ndim >= 1 and x.shape[0] == n + (
+                self.samples.t.shape[0] - n) else x, tree)  # fmt: skip
+        return cut(self.motion), cut(self.loads)
+
+    def in_time_order(self) -> tuple[Motion, Loads]:
+        """Grid and events merged in time order (each event twice: left, then right limit);
+        unused event slots dropped only on the host (`valid`)."""
+        order = self.samples.order()
+        m = self.samples.t.shape[0]
+        pick = lambda tree: jax.tree.map(
+            lambda x: x[order] if eqx.is_array(x) and x.ndim >= 1 and x.shape[0] == m else x,
+            tree,
+        )
+        return pick(self.motion), pick(self.loads)
+
+
+def _point(robot, scenario, geometry: Geometry, tt):
+    """One sample at time ``tt`` inside a smooth piece: the quantities whose peaks are
+    refined (slip ratio of each contact, |u| of each actuator, |drive moment|, |power|), the
+    friction components (nw, 2) and s_E. The state carries the exact sigma dependence as in
+    `nonholo.motion_at`."""
+    path = scenario.path
+    v, a, sigma = scenario.profile.evaluate(tt)
+    sig0 = jax.lax.stop_gradient(sigma)
+    sig = jnp.clip(sig0, 0.0, jnp.minimum(geometry.sigma_end, geometry.sigma_stop))
+    i = geometry.piece(sig)
+    y0 = geometry.state(sig)
+    y = y0 + robot.geometry_rhs(y0, path.piece_heading(i, y0[0])) * (sigma - sig0)
+    z, zd, zdd = kinematics_at(robot, scenario, y, v, a, i)
+    q, qd, qdd = z[1:], zd[1:], zdd[1:]
+    u, _, friction, normal, _ = loads_at(robot, q, qd, qdd)
+    ratio = slip_ratio(friction, robot.mu * normal)
+    power = jnp.sum(u * (robot.actuation().T @ qd))
+    drive = robot.drive_torque(u)
+    g = jnp.concatenate([ratio, jnp.abs(u), jnp.abs(drive)[None], jnp.abs(power)[None],
+                         -normal / robot.normal_loads()])  # fmt: skip
+    return g, friction, z[0]
+
+
+def _metrics(robot, L: Loads) -> Array:
+    """The refined metrics at each sample, in `_point`'s order: each contact's slip ratio,
+    each actuator's |moment|, |drive moment|, |power|, and each contact's normal load over
+    its static value, negated (its smallest value is the largest of these)."""
+    return jnp.concatenate([L.slip_ratio, jnp.abs(L.u), jnp.abs(L.drive)[:, None],
+                            jnp.abs(L.power)[:, None],
+                            -L.normal_load / robot.normal_loads()], axis=1)  # fmt: skip
+
+
+def _sampled(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]):
+    """The run's samples (grid + events), the quadrature (interior node weights, end
+    weights, time order: `sampling.quadrature_nodes`), and the motion at samples and
+    interior nodes together (nodes lie inside pieces: right limits)."""
+    samples = event_samples(scenario, geometry, t)
+    nodes, node_w, end_w, order = quadrature_nodes(samples)
+    sample_w = sample_weights(end_w, order)
+    nq = nodes.shape[0]
+    motion_all = motion_at(
+        robot, scenario, geometry, jnp.concatenate([samples.t, nodes]),
+        jnp.concatenate([samples.left, jnp.zeros(nq, bool)]),
+        jnp.concatenate([samples.piece, -jnp.ones(nq, int)]),
+    )  # fmt: skip
+    return samples, (node_w, end_w, order, sample_w), motion_all
+
+
+def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"], *,
+                    polish: bool = True) -> Run:  # fmt: skip
+    """Evaluate ``robot`` on ``scenario``'s profile over a `Geometry` already solved for its
+    path (and the robot's kinematic parameters), sampled on the grid ``t`` plus events.
+    Pure; vmap it over profiles and dynamic parameters that share a geometry.
+
+    ``polish=False``: the refined peaks without the polish that their derivatives need
+    (`sampling.refine_max`): the same values to about 1e-10 (the instants within 1e-7
+    of their brackets, any instant of a plateau) from a smaller program (what sweeps
+    compute); differentiating such a run raises."""
+    samples, quad, motion_all = _sampled(robot, scenario, geometry, t)
+    one = lambda q, qd, qdd: loads_at(robot, q, qd, qdd)
+    u, lam, _, _, results = jax.vmap(one)(motion_all.q, motion_all.qd, motion_all.qdd)
+    ns = samples.t.shape[0]
+    head = lambda tree: jax.tree.map(lambda r: r[:ns], tree)
+    tail = lambda tree: jax.tree.map(lambda r: r[ns:], tree)
+    x = jnp.concatenate([u[:ns], lam[:ns]], axis=1)
+    return _summarise(robot, scenario, geometry, t, samples, quad, motion_all,
+                      (x, head(results)), (u[ns:], tail(results)), polish)  # fmt: skip
+
+
+class SpeedFamily(eqx.Module):
+    r"""What the runs of one geometry and one base profile share along the time-scaled family
+    $v_c(t) = c\,v(ct)$ (``profile.speed_scale`` = c): the samples in distance, the motion
+    at scale 1 and the inverse of every sample's reaction matrix (`nonholo.reaction_inverse`).
+
+    Because the kinematics is driftless, the variant at scale c sits at the same distances at
+    the times $t/c$, with $\dot q_c = c\,\dot q$ and $\ddot q_c = c^2 \ddot q$; the reaction
+    matrix depends on q alone. So a variant costs no geometry lookup and no linear solve:
+    one matrix-vector product per sample (`run_scaled`), for any c and any dynamic parameters
+    (masses, inertias, resistances, gear ratios, friction), with results equal to
+    `run_on_geometry` on the scaled profile (rounding apart)."""
+
+    t: Float[Array, " n"]
+    samples: Samples
+    node_weights: Float[Array, " m"]  # the quadrature at scale 1 (`quadrature_nodes`)
+    end_weights: Float[Array, " k"]
+    sample_weights: Float[Array, " n"]  # `sampling.sample_weights`
+    motion: Motion
+    inverse: tuple
+    order: Int[Array, " n"]  # the samples in time order (`Samples.order`: the same at any scale)
+
+    def scaled_motion(self, scale) -> Motion:
+        """The motion at samples and nodes of the variant at speed scale ``scale``."""
+        m, inv = self.motion, 1.0 / scale
+        return eqx.tree_at(
+            lambda x: (x.t, x.v_A, x.a_A, x.s_E_d, x.qd, x.qdd, x.omega),
+            m, (m.t * inv, m.v_A * scale, m.a_A * scale**2, m.s_E_d * scale, m.qd * scale,
+                m.qdd * scale**2, m.omega * scale),
+        )  # fmt: skip
+
+
+def speed_family(robot, scenario: Scenario, geometry: Geometry,
+                 t: Float[Array, " n"]) -> SpeedFamily:  # fmt: skip
+    """The `SpeedFamily` of ``scenario``'s profile (scale 1) sampled on the grid ``t`` plus
+    events, on a solved `Geometry`. Only the robot's kinematic parameters matter here."""
+    samples, (node_w, end_w, order, sample_w), motion_all = _sampled(robot, scenario, geometry, t)
+    return SpeedFamily(t=t, samples=samples, node_weights=node_w, end_weights=end_w,
+                       sample_weights=sample_w,
+                       motion=motion_all, inverse=reaction_inverse(robot, motion_all.q),
+                       order=order)  # fmt: skip
+
+
+def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamily,
+               scale, *, polish: bool = True) -> Run:  # fmt: skip
+    """The run of ``robot`` on ``scenario``'s profile played ``scale`` times as fast
+    (`nonholo.TimeScaledProfile`), sampled on the family's grid over 1/scale of its
+    time: equal to ``run_on_geometry(robot, scaled scenario, geometry, family.t / scale)``.
+    ``robot`` may differ from the family's robot in its dynamic parameters, not in its
+    kinematic ones. Pure; vmap it over scales and dynamic parameters. ``polish`` as in
+    `run_on_geometry`."""
+    from .._model.profiles import TimeScaledProfile
+
+    scale = jnp.asarray(scale, float)
+    inv = 1.0 / scale
+    sc = eqx.tree_at(lambda x: x.profile, scenario, TimeScaledProfile(scenario.profile, scale))
+    samples = eqx.tree_at(lambda x: x.t, family.samples, family.samples.t * inv)
+    motion_all = family.scaled_motion(scale)
+    # Lagrange's left side at scale c is c^2 times its value at scale 1 (T is a quadratic
+    # form in the rates: rates scale by c, accelerations by c^2) less the passive forces at
+    # the scaled rates. So the inertial part of the solution is the family's at scale 1,
+    # times c^2: computed once for every scale (vmap leaves it unbatched while the robot's
+    # dynamic parameters are the same), and each scale adds one product with the passive
+    # forces (`nonholo.dynamics_lhs` is the same sum, term for term).
+    # At the quadrature nodes only the actuator moments are needed (the integrals), so only
+    # their rows of the solution are formed there.
+    m1 = family.motion
+    A_inv, results = family.inverse
+    ns, nu = samples.t.shape[0], len(robot.actuator_names)
+    terms = lambda q, qd, qdd: lagrangian_terms(robot.kinetic_energy, q, qd, qdd)
+    x1 = jnp.einsum("nij,nj->ni", A_inv, jax.vmap(terms)(m1.q, m1.qd, m1.qdd))
+    passive = jax.vmap(robot.passive_forces)(motion_all.q, motion_all.qd)
+    x = scale**2 * x1[:ns] - jnp.einsum("nij,nj->ni", A_inv[:ns], passive[:ns])
+    u_nodes = scale**2 * x1[ns:, :nu] - jnp.einsum("nij,nj->ni", A_inv[ns:, :nu], passive[ns:])
+    # The normal loads are affine in the accelerations (`AbstractRobot.dynamic_normal_loads`),
+    # which scale by c^2: static + c^2 (scale 1's - static), with scale 1's formed once.
+    N_static = robot.normal_loads()
+    N1 = jax.vmap(robot.dynamic_normal_loads)(m1.q[:ns], m1.qd[:ns], m1.qdd[:ns])
+    normal = N_static + scale**2 * (N1 - N_static)
+    friction = jax.vmap(robot.friction_forces)(m1.q[:ns], scale**2 * m1.qdd[:ns], x[:, nu:],
+                                               normal)  # fmt: skip
+    head = lambda tree: jax.tree.map(lambda r: r[:ns], tree)
+    tail = lambda tree: jax.tree.map(lambda r: r[ns:], tree)
+    quad = (family.node_weights * inv, family.end_weights * inv, family.order,
+            family.sample_weights * inv)  # fmt: skip
+    return _summarise(robot, sc, geometry, family.t * inv, samples, quad, motion_all,
+                      (x, head(results)), (u_nodes, tail(results)), polish,
+                      wheel=(friction, normal))  # fmt: skip
+
+
+@jax.custom_jvp
+def _no_derivatives(values, inputs):
+    """``values``, refused to differentiation with respect to ``inputs`` (the run's robot,
+    scenario and geometry): peaks found without the polish have no usable derivative (their
+    search runs on stopped copies, so its derivative would silently be zero)."""
+    del inputs
+    return values
+
+
+@_no_derivatives.defjvp
+def _no_derivatives_jvp(primals, tangents):
+    raise TypeError(
+        "a run evaluated with polish=False has no derivatives: evaluate it with polish=True "
+        "(the default) to differentiate its peaks"
+    )
+
+
+def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Samples, quad,
+               motion_all: Motion, at_samples, at_nodes, polish: bool = True,
+               wheel=None) -> Run:  # fmt: skip
+    """Integrals, refined peaks and status of a run from the solution of its reaction
+    systems: ``at_samples`` = (x = (u, lambda) per sample, the solves' verdicts) and
+    ``at_nodes`` = (u per interior quadrature node, verdicts); ``quad`` = (interior node
+    weights, end weights, time order of the samples, sample weights),
+    `sampling.quadrature_nodes` and `sampling.sample_weights`;
+    ``wheel``: (friction, normal loads) at the samples where the caller formed them.
+    The loads (friction, normal loads) are formed at the samples only; the interior nodes
+    serve the integrals, which need u alone."""
+    profile = scenario.profile
+    ns = samples.t.shape[0]
+    nq = motion_all.t.shape[0] - ns
+    split = lambda tree, sl: jax.tree.map(
+        lambda x: x[sl] if eqx.is_array(x) and x.ndim >= 1 and x.shape[0] == ns + nq else x, tree
+    )
+    motion, motion_q = split(motion_all, slice(0, ns)), split(motion_all, slice(ns, ns + nq))
+    u_q, results_q = at_nodes
+    nodes_solved = jnp.all(results_q == lx.RESULTS.successful)
+    nodes_ok = nodes_solved & jnp.all(jnp.isfinite(u_q))
+    nw, nu = len(robot.wheel_contacts), len(robot.actuator_names)
+    ratios = robot.gear_ratios()
+    valid = samples.valid
+
+    # -- integrals: Gauss-Lobatto on every interval between consecutive samples -----------
+    node_w, end_w, order, sample_w = quad
+    B = robot.actuation()
+    u_s = at_samples[0][:, :nu]  # unmasked (a failed run's summary is NaN anyway)
+    power_s = jnp.sum(u_s * (motion.qd @ B), axis=-1)
+    power_q = jnp.sum(u_q * (motion_q.qd @ B), axis=-1)
+    # Whole-run integrals as weighted sums (`sampling.sample_weights`).
+    total = lambda fs, fq: sample_w @ fs + node_w @ fq
+    energy = total(power_s, power_q)
+    duration = t[-1] - t[0]
+    span = jnp.where(duration > 0, duration, 1.0)
+    rms_motor = jnp.sqrt(total((u_s / ratios) ** 2, (u_q / ratios) ** 2) / span)
+    if robot.drive_actuator is not None:  # the drive moment is that actuator's moment
+        k = robot.drive_actuator
+        rms_drive_motor = rms_motor[k] * (ratios[k] / ratios[0])
+    else:
+        drive = lambda u: jax.vmap(robot.drive_torque)(u) / ratios[0]
+        rms_drive_motor = jnp.sqrt(total(drive(u_s) ** 2, drive(u_q) ** 2) / span)
+    # Energy since t[0] at each sample: cumulative over the time-ordered intervals (for the
+    # loads' series; a summary alone does not form it).
+    per_interval = integrate(power_s, power_q, node_w, end_w, order)
+    cum = jnp.concatenate([jnp.zeros(1), jnp.cumsum(per_interval)])
+    position = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0]))
+    L = loads_from_solution(robot, motion, *at_samples, also_ok=nodes_ok, wheel=wheel,
+                            energy=cum[position])  # fmt: skip
+
+    # -- peaks: largest sampled value, refined inside its smooth piece ---------------------
+    g = jnp.where(valid[:, None], _metrics(robot, L), -jnp.inf)  # (n, M)
+    best = jnp.argmax(jax.lax.stop_gradient(g), axis=0)  # (M,)
+    g_best = jnp.take_along_axis(g, best[None, :], axis=0)[0]
+    pos = position[best]
+    t_sorted = jnp.where(samples.valid, samples.t, t[-1])[order]
+    prev_t = t_sorted[jnp.maximum(pos - 1, 0)]
+    next_t = t_sorted[jnp.minimum(pos + 1, order.shape[0] - 1)]
+    t_best = samples.t[best]
+    rank = samples.rank[best]
+    lo = jnp.where(rank == RANK_RIGHT, t_best, prev_t)  # a right limit starts its piece
+    hi = jnp.where(rank == RANK_LEFT, t_best, next_t)  # a left limit ends it
+    lo, hi = jax.lax.stop_gradient(lo), jax.lax.stop_gradient(hi)
+
+    # The search only places the instants: it runs on stopped copies, so that a derivative
+    # of the run does not carry tangents through its loop (half the compile and work).
+    frozen = jax.lax.stop_gradient((robot, scenario, geometry))
+
+    # Each metric is searched, except the drive moment where it is one actuator's moment
+    # (`AbstractRobot.drive_actuator`): the same values, so the same peak at the same instant.
+    M = g.shape[1]
+    drive_k = nw + nu
+    alias = {drive_k: nw + robot.drive_actuator} if robot.drive_actuator is not None else {}
+    # Likewise a contact whose loads equal another's at every sample (`identical_contacts`):
+    # its slip ratio and its load ratio.
+    for k, other in robot.identical_contacts().items():
+        alias[k] = other
+        alias[nw + nu + 2 + k] = nw + nu + 2 + other
+    searched = [k for k in range(M) if k not in alias]
+    where = np.array([searched.index(alias.get(k, k)) for k in range(M)])
+    idx = np.array(searched)
+    usable = hi > lo
+    if polish:
+
+        def refine(k, lo, hi):
+            return refine_max(lambda tt: _point(*frozen, tt)[0][k], lo, hi)
+
+        t_ref = jax.vmap(refine)(jnp.asarray(idx), lo[idx], hi[idx])[where]
+        # The refined values, with their gradients (at a smooth maximum its location drops
+        # out).
+        g_ref, fr_ref, s_ref = jax.vmap(lambda tt: _point(robot, scenario, geometry, tt))(t_ref)
+        g_ref = jnp.diagonal(g_ref)
+    else:  # the values where the search ended, from its own evaluations
+
+        def refine(k, lo, hi):
+            def value(tt):
+                gk, fr, s_E = _point(*frozen, tt)
+                return gk[k], (fr, s_E)
+
+            return refine_max(value, lo, hi, polish=False)
+
+        t_ref, g_ref, (fr_ref, s_ref) = jax.tree.map(
+            lambda x: x[where], jax.vmap(refine)(jnp.asarray(idx), lo[idx], hi[idx])
+        )
+        inputs = eqx.filter((robot, scenario, geometry), eqx.is_inexact_array)
+        g_ref, s_ref = _no_derivatives((g_ref, s_ref), inputs)
+    take_ref = usable & (jax.lax.stop_gradient(g_ref) > jax.lax.stop_gradient(g_best))
+    peak = jnp.where(take_ref, g_ref, g_best)
+    peak_t = jnp.where(take_ref, t_ref, t_best)
+    peak_s_E = jnp.where(take_ref, s_ref, motion.s_E[best])
+    fr_ref = jnp.abs(fr_ref[jnp.arange(nw), jnp.arange(nw)])  # (nw, 2)
+    fr_best = jnp.abs(L.friction[best[:nw], jnp.arange(nw)])
+    component = jnp.argmax(jnp.where(take_ref[:nw, None], fr_ref, fr_best), axis=-1)
+
+    # -- status ------------------------------------------------------------------------------
+    moving = (motion.v_A > 0) & valid
+    frac = jnp.sum(L.regularised & moving) / jnp.maximum(jnp.sum(moving), 1)
+    geo_ok = geometry.result == dfx.RESULTS.successful
+    lin_ok = (L.result == lx.RESULTS.successful) & nodes_solved
+    status = jnp.where(
+        ~geometry.feasible, INFEASIBLE,
+        jnp.where(~(geo_ok & lin_ok), SOLVER_FAILED, jnp.where(L.ok & motion.ok, OK, NON_FINITE)),
+    )  # fmt: skip
+    ok = status == OK
+    nan = lambda x: jnp.where(ok, x, jnp.nan)
+    # The smallest load ratios, refined inside their pieces as the peaks are.
+    lr = slice(nw + nu + 2, nw + nu + 2 + nw)
+    min_load_ratio = -peak[lr]
+    lifted = ok & (min_load_ratio <= 0.0)  # a failed run says nothing about its wheels
+    summary = Summary(
+        peak_slip_ratio=nan(peak[:nw]), peak_slip_time=nan(peak_t[:nw]),
+        peak_slip_s_E=nan(peak_s_E[:nw]), peak_slip_component=component,
+        peak_torque=nan(peak[nw:nw + nu]), peak_torque_time=nan(peak_t[nw:nw + nu]),
+        peak_motor_torque=nan(peak[nw:nw + nu] / ratios), rms_motor_torque=nan(rms_motor),
+        peak_drive_torque=nan(peak[nw + nu]),
+        peak_drive_motor_torque=nan(peak[nw + nu] / ratios[0]),
+        rms_drive_motor_torque=nan(rms_drive_motor), energy=nan(energy),
+        peak_power=nan(peak[nw + nu + 1]), travel_time=profile.duration,
+        min_load_ratio=nan(min_load_ratio), min_load_time=nan(peak_t[lr]),
+        lifted=lifted, tip_margin=nan(jnp.min(min_load_ratio)),
+        regularised_fraction=nan(frac), status=status, ok=ok, num_steps=geometry.num_steps,
+        stop_s_E=geometry.s_E_stop,
+        robot_type=type(robot),
+    )  # fmt: skip
+    return Run(samples=samples, motion=motion, loads=L, summary=summary)
+
+
+def run(robot, scenario: Scenario, t: Float[Array, " n"], settings: SolverSettings) -> Run:
+    """Solve the geometry of ``scenario`` for ``robot`` and evaluate the run on the grid
+    ``t`` (s) plus events (`run_on_geometry`). Pure, jittable, vmappable."""
+    t = check_times(t, "run")
+    geometry = solve_path_geometry(robot, scenario.path, scenario.profile.distance(t[-1]),
+                                   settings)  # fmt: skip
+    return run_on_geometry(robot, scenario, geometry, t)
+
+
+__all__ = ["COMPONENTS", "REGULARISED_WIDTHS", "STATUS", "Run", "SpeedFamily", "Summary", "run",
+           "run_on_geometry", "run_scaled", "speed_family"]  # fmt: skip
+
+
+def series_names(robot) -> tuple[str, ...]:
+    """The names of ``timeseries.nc`` (`Motion.series` and `Loads.series`), from the robot's
+    declarations; the number of multipliers from the shape of its load constraints (traced
+    abstractly, nothing compiled)."""
+    cls = type(robot)
+    out = ["v_A", "a_A", "sigma", "s_E"]
+    for c in cls.coordinate_parts:
+        if c.report:
+            out += [c.name, f"{c.name}_dot", f"{c.name}_ddot"]
+    out += [f"omega_{w.name}" for w in cls.wheels]
+    for p in cls.point_parts:
+        out += [f"x_{p.name}", f"y_{p.name}"]
+    out += ["drive_torque", "drive_motor_torque"]
+    for a in cls.actuators:
+        out += [a.series] + ([a.motor_series] if a.motor_series else [])
+    q = jax.ShapeDtypeStruct((len(cls.coordinate_parts),), float)
+    nc = jax.eval_shape(robot.load_constraints, q).shape[0]
+    out += [f"lambda_{i + 1}" for i in range(nc)]
+    for c in cls.contacts:
+        w = c.name
+        out += [
+            f"friction_long_{w}",
+            f"friction_lat_{w}",
+            f"friction_{w}",
+            f"normal_load_{w}",
+            f"friction_limit_{w}",
+            f"slip_ratio_{w}",
+        ]
+    out += ["power", "energy", "sign_regularised"]
+    return tuple(dict.fromkeys(out))

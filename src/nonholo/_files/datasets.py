@@ -1,0 +1,133 @@
+"""Results on disk: a run's time series as an xarray dataset (netCDF via h5netcdf)."""
+
+from __future__ import annotations
+
+from pathlib import Path as FsPath
+
+import equinox as eqx
+import jax
+import numpy as np
+import xarray as xr
+
+from .._model.motion import Motion
+from .conventions import versions
+
+
+def motion_dataset(motion: Motion, robot, scenario_name: str, loads=None) -> xr.Dataset:
+    """A `Motion` (and its `Loads`, if given) as a dataset on dimension ``t`` (s); units and
+    descriptions in each variable's attrs."""
+    t = np.asarray(motion.t)
+    data = {}
+    series = dict(motion.series())
+    if loads is not None:
+        series.update(loads.series())
+    for name, (values, units, long_name) in series.items():
+        data[name] = xr.Variable("t", np.asarray(values), {"units": units, "long_name": long_name})
+    ds = xr.Dataset(data, coords={"t": xr.Variable("t", t, {"units": "s", "long_name": "time"})})
+    params = {f"param_{k}": v if isinstance(v, str) else float(np.asarray(v))
+              for k, v in _parameters(robot).items()}  # fmt: skip
+    ds.attrs.update(
+        robot=robot.kind,
+        scenario=scenario_name,
+        ok=int(bool(motion.ok)),
+        solver_steps=int(np.asarray(motion.num_steps)),
+        nonholo_version=versions()["nonholo_version"],
+        **params,
+    )
+    return ds
+
+
+def _parameters(robot) -> dict:
+    import dataclasses
+
+    return {f.name: getattr(robot, f.name) for f in dataclasses.fields(robot)}
+
+
+def write_dataset(ds: xr.Dataset, path: FsPath) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    ds.to_netcdf(tmp, engine="h5netcdf")
+    tmp.replace(path)  # never leave a half-written file under the final name
+
+
+def run_dataset(run, robot, scenario_name: str, with_events: bool = False) -> xr.Dataset:
+    """A `nonholo.Run` as a dataset on dimension ``t``: the user's grid, or with
+    ``with_events`` the grid and both one-sided values of every event merged in time order
+    (variable ``sample_kind``: 0 left limit, 1 grid, 2 right limit). The run's summary
+    (peaks, energy, status) goes into the attributes."""
+    if with_events:
+        motion, loads = run.in_time_order()
+        keep = np.asarray(run.samples.valid)[np.asarray(run.samples.order())]
+        cut = lambda tree: jax.tree.map(
+            lambda x: np.asarray(x)[keep] if eqx.is_array(x) and x.ndim >= 1
+            and x.shape[0] == keep.shape[0] else x, tree)  # fmt: skip
+        motion, loads = cut(motion), cut(loads)
+        kind = np.asarray(run.samples.rank)[np.asarray(run.samples.order())][keep]
+    else:
+        motion, loads = run.grid()
+        kind = None
+    ds = motion_dataset(motion, robot, scenario_name, loads)
+    if kind is not None:
+        ds["sample_kind"] = xr.Variable("t", kind.astype(np.int8), {
+            "units": "1", "long_name": "sample kind", "flag_values": [0, 1, 2],
+            "flag_meanings": "left_limit grid right_limit"})  # fmt: skip
+    ds.attrs.update(summary_attrs(run.summary, robot))
+    return ds
+
+
+def summary_attrs(summary, robot) -> dict:
+    """A run's `Summary` as flat netCDF attributes (``summary_<name>[_<part>]``)."""
+    from .._evaluation.runs import STATUS
+
+    out = {"summary_status": STATUS[int(summary.status)]}
+    for j, w in enumerate(robot.wheel_contacts):
+        out[f"summary_peak_slip_ratio_{w}"] = float(summary.peak_slip_ratio[j])
+        out[f"summary_peak_slip_time_{w}"] = float(summary.peak_slip_time[j])
+    for i, a in enumerate(robot.actuators):
+        out[f"summary_peak_{a.series}"] = float(summary.peak_torque[i])
+        if a.motor_series is not None:
+            out[f"summary_rms_{a.motor_series}"] = float(summary.rms_motor_torque[i])
+    out["summary_peak_drive_motor_torque"] = float(summary.peak_drive_motor_torque)
+    out["summary_energy"] = float(summary.energy)
+    out["summary_peak_power"] = float(summary.peak_power)
+    out["summary_tip_margin"] = float(summary.tip_margin)
+    lifted = [w for j, w in enumerate(robot.wheel_contacts) if bool(summary.lifted[j])]
+    out["summary_lifted_wheels"] = " ".join(lifted) if lifted else "none"
+    out["summary_regularised_fraction"] = float(summary.regularised_fraction)
+    return out
+
+
+def slip_report(run, robot) -> list[str]:
+    """One line per wheel that lifts off (its normal load reaches zero: from when, the
+    smallest load, and where) or, on the ground, exceeds its friction limit (from when: the
+    first sample, grid or event, with slip ratio >= 1; its peak, and where)."""
+    s = run.summary
+    lines = []
+    ratio = np.asarray(run.loads.slip_ratio)
+    normal = np.asarray(run.loads.normal_load)
+    static = np.asarray(robot.normal_loads())
+    t = np.asarray(run.samples.t)
+    valid = np.asarray(run.samples.valid)
+    for j, w in enumerate(robot.wheel_contacts):
+        if bool(s.lifted[j]):
+            off = valid & (normal[:, j] <= 0.0)
+            first = float(t[off].min()) if off.any() else float(s.min_load_time[j])
+            low = float(s.min_load_ratio[j]) * float(static[j])
+            lines.append(
+                f"wheel {w} lifts off (normal load <= 0) from t = {first:.3f} s (smallest "
+                f"normal load {low:.4g} N at t = {float(s.min_load_time[j]):.3f} s): the "
+                "model's assumptions (every wheel on the ground, rolling without slip) no "
+                "longer hold; its slip ratio is reported as inf"
+            )
+            continue
+        peak = float(s.peak_slip_ratio[j])
+        if not peak >= 1.0:
+            continue
+        over = valid & (ratio[:, j] >= 1.0)
+        first = float(t[over].min()) if over.any() else float(s.peak_slip_time[j])
+        lines.append(
+            f"wheel {w} exceeds its friction limit mu N from t = {first:.3f} s (peak slip ratio "
+            f"{peak:.3g} at t = {float(s.peak_slip_time[j]):.3f} s, s_E = "
+            f"{float(s.peak_slip_s_E[j]):.3f} m): the no-slip model no longer describes the run"
+        )
+    return lines

@@ -1,0 +1,426 @@
+r"""Planar guide paths for the sensor point E: lines, circular arcs and clothoids.
+
+A path is parametrised by its arc length $s$ (m). Each segment contributes a heading change
+and a curvature $\kappa(s) = d\theta_p/ds$ (1/m, positive for a left turn). Segments are
+joined with continuous heading; the path starts at ``(x0, y0)`` with heading ``heading0``.
+Beyond either end the path continues as a straight line (so that the point A, which trails
+E, has a well-defined reference before the first segment): heading constant, curvature 0.
+
+With joins $b_0 = 0 < b_1 < \dots < b_n = L$ (segment $i$ on $[b_i, b_{i+1}]$), a query at
+$s$ uses one of $n + 2$ formulas: the extension before the start ($s < 0$), segment $i$ at
+local arc length $u = s - b_i$, or the extension past the end ($s > L$):
+
+$$\theta(s) = \theta_i + \Delta\theta_i(u), \qquad
+p(s) = p_i + \int_0^u e(\theta(b_i + w))\,dw, \qquad e(\theta) = (\cos\theta, \sin\theta).$$
+
+**Which side of a join.** An arc length exactly on a join belongs to the segment that *starts*
+there (right-continuous, the default; the geometry solve picks its pieces the same way,
+``piece = sum(sigma >= joins)``); with ``left=True`` it belongs to the segment that *ends* there
+(at $s = 0$ that is the straight extension before the start, at $s = L$ the last segment).
+The formula is chosen by comparisons of $s$ with the joins alone (no ``clip`` or ``where``
+on $s$), so the value and every derivative, with respect to $s$ and to every parameter
+(lengths, radii, angles, curvatures, start pose), are those of the chosen side: one-sided
+derivatives. Heading and position are continuous across a join; the curvature jumps (except
+where a clothoid meets its neighbour at equal curvature), and so does the derivative of the
+heading with respect to parameters that move the join. ``left`` may be a traced boolean, so
+it can be chosen per sample under ``jax.vmap``. Queries take one sample (a scalar ``s``).
+
+Every number is an array leaf: a path can be swept with ``jax.vmap`` and differentiated with
+``jax.grad``. Only the sequence of segment kinds and an arc's turn direction are structure.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Literal
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from .._checks import as_float, check_positive, check_value, concrete
+from .._types import Array, Bool, Scalar, ScalarLike, Vector2
+
+BoolLike = bool | Bool[Array, ""]
+
+# Gauss-Legendre rule on [0, 1], composite over panels, for the clothoid position integral.
+_GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(12)
+_GL_PANELS = 8
+
+
+def _scalar(where: str, s) -> Array:
+    s = as_float(s)
+    if s.ndim != 0:
+        raise ValueError(
+            f"{where}: s must be a scalar arc length (one sample; batch with jax.vmap), got "
+            f"shape {s.shape}"
+        )
+    return s
+
+
+def _e(theta):
+    return jnp.stack([jnp.cos(theta), jnp.sin(theta)], axis=-1)
+
+
+def _chord(theta0, kappa, u):
+    r"""$\int_0^u e(\theta_0 + \kappa w)\,dw = u\,\mathrm{sinc}(\kappa u/2)
+    \,e(\theta_0 + \kappa u/2)$.
+
+    Exact for lines ($\kappa = 0$) and arcs, and well conditioned for small $\kappa u$.
+    """
+    half = 0.5 * kappa * u
+    return u * jnp.sinc(half / jnp.pi) * _e(theta0 + half)
+
+
+class AbstractSegment(eqx.Module):
+    """A piece of guide path with local arc length ``u`` in ``[0, length]``."""
+
+    length: eqx.AbstractVar[Array]  # arc length of the segment (m)
+
+    @abc.abstractmethod
+    def curvature(self, u) -> Scalar:
+        """Curvature at local arc length ``u`` (1/m)."""
+
+    @abc.abstractmethod
+    def heading_change(self, u) -> Scalar:
+        """Heading change from the segment start to ``u`` (rad)."""
+
+    @abc.abstractmethod
+    def displacement(self, theta0, u) -> Vector2:
+        """Position at ``u`` relative to the segment start, given the start heading (m)."""
+
+
+class Line(AbstractSegment):
+    """A straight segment of the given ``length`` (m)."""
+
+    length: Array
+
+    def __init__(self, length: ScalarLike):
+        self.length = as_float(length)
+
+    def __check_init__(self):
+        check_positive("Line", "length", self.length)
+
+    def curvature(self, u):
+        return jnp.zeros_like(u)
+
+    def heading_change(self, u):
+        return jnp.zeros_like(u)
+
+    def displacement(self, theta0, u):
+        return _chord(theta0, 0.0, u)
+
+
+class Arc(AbstractSegment):
+    """A circular arc of ``radius`` (m) turning through ``angle`` (rad) to the left or right."""
+
+    radius: Array
+    angle: Array
+    turn: Literal["left", "right"] = eqx.field(static=True)
+
+    def __init__(self, radius: ScalarLike, angle: ScalarLike, turn: Literal["left", "right"]):
+        if turn not in ("left", "right"):
+            raise ValueError(f"Arc.turn must be 'left' or 'right', got {turn!r}")
+        self.radius = as_float(radius)
+        self.angle = as_float(angle)
+        self.turn = turn
+
+    def __check_init__(self):
+        check_positive("Arc", "radius", self.radius)
+        check_value("Arc", "angle", self.angle, low=0.0, high=2 * np.pi)
+
+    @property
+    def sign(self) -> float:
+        return 1.0 if self.turn == "left" else -1.0
+
+    @property
+    def length(self):
+        return self.radius * self.angle
+
+    @property
+    def kappa(self):
+        return self.sign / self.radius
+
+    def curvature(self, u):
+        return jnp.full_like(u, self.kappa)
+
+    def heading_change(self, u):
+        return self.kappa * u
+
+    def displacement(self, theta0, u):
+        return _chord(theta0, self.kappa, u)
+
+
+class AbstractTransition(AbstractSegment):
+    """A transition whose curvature runs from ``kappa0`` to ``kappa1`` (1/m) over ``length``
+    (m); a subclass says how (`curvature`, `heading_change`). Its position comes by
+    quadrature of the heading."""
+
+    length: Array
+    kappa0: Array
+    kappa1: Array
+
+    def __init__(self, length: ScalarLike, kappa0: ScalarLike, kappa1: ScalarLike):
+        self.length = as_float(length)
+        self.kappa0 = as_float(kappa0)
+        self.kappa1 = as_float(kappa1)
+
+    def __check_init__(self):
+        owner = type(self).__name__
+        check_positive(owner, "length", self.length)
+        check_value(owner, "kappa0", self.kappa0)
+        check_value(owner, "kappa1", self.kappa1)
+
+    def displacement(self, theta0, u):
+        return _quadrature_displacement(self, theta0, u)
+
+
+class Clothoid(AbstractTransition):
+    """A clothoid (Euler spiral): curvature linear in arc length from ``kappa0`` to ``kappa1``.
+
+    Used as a transition between lines and arcs, it makes the curvature, and so the
+    robot's accelerations and torques, continuous (the paper's path has jumps instead); its
+    curvature rate still jumps at both ends (see `Bloss`).
+    """
+
+    def curvature(self, u):
+        return self.kappa0 + (self.kappa1 - self.kappa0) * u / self.length
+
+    def heading_change(self, u):
+        return self.kappa0 * u + 0.5 * (self.kappa1 - self.kappa0) * u**2 / self.length
+
+
+class Bloss(AbstractTransition):
+    r"""A Bloss transition: curvature from ``kappa0`` to ``kappa1`` along the cubic
+    $\kappa(u) = \kappa_0 + (\kappa_1 - \kappa_0)(3x^2 - 2x^3)$, $x = u / L$, whose rate
+    $d\kappa/ds = 6 (\kappa_1 - \kappa_0) x (1 - x) / L$ vanishes at both ends.
+
+    A clothoid makes the curvature continuous, but its rate jumps at each end, and so does
+    whatever contains $d\kappa/ds$ (the two-wheeled robot's swivel moment). Between lines and
+    arcs (both of constant curvature) a Bloss transition keeps the curvature rate continuous
+    too. It turns through $(\kappa_0 + \kappa_1) L / 2$, as a clothoid of the same length does.
+    """
+
+    def curvature(self, u):
+        x = u / self.length
+        return self.kappa0 + (self.kappa1 - self.kappa0) * x**2 * (3.0 - 2.0 * x)
+
+    def heading_change(self, u):
+        x = u / self.length
+        return self.kappa0 * u + (self.kappa1 - self.kappa0) * self.length * x**3 * (1.0 - 0.5 * x)
+
+
+def _quadrature_displacement(seg: AbstractSegment, theta0, u):
+    """Composite Gauss-Legendre quadrature of e(theta(w)) over [0, u] (m)."""
+    edges = jnp.linspace(0.0, 1.0, _GL_PANELS + 1)
+    lo, hi = edges[:-1, None], edges[1:, None]
+    tau = lo + (hi - lo) * (0.5 * (jnp.asarray(_GL_NODES) + 1.0))  # (panels, nodes)
+    w = (hi - lo) * 0.5 * jnp.asarray(_GL_WEIGHTS)
+    theta = theta0 + seg.heading_change(u * tau)
+    return u * jnp.sum(w[..., None] * _e(theta), axis=(0, 1))
+
+
+class Path(eqx.Module):
+    """A guide path: segments joined with continuous heading.
+
+    **Arguments:**
+
+    - `segments`: a non-empty sequence of `Line`, `Arc` and `Clothoid`.
+    - `x0`, `y0`: start point (m); `heading0`: start heading (rad).
+
+    Queries take one arc length ``s`` (m) of the path and an optional ``left`` (which side of
+    a join, module docstring): `heading`, `curvature`, `position`, `piece_index`, `locate`.
+    """
+
+    segments: tuple[AbstractSegment, ...]
+    x0: Array
+    y0: Array
+    heading0: Array
+
+    def __init__(
+        self, segments, x0: ScalarLike = 0.0, y0: ScalarLike = 0.0, heading0: ScalarLike = 0.0
+    ):
+        segments = tuple(segments)
+        if len(segments) == 0:
+            raise ValueError("Path.segments must hold at least one segment (got an empty path)")
+        for i, seg in enumerate(segments):
+            if not isinstance(seg, AbstractSegment):
+                raise ValueError(
+                    f"Path.segments[{i}] must be a path segment (Line, Arc, Clothoid, Bloss), got "
+                    f"{type(seg).__name__}"
+                )
+        self.segments = segments
+        self.x0 = as_float(x0)
+        self.y0 = as_float(y0)
+        self.heading0 = as_float(heading0)
+
+    def __check_init__(self):
+        check_value("Path", "x0", self.x0)
+        check_value("Path", "y0", self.y0)
+        check_value("Path", "heading0", self.heading0)
+
+    # -- cumulative quantities (recomputed on the fly: a handful of segments) --------------
+    def _starts(self):
+        lengths = jnp.stack([seg.length for seg in self.segments])
+        starts = jnp.concatenate([jnp.zeros(1), jnp.cumsum(lengths)[:-1]])
+        return starts, lengths
+
+    def _start_headings(self):
+        """Headings at the start of each segment and at the end of the path (rad)."""
+        theta = self.heading0
+        thetas = []
+        for seg in self.segments:
+            thetas.append(theta)
+            theta = theta + seg.heading_change(seg.length)
+        return jnp.stack(thetas), theta
+
+    def _start_poses(self):
+        thetas, theta_end = self._start_headings()
+        p = jnp.stack([self.x0, self.y0])
+        points = []
+        for i, seg in enumerate(self.segments):
+            points.append(p)
+            p = p + seg.displacement(thetas[i], seg.length)
+        return thetas, jnp.stack(points), theta_end, p
+
+    @property
+    def length(self) -> Scalar:
+        """Total arc length (m)."""
+        return sum(seg.length for seg in self.segments)
+
+    @property
+    def boundaries(self) -> Array:
+        """Arc lengths of the segment joins, including 0 and the total length (m)."""
+        starts, lengths = self._starts()
+        return jnp.concatenate([starts, (starts[-1] + lengths[-1])[None]])
+
+    def _region(self, s, left):
+        """Which formula applies at ``s``: 0 the extension before the start, ``i + 1`` segment
+        ``i``, ``n + 1`` the extension past the end (``n`` segments)."""
+        left = jnp.asarray(left, dtype=bool)
+        b = self.boundaries
+        return jnp.sum(jnp.where(left, s > b, s >= b))
+
+    def piece_index(self, s: ScalarLike, left: BoolLike = False) -> Array:
+        """Index of the smooth piece at arc length ``s``, in ``0..len(segments)``: segment
+        ``i``, or ``len(segments)`` for the straight extension past the end (the extension
+        before the start belongs to piece 0). Exactly on a join: the segment that starts
+        there, or with ``left=True`` the one that ends there. The numbering of
+        `piece_heading` and of `nonholo`."""
+        s = _scalar("Path.piece_index", s)
+        left = jnp.asarray(left, dtype=bool)
+        joins = self.boundaries[1:]
+        return jnp.sum(jnp.where(left, s > joins, s >= joins))
+
+    def locate(self, s: ScalarLike, left: BoolLike = False) -> tuple[Array, Scalar]:
+        """``(idx, u)``: the piece index ``idx = piece_index(s, left)`` and the arc length
+        ``u = s - b_idx`` from the start of that piece (m), not clipped: ``u < 0`` only before
+        the start (piece 0), ``u = 0`` on a join by default and ``u`` = the segment's length
+        there with ``left=True``; for ``idx = len(segments)``, ``u = s - length``."""
+        s = _scalar("Path.locate", s)
+        idx = self.piece_index(s, left)
+        return idx, s - self.boundaries[idx]
+
+    def heading(self, s: ScalarLike, left: BoolLike = False) -> Scalar:
+        """Heading of the path at arc length ``s`` (rad)."""
+        s = _scalar("Path.heading", s)
+        thetas, theta_end = self._start_headings()
+        starts, _ = self._starts()
+        values = (
+            [self.heading0 + jnp.zeros_like(s)]
+            + [thetas[i] + seg.heading_change(s - starts[i]) for i, seg in enumerate(self.segments)]
+            + [theta_end + jnp.zeros_like(s)]
+        )
+        return jnp.stack(values)[self._region(s, left)]
+
+    @property
+    def num_pieces(self) -> int:
+        """Number of smooth pieces: the segments and the straight extension past the end."""
+        return len(self.segments) + 1
+
+    def piece_heading(self, i, s) -> Scalar:
+        """Heading at ``s`` by the formula of piece ``i`` alone (``i`` may be traced), continued
+        analytically past the piece's ends: segment ``i`` for ``i < len(segments)``, else the
+        straight extension. Within its piece it equals `heading`; it is smooth in ``s``, which
+        is what a Runge-Kutta step that overshoots a join needs (`nonholo`)."""
+        s = as_float(s)
+        thetas, theta_end = self._start_headings()
+        starts, _ = self._starts()
+        values = [
+            thetas[j] + seg.heading_change(s - starts[j]) for j, seg in enumerate(self.segments)
+        ] + [theta_end + jnp.zeros_like(s)]
+        return jnp.stack(values)[i]
+
+    def curvature(self, s: ScalarLike, left: BoolLike = False) -> Scalar:
+        """Curvature at arc length ``s`` (1/m); zero on the straight extensions."""
+        s = _scalar("Path.curvature", s)
+        starts, _ = self._starts()
+        zero = jnp.zeros_like(s)
+        values = (
+            [zero]
+            + [seg.curvature(s - starts[i]) + zero for i, seg in enumerate(self.segments)]
+            + [zero]
+        )
+        return jnp.stack(values)[self._region(s, left)]
+
+    def position(self, s: ScalarLike, left: BoolLike = False) -> Vector2:
+        """Position ``(x, y)`` of the path point at arc length ``s`` (m)."""
+        s = _scalar("Path.position", s)
+        thetas, points, theta_end, p_end = self._start_poses()
+        starts, _ = self._starts()
+        p0 = jnp.stack([self.x0, self.y0])
+        values = (
+            [p0 + s * _e(self.heading0)]
+            + [
+                points[i] + seg.displacement(thetas[i], s - starts[i])
+                for i, seg in enumerate(self.segments)
+            ]
+            + [p_end + (s - self.boundaries[-1]) * _e(theta_end)]
+        )
+        return jnp.stack(values)[self._region(s, left)]
+
+
+def paper_path(
+    R1: ScalarLike = 2.0,
+    R2: ScalarLike = 3.0,
+    S1: ScalarLike = 1.75,
+    S2: ScalarLike = 6.439,
+    S3: ScalarLike = 8.0,
+    transition: ScalarLike | None = None,
+    transition_kind: Literal["clothoid", "bloss"] = "clothoid",
+) -> Path:
+    """The paper's guide path (docs/models.md): line S1, left arc A1 of radius R1 through
+    90 deg, line S2, right arc A2 of radius R2 through 90 deg, line S3. Lengths in m.
+
+    S2 = 6.439 m makes E of the three-wheeled robot enter A2 at t = 22.4 s, as in the paper;
+    S3 = 8 m (the paper needs at least 7.8 m for the run to end on S3).
+
+    ``transition`` (m), if given, puts a clothoid of that length on each side of both arcs,
+    curvature ramping from 0 to 1/R and back; each arc is shortened so that it still turns
+    through 90 deg in total (not in the paper: it makes the curvature, and so the robot's
+    accelerations and torques, continuous at the joins). ``transition_kind = "bloss"`` uses
+    `Bloss` transitions instead, whose curvature rate is continuous as well.
+    """
+    if transition_kind not in ("clothoid", "bloss"):
+        raise ValueError(
+            f"paper_path.transition_kind must be 'clothoid' or 'bloss', got {transition_kind!r}"
+        )
+    ramp = Clothoid if transition_kind == "clothoid" else Bloss
+    quarter = np.pi / 2
+    if transition is None:
+        return Path(
+            (Line(S1), Arc(R1, quarter, "left"), Line(S2), Arc(R2, quarter, "right"), Line(S3))
+        )
+    check_positive("paper_path", "transition", transition)
+    segs = [Line(S1)]
+    for R, turn, after in ((R1, "left", S2), (R2, "right", S3)):
+        kappa = (1.0 if turn == "left" else -1.0) / as_float(R)
+        angle = quarter - jnp.abs(kappa) * transition  # the two clothoids turn kappa L / 2 each
+        if concrete(angle) is not None and float(angle) <= 0.0:
+            raise ValueError(
+                f"paper_path.transition must be shorter than R pi / 2 = {float(R) * quarter:.4g}"
+                f" m for the arc of radius {float(R):g} m, got {float(transition):g}"
+            )
+        segs += [ramp(transition, 0.0, kappa), Arc(R, angle, turn),
+                 ramp(transition, kappa, 0.0), Line(after)]  # fmt: skip
+    return Path(segs)

@@ -1,0 +1,321 @@
+r"""The interface every robot implements.
+
+A robot is an `eqx.Module` whose physical parameters are array leaves. Its kinematics is a
+driftless ODE in the distance $\sigma$ travelled by point A (docs/models.md):
+the *geometry state* ``y`` holds the path parameter $s$ of the sensor point E first, then
+whatever the robot integrates. From ``y`` the robot builds its generalised coordinates ``q``;
+rates and accelerations follow by the chain rule (`nonholo`). For the dynamics the
+robot provides its kinetic energy, Pfaffian constraints and generalised forces.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import ClassVar, NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ..._checks import check_positive
+from ..._types import Array
+from ..paths import Path
+
+
+class Coordinate(NamedTuple):
+    """A generalised coordinate: its name in ``q``, its unit, what it is, and whether it is
+    written out (with its rate ``<name>_dot`` and acceleration ``<name>_ddot``)."""
+
+    name: str
+    units: str
+    description: str
+    report: bool = False
+
+
+class Part(NamedTuple):
+    """A named part of a robot (wheel, point, wheel-ground contact): its label, as in the
+    output names (``omega_<name>``, ``x_<name>``, ``slip_ratio_<name>``), and what it is."""
+
+    name: str
+    description: str
+
+
+class Actuator(NamedTuple):
+    """An actuator: its name (as in the equations), the output series of its moment at the
+    wheel or joint, the output series at the motor (moment / gear ratio; ``None`` if it has
+    no motor of its own), and what it is."""
+
+    name: str
+    series: str
+    motor_series: str | None
+    description: str
+
+
+class AbstractRobot(eqx.Module):
+    """Base class of the robot models.
+
+    A robot declares its parts; everything downstream (output series, netCDF variables,
+    figures, command-line choices) is built from these declarations and never branches on
+    the robot's kind. Class attributes (structure, not parameters):
+
+    - `kind`: the robot's name on the command line (``"three_wheel"``, ``"two_wheel"``).
+    - `state_names`: names of the geometry state ``y`` (``y[0]`` is always ``s_E``).
+    - `coordinate_parts`: the generalised coordinates ``q`` (`Coordinate`: name, unit,
+      meaning, whether it is written out).
+    - `wheels`: the wheels whose angular speeds `wheel_speeds` returns, in that order.
+    - `point_parts`: the points `points` returns; ``"A"`` (the point whose speed the profile
+      prescribes) and ``"E"`` (the sensor point on the guide path) are always among them.
+    - `actuators`: the actuators, in the order of the columns of `actuation`.
+    - `contacts`: the wheel-ground contacts whose friction `contact_forces` returns.
+    - `smooth_sign_coordinates`: coordinates whose rate enters a resistance through the
+      smooth sign tanh(rate / sign_width); where such a rate is within a few widths of zero
+      the resistance, and any moment that balances it, depends on the regularisation.
+    - `kinematic_fields`: the parameters the geometry depends on (`initial_state`,
+      `geometry_rhs`, `kinematic_margin`); a sweep over any other parameter reuses the
+      solved geometry.
+    - `kinematics_panels`: the kinematics figure, panel by panel: (series names, axis label).
+    - `paper_figure`: the number of the paper's kinematics figure this robot reproduces.
+    - `actuated_coordinates`: where each actuator drives one coordinate of its own, the
+      index in ``q`` of actuator j's coordinate; `actuation` must then be exactly that
+      selection of the identity's columns (tests/test_linalg.py checks the robots here). The
+      inverse dynamics then eliminates only the multipliers' square system
+      (`dynamics.solve_reactions`); None: the whole reaction system.
+    - `drive_actuator`: the index of the actuator whose moment `drive_torque` is, where it is
+      one actuator's (then the drive moment's peak is that actuator's, not searched again);
+      None where the drive moment combines several.
+
+    Derived from these for convenience: `coordinate_names`, `wheel_names`, `point_names`,
+    `actuator_names`, `wheel_contacts` (tuples of the parts' names).
+    """
+
+    kind: ClassVar[str]
+    state_names: ClassVar[tuple[str, ...]]
+    coordinate_parts: ClassVar[tuple[Coordinate, ...]]
+    wheels: ClassVar[tuple[Part, ...]]
+    point_parts: ClassVar[tuple[Part, ...]]
+    actuators: ClassVar[tuple[Actuator, ...]]
+    contacts: ClassVar[tuple[Part, ...]]
+    smooth_sign_coordinates: ClassVar[tuple[str, ...]] = ()
+    kinematic_fields: ClassVar[tuple[str, ...]] = ()
+    actuated_coordinates: ClassVar[tuple[int, ...] | None] = None
+    kinematics_panels: ClassVar[tuple[tuple[tuple[str, ...], str], ...]] = ()
+    paper_figure: ClassVar[int | None] = None
+    drive_actuator: ClassVar[int | None] = None
+    positive_fields: ClassVar[tuple[str, ...]] = ()
+
+    coordinate_names: ClassVar[tuple[str, ...]]
+    wheel_names: ClassVar[tuple[str, ...]]
+    point_names: ClassVar[tuple[str, ...]]
+    actuator_names: ClassVar[tuple[str, ...]]
+    wheel_contacts: ClassVar[tuple[str, ...]]
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        for derived, parts in (
+            ("coordinate_names", "coordinate_parts"),
+            ("wheel_names", "wheels"),
+            ("point_names", "point_parts"),
+            ("actuator_names", "actuators"),
+            ("wheel_contacts", "contacts"),
+        ):
+            if parts in cls.__dict__:
+                setattr(cls, derived, tuple(p.name for p in cls.__dict__[parts]))
+        if "point_parts" in cls.__dict__:
+            missing = {"A", "E"} - set(cls.point_names)
+            if missing:
+                raise TypeError(f"{cls.__name__}.point_parts must include {sorted(missing)}")
+
+    def __check_init__(self):
+        for name in self.positive_fields:
+            check_positive(type(self).__name__, name, getattr(self, name))
+
+    # -- kinematics --------------------------------------------------------------------------
+    @abc.abstractmethod
+    def initial_state(self, path: Path, s0) -> Array:
+        """Geometry state with E at arc length ``s0`` of the path and the robot aligned with
+        the path heading there (steering straight)."""
+
+    @abc.abstractmethod
+    def geometry_rhs(self, y: Array, theta_p: Array) -> Array:
+        """dy/dsigma: the kinematic state derivative per metre travelled by A, given the path
+        heading ``theta_p`` at E's arc length ``y[0]``."""
+
+    def kinematic_margin(self, y: Array, theta_p: Array) -> Array:
+        """Positive while the kinematics is regular at state ``y``; the geometry solve stops
+        (status infeasible) where it reaches 0, e.g. a steering angle near 90 deg on a path
+        too tight for the robot. The default never stops."""
+        return jnp.ones_like(y[0])
+
+    @abc.abstractmethod
+    def coordinates(self, y: Array, theta_p: Array) -> Array:
+        """Generalised coordinates q from the geometry state (and the path heading at E)."""
+
+    @abc.abstractmethod
+    def wheel_speeds(self, q: Array, qd: Array) -> Array:
+        """Angular speeds of the wheels, in `wheels` order (rad/s)."""
+
+    @abc.abstractmethod
+    def points(self, q: Array) -> dict[str, Array]:
+        """Positions (m) of the points in `point_parts`, keyed by name (``"A"``, ``"E"``, ...)."""
+
+    @abc.abstractmethod
+    def constraints(self, q: Array) -> Array:
+        """Pfaffian no-slip constraint matrix A(q), such that A(q) qd = 0 (shape (nc, nq))."""
+
+    # -- dynamics (the constrained-Lagrange engine, `dynamics`, uses these) ------------
+    sign_width: eqx.AbstractVar[Array]
+
+    @abc.abstractmethod
+    def kinetic_energy(self, q: Array, qd: Array) -> Array:
+        """Kinetic energy T(q, qd) (J)."""
+
+    @abc.abstractmethod
+    def load_constraints(self, q: Array) -> Array:
+        """The rows of A(q) whose multipliers are ground forces (shape (nc', nq))."""
+
+    @abc.abstractmethod
+    def passive_forces(self, q: Array, qd: Array) -> Array:
+        """Generalised resistance forces Q(q, qd) (rolling, steering) (N m or N)."""
+
+    @abc.abstractmethod
+    def actuation(self) -> Array:
+        """Actuator map B (nq, nu): column j is the generalised force of unit moment j."""
+
+    def contact_forces(self, q: Array, lam: Array) -> dict[str, Array]:
+        """Per wheel contact: (circumferential, transverse) ground force from the multipliers,
+        for a robot whose friction forces depend on the multipliers alone (each contact its
+        own multipliers). A robot whose contacts share a lumped force overrides
+        `friction_forces` instead."""
+        raise NotImplementedError(
+            f"{type(self).__name__} must define contact_forces or friction_forces"
+        )
+
+    @abc.abstractmethod
+    def normal_loads(self) -> Array:
+        """Static normal load of each wheel contact, in `wheel_contacts` order (N)."""
+
+    def dynamic_normal_loads(self, q: Array, qd: Array, qdd: Array) -> Array:
+        """Normal load of each wheel contact at one sample of the motion (N), with any load
+        transfer by the accelerations. The default: the static `normal_loads`.
+
+        Contract: affine in the accelerations, so that at the same configuration with rates
+        ``c qd`` and accelerations ``c**2 qdd`` (a speed scale c) it equals ``static + c**2
+        (value at (qd, qdd) - static)``: `nonholo.run_scaled` forms the loads of
+        every speed scale that way. (A rigid body's d'Alembert forces are affine in its
+        acceleration, which is affine in qdd and quadratic in qd.)"""
+        del q, qd, qdd
+        return self.normal_loads()
+
+    def friction_forces(self, q: Array, qdd: Array, lam: Array, normal: Array) -> Array:
+        """Ground friction (circumferential, transverse) of each wheel contact (nw, 2) (N)
+        at configuration ``q`` and accelerations ``qdd``, from the multipliers ``lam`` and
+        the contacts' normal loads ``normal``. Contract: linear in (``lam``, ``qdd``) at
+        fixed ``q``, and independent of ``normal`` unless the robot's `axle_share` is the
+        optimistic bound (then the affine analyses check what they need:
+        `friction_cones_problem`). The default: `contact_forces`."""
+        del qdd, normal
+        forces = self.contact_forces(q, lam)
+        return jnp.stack([forces[w] for w in self.wheel_contacts])
+
+    def wheel_loads(self, q: Array, qd: Array, qdd: Array, lam: Array) -> tuple[Array, Array]:
+        """Per wheel contact, in `wheel_contacts` order: the ground friction (circumferential,
+        transverse) (nw, 2) and the normal load (nw,) (N) at one sample of the motion:
+        `friction_forces` under the `dynamic_normal_loads`."""
+        normal = self.dynamic_normal_loads(q, qd, qdd)
+        return self.friction_forces(q, qdd, lam, normal), normal
+
+    def identical_contacts(self) -> dict[int, int]:
+        """Contacts whose friction and normal load equal another's at every sample, for these
+        parameter values: ``{contact: the contact it equals}`` (indices into
+        `wheel_contacts`). A run takes such a contact's peak from the other's search instead
+        of searching again (`nonholo`). Decided on concrete values only (a traced
+        parameter gives none). The default: none."""
+        return {}
+
+    def friction_cones(self, q: Array, qd: Array, qdd: Array, lam: Array
+                       ) -> tuple[Array, Array, Array]:  # fmt: skip
+        """The no-slip conditions of one sample as friction cones |F_c| <= mu N_c, with F_c
+        and N_c affine in the multipliers and the accelerations (what the closed-form
+        envelope and the time-optimal profile need, `nonholo.envelope`, `nonholo.fastest`):
+        force (nc, 2), load (nc,), and every wheel's normal load (nw,) for the tip condition
+        N >= 0. The default: one cone per wheel contact (`wheel_loads`); a robot whose
+        optimistic split shares a lumped force between wheels by their loads groups them."""
+        F, N = self.wheel_loads(q, qd, qdd, lam)
+        return F, N, N
+
+    def friction_cones_problem(self) -> str | None:
+        """Why `friction_cones` would not be affine for these parameters, or None."""
+        return None
+
+    @abc.abstractmethod
+    def gear_ratios(self) -> Array:
+        """Gear ratio of each actuator (motor moment = moment / ratio)."""
+
+    @abc.abstractmethod
+    def drive_torque(self, u: Array) -> Array:
+        """The robot's drive moment from the actuator moments (N m)."""
+
+    def smooth_sign(self, x):
+        """tanh(x / sign_width): the sign of a rate, smooth so that loads are differentiable."""
+        return jnp.tanh(x / self.sign_width)
+
+
+#: How the lumped force of a rigid axle is shared between its two wheels (`axle_share` of
+#: the robots; docs/models.md, "How the axle shares its force"):
+#:
+#: - ``"equal"`` (the default): the circumferential forces as the drive shares them (an open
+#:   differential: equal drive moments; one motor per wheel: each wheel its own), and the
+#:   axle's lateral force in equal halves, the end of the range of real tyres that loads the
+#:   lighter wheel the most;
+#: - ``"optimistic_bound"``: the whole lumped force in proportion to the two wheels' loads,
+#:   so that both use the same share of mu N: the most favourable split, whose slip-safe
+#:   speeds are upper bounds, not safe values.
+AXLE_SHARES = ("equal", "optimistic_bound")
+
+
+def axle_share_field(default: str = "equal"):
+    """The robots' `axle_share` field: structure (a choice of model), not a number."""
+    return eqx.field(static=True, default=default)
+
+
+def check_axle_share(owner: str, value) -> None:
+    if value not in AXLE_SHARES:
+        raise ValueError(
+            f"{owner}.axle_share: unknown rule {value!r}; accepted: {', '.join(AXLE_SHARES)}"
+        )
+
+
+#: The kinematics counts as singular (the path is infeasible for the robot) when an angle whose
+#: cosine divides the rates (steering angle, E-tracking angle) comes within 3 deg of 90 deg.
+SINGULAR_COS = float(np.sin(np.radians(3.0)))
+
+
+def make_preset(cls, name: str, params: dict, overrides: dict):
+    """Build ``cls(**params)`` with ``overrides`` applied, refusing unknown names."""
+    unknown = set(overrides) - set(params)
+    if unknown:
+        raise ValueError(
+            f"{name}: unknown parameter(s) {sorted(unknown)}; accepted: {sorted(params)}"
+        )
+    return cls(**{**params, **overrides})
+
+
+def body_axes_acceleration(q: Array, qd: Array, qdd: Array, h) -> Array:
+    """Acceleration (forward, left) in body axes (m/s^2) of the point at ``h`` ahead of A
+    on the body axis, for coordinates that start with (x_A, y_A, gamma):
+    a_x = x_A'' cos(gamma) + y_A'' sin(gamma) - h gamma'^2,
+    a_y = -x_A'' sin(gamma) + y_A'' cos(gamma) + h gamma''."""
+    gamma, gd, gdd = q[2], qd[2], qdd[2]
+    c, s = jnp.cos(gamma), jnp.sin(gamma)
+    return jnp.stack([qdd[0] * c + qdd[1] * s - h * gd**2,
+                      -qdd[0] * s + qdd[1] * c + h * gdd])  # fmt: skip
+
+
+def e(theta):
+    """Unit vector (cos theta, sin theta)."""
+    return jnp.stack([jnp.cos(theta), jnp.sin(theta)])
+
+
+def n(theta):
+    """Unit normal (-sin theta, cos theta)."""
+    return jnp.stack([-jnp.sin(theta), jnp.cos(theta)])

@@ -1,0 +1,510 @@
+r"""The compute kernel of a sweep: the factored evaluation in fixed-size chunks.
+
+Every axis is of one kind (`nonholo.params.classify`):
+
+- geometry (path parameters, the robot's `kinematic_fields`): a new ODE solve;
+- profile and dynamics: a new evaluation on the same solved geometry. Where the only profile
+  axis is ``profile.speed_scale`` (and no fixed ``duration`` is set), every variant of a
+  geometry sits at the same distances, and all of them share one `SpeedFamily`: the motion
+  at scale 1 and each sample's inverted reaction matrix, so that a variant costs one
+  matrix-vector product per sample (`nonholo.run_scaled`); otherwise each variant
+  is a `run_on_geometry`;
+- limit (``robot.mu``): no new computation at all; the loads do not depend on mu, so each
+  slip ratio is rescaled, ratio(mu) = ratio(mu_0) mu_0 / mu.
+
+In grid mode the runs form the product (geometries G) x (profile and dynamics variants E) x
+(friction values K). A chunk is a rectangle of that product: ``g_c`` geometries times ``e_c``
+variants (all K friction values broadcast), so each chunk solves ``g_c`` geometries and vmaps
+``run_on_geometry`` over its variants, ``g_e`` geometries at a time (``g_e < g_c`` only where
+each geometry has a single run: `SINGLE_RUN_GROUP`). In zip and lhs modes each run carries
+its own values; runs share one geometry if no geometry axis is swept, else each run solves
+its own.
+
+One function is compiled per sweep (fixed chunk shapes; the last chunk is padded with
+copies of its last run and the padding dropped), so no value retraces it. Where JAX's
+persistent compilation cache is on (`executors.configure_jax`), the traced
+function is also kept there as a serialized `jax.export` program, keyed by everything the
+trace depends on (`Evaluator.program_key`): a second invocation of the same sweep skips
+tracing (about 5 s of the paper's three-wheeled run) and its compile is a cache hit. Each run is
+sampled on ``n`` instants from 0 to its own duration (the profile's, or the config's), with
+``n`` fixed by the base run's duration and the config's ``dt`` (a run scaled in time by a
+speed scale c is sampled at dt / c), plus the events (`sampling`); its summary equals
+a solo `nonholo.run` on the same instants.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import export
+
+from .._evaluation.runs import STATUS, run_on_geometry, run_scaled, speed_family
+from .._model.geometry import solve_path_geometry
+from .._model.params import SPEED_SCALE, apply
+
+KINDS = ("geometry", "profile", "dynamics", "limit")
+#: At most this many (geometry, variant) evaluations per compiled chunk. Larger vmapped
+#: chunks (200 evaluations of the paper run) used to hang inside XLA:CPU: batched LAPACK
+#: calls deadlocked its thread pool, and a run has none now (`linalg`). The limit
+#: stays because still larger chunks were no faster (radius_speed_friction.toml: 1.97 s
+#: compute in 3 chunks of up to 204 evaluations, 1.99 s in 9 of 64, on an earlier kernel) and
+#: hold more memory. It was 64 until 100 let radius_speed_friction.toml's 25 geometries of 20
+#: speeds fill 5 chunks with none padded (0.73 -> 0.55-0.62 s), and million.toml (chunk =
+#: 10,000) solve each geometry's speed family once instead of three times.
+MAX_EVALUATIONS = 100
+#: At most this many geometry solves per chunk. A distinct-geometry run holds ~5.6 MiB of
+#: XLA temporaries (the dense solution and its ~2,400 sampled states; two-wheeled paper
+#: run, `compiled.memory_analysis()`): 10 of them fit a malloc thread arena's 64 MiB heap,
+#: which `nonholo._malloc` keeps, and the cache, where 100 do not (two_wheel_design.toml,
+#: 500 geometries on this 2-core machine: 1.75 s in chunks of 10 against 2.65 s in chunks
+#: of 100; 16: 2.9-3.3 s, 5: 2.1 s). Speed-family chunks (5 geometries x 20 speeds in
+#: radius_speed_friction.toml) stay under it.
+MAX_GEOMETRIES = 10
+#: Where every geometry has a single run (a distinct-geometry sweep: one variant each, or
+#: zip / lhs runs with a geometry axis), the solve is a large share of a run and gains from
+#: a wide batch (its steps are small operations), while the evaluation on top is bound by
+#: the memory it streams. A chunk then solves up to `MAX_EVALUATIONS` geometries together
+#: (their dense solutions within `DENSE_BUDGET` bytes, and keeping `MIN_CHUNKS` chunks where
+#: that leaves `MAX_GEOMETRIES` in each) and evaluates them `SINGLE_RUN_GROUP` at a time,
+#: one group after another (`jax.lax.map`). two_wheel_design.toml, 2 chunks at once on this
+#: 2-core machine, max_steps 256: 468-480 runs/s with 10 geometries solved and evaluated
+#: together; 592-638 runs/s solving 100 and evaluating 2 at a time (5 at a time: 524-582;
+#: 1: 531; 100 solved with max_steps 2048, 184 MB of dense solutions: 433).
+SINGLE_RUN_GROUP = 2
+DENSE_BUDGET = 32 * 2**20
+#: A chunk is also the unit of progress, of resumption and of the chunks computed at once.
+MIN_CHUNKS = 8
+
+
+class VariableInfo(NamedTuple):
+    """A result variable: dtype, units, description and extra attributes (CF flags)."""
+
+    dtype: str
+    units: str
+    long_name: str
+    attrs: dict
+
+
+def result_variables(robot) -> dict[str, VariableInfo]:
+    """The per-run result variables of a sweep of ``robot``, named after its declarations."""
+    contacts = robot.wheel_contacts
+    f8 = lambda units, what: VariableInfo("float64", units, what, {})
+    out = {
+        "status": VariableInfo("int8", "1", "run status", {
+            "flag_values": list(range(len(STATUS))), "flag_meanings": " ".join(STATUS)}),
+        "slips": VariableInfo("bool", "1", "some wheel exceeds mu N (slip ratio >= 1)", {}),
+        "peak_slip_ratio": f8("1", "largest |friction| / (mu N) over wheels and the run"),
+        "slip_margin": f8("1", "1 - peak_slip_ratio (the run slips below 0)"),
+        "binding_wheel": VariableInfo("int8", "1", "wheel whose slip ratio peaks highest", {
+            "flag_values": list(range(len(contacts))), "flag_meanings": " ".join(contacts)}),
+        "binding_component": VariableInfo("int8", "1", "larger friction component there", {
+            "flag_values": [0, 1], "flag_meanings": "circumferential transverse"}),
+        "binding_time": f8("s", "time of the binding wheel's peak slip ratio"),
+        "binding_s_E": f8("m", "path position of E at the binding peak"),
+    }  # fmt: skip
+    for w in contacts:
+        out[f"peak_slip_ratio_{w}"] = f8("1", f"largest slip ratio of wheel {w}")
+    out["min_tip_margin"] = f8("1", "smallest normal load / its static value over wheels and "
+                               "the run (the robot tips at 0)")  # fmt: skip
+    out["lifted"] = VariableInfo("int8", "1", "some wheel lifts off: its normal load reaches "
+                                 "0 (min_tip_margin <= 0; its slip ratio is then inf)", {
+        "flag_values": [0, 1], "flag_meanings": "on_ground lifted"})  # fmt: skip
+    out["first_limit"] = VariableInfo("int8", "1", "the nearer limit: slip (slip_margin < "
+                                      "min_tip_margin) or tip (also where a wheel lifted)", {
+        "flag_values": [0, 1], "flag_meanings": "slip tip"})  # fmt: skip
+    out["peak_drive_torque"] = f8("N m", "largest |drive moment|")
+    out["peak_drive_motor_torque"] = f8("N m", "largest |drive moment| at the motor side")
+    out["rms_drive_motor_torque"] = f8("N m", "RMS drive moment at the motor side")
+    for a in robot.actuators:
+        out[f"peak_{a.series}"] = f8("N m", f"largest |{a.description}|")
+        if a.motor_series is not None:
+            out[f"peak_{a.motor_series}"] = f8("N m", f"largest |{a.description}| at the motor")
+            out[f"rms_{a.motor_series}"] = f8("N m", f"RMS {a.description} at the motor")
+    out["energy"] = f8("J", "actuator energy over the run")
+    out["peak_power"] = f8("W", "largest |actuator power|")
+    out["travel_time"] = f8("s", "time of the profile's last knot")
+    out["regularised_fraction"] = f8("1", "share of moving samples in the smooth-sign band")
+    out["num_steps"] = VariableInfo("int32", "1", "ODE steps of the geometry solve", {})
+    return out
+
+
+def _summary_outputs(robot, s, mu_ratio) -> dict:
+    """Result variables of one run from its `Summary`; ``mu_ratio`` = mu_0 / mu."""
+    ratio = s.peak_slip_ratio * mu_ratio
+    peak = jnp.max(ratio)
+    b = jnp.argmax(s.peak_slip_ratio)
+    out = {
+        "status": s.status.astype(jnp.int8),
+        "slips": peak >= 1.0,
+        "peak_slip_ratio": peak,
+        "slip_margin": 1.0 - peak,
+        "binding_wheel": b.astype(jnp.int8),
+        "binding_component": s.peak_slip_component[b].astype(jnp.int8),
+        "binding_time": s.peak_slip_time[b],
+        "binding_s_E": s.peak_slip_s_E[b],
+    }
+    for j, w in enumerate(robot.wheel_contacts):
+        out[f"peak_slip_ratio_{w}"] = ratio[j]
+    # The tip margin does not depend on mu; the nearer limit does (through the slip margin).
+    out["min_tip_margin"] = s.tip_margin
+    out["lifted"] = jnp.any(s.lifted).astype(jnp.int8)
+    # a lifted wheel's slip ratio is inf by convention: the nearer limit there is tip
+    out["first_limit"] = (jnp.any(s.lifted) | (s.tip_margin < 1.0 - peak)).astype(jnp.int8)
+    out["peak_drive_torque"] = s.peak_drive_torque
+    out["peak_drive_motor_torque"] = s.peak_drive_motor_torque
+    out["rms_drive_motor_torque"] = s.rms_drive_motor_torque
+    for i, a in enumerate(robot.actuators):
+        out[f"peak_{a.series}"] = s.peak_torque[i]
+        if a.motor_series is not None:
+            out[f"peak_{a.motor_series}"] = s.peak_motor_torque[i]
+            out[f"rms_{a.motor_series}"] = s.rms_motor_torque[i]
+    out["energy"] = s.energy
+    out["peak_power"] = s.peak_power
+    out["travel_time"] = s.travel_time
+    out["regularised_fraction"] = s.regularised_fraction
+    out["num_steps"] = s.num_steps.astype(jnp.int32)
+    return out
+
+
+def run_duration(plan, robot, scenario):
+    return plan.duration if plan.duration is not None else scenario.profile.duration
+
+
+class Evaluator:
+    """Chunks and the compiled chunk function of a sweep plan (`sweep_file`).
+
+    - `num_chunks`, `chunk_runs(i)` (flat run indices, C order of ``plan.shape``),
+      `evaluate(i)` (result arrays for those runs), `compile()` (seconds), `variables`
+      (`result_variables`), `num_geometries` (distinct geometry solves of the whole sweep),
+      `num_samples` (grid instants per run), `estimated_bytes` (one chunk's temporaries).
+    """
+
+    def __init__(self, plan):
+        self.plan = plan
+        robot = plan.robot
+        self.variables = result_variables(robot)
+        values = plan.run_values() if plan.axes else {}
+        self._axes = list(plan.axes)
+        by_kind = {k: [a for a in self._axes if a.kind == k] for k in KINDS}
+        if plan.mode == "grid":
+            self._geo_axes = by_kind["geometry"]
+            self._var_axes = by_kind["profile"] + by_kind["dynamics"]
+            self._mu_axes = by_kind["limit"]
+            self.G = math.prod(len(a.values) for a in self._geo_axes)
+            self.E = math.prod(len(a.values) for a in self._var_axes)
+            self.K = math.prod(len(a.values) for a in self._mu_axes)
+        else:
+            R = plan.num_runs
+            self._geo_axes = by_kind["geometry"]
+            self._var_axes = by_kind["profile"] + by_kind["dynamics"] + by_kind["limit"]
+            self._mu_axes = []
+            self._runs = {a.param: np.asarray(values[a.param], float) for a in self._axes}
+            self.G, self.E, self.K = (R, 1, 1) if self._geo_axes else (1, R, 1)
+        per_chunk = max(1, min(plan.chunk // self.K, MAX_EVALUATIONS))
+        #: Geometries solved together in a chunk (`g_c`), evaluated ``g_e`` at a time.
+        if self.E == 1:
+            self.g_c, self.g_e = self._single_run_chunk(plan, per_chunk)
+            self.e_c = 1
+        elif self.E <= per_chunk:
+            self.g_c = self.g_e = min(self.G, max(1, per_chunk // self.E), MAX_GEOMETRIES)
+            self.e_c = self.E
+        else:  # blocks of a geometry's variants, as even as they come (the last one padded)
+            self.g_c = self.g_e = 1
+            self.e_c = math.ceil(self.E / math.ceil(self.E / per_chunk))
+        self._e_blocks = math.ceil(self.E / self.e_c)
+        self.num_chunks = math.ceil(self.G / self.g_c) * self._e_blocks
+        self.num_geometries = self.G
+        # Variants that differ only in speed scale and dynamic parameters sit at the same
+        # distances as the base run (each sampled over its own duration): they share one
+        # `SpeedFamily` per geometry (`nonholo.run_scaled`).
+        profile_axes = {a.param for a in self._axes if a.kind == "profile"}
+        # (With one variant per geometry the family's inverse would serve a single run: a
+        # direct solve per sample is cheaper.)
+        self.uses_family = plan.duration is None and profile_axes <= {SPEED_SCALE} and self.E > 1
+        self.num_samples = self._num_samples()
+        self._mu0 = float(np.asarray(robot.mu))
+        self._fn = None  # the traced chunk function (evaluated in groups)
+        self._fn_sharded = None  # the traced chunk function for sharded calls
+        self._program = None  # the unsharded one, from the exported-program cache if on
+        #: Where the unsharded chunk function came from: "traced", "traced, exported to the
+        #: cache" or "read from the cache" (no tracing).
+        self.program_source: str | None = None
+        self.estimated_bytes = self._estimate_bytes()
+
+    def _dense_bytes(self, plan) -> int:
+        """One geometry's dense solution: ``max_steps`` x 16 rows x the state's size."""
+        return (plan.settings.max_steps + 1) * 16 * len(plan.robot.state_names) * 8
+
+    def _single_run_chunk(self, plan, per_chunk: int) -> tuple[int, int]:
+        """``(g_c, g_e)`` where each geometry has a single run: as many geometries as
+        `MAX_GEOMETRIES` (or up to ``per_chunk`` while their dense solutions fit
+        `DENSE_BUDGET` and the sweep keeps `MIN_CHUNKS` chunks), evaluated
+        `SINGLE_RUN_GROUP` at a time where that makes two groups or more."""
+        grow = min(DENSE_BUDGET // self._dense_bytes(plan), math.ceil(self.G / MIN_CHUNKS))
+        width = max(1, min(self.G, per_chunk, max(MAX_GEOMETRIES, grow)))
+        if width < 2 * SINGLE_RUN_GROUP:
+            return width, width
+        return width // SINGLE_RUN_GROUP * SINGLE_RUN_GROUP, SINGLE_RUN_GROUP
+
+    def _estimate_bytes(self) -> int:
+        """One chunk's XLA temporaries, by a model fitted to `compiled.memory_analysis()` of
+        the shipped configs (radius_speed_friction, million, notebook_small, paper,
+        two_wheel_design: within 15%, the last 13% under): each geometry's dense solution
+        (``max_steps`` x 16 rows x the state's size, in doubles), plus per grid instant
+        1.5 KiB per geometry and 0.5 KiB per run of a speed family, or 4 KiB per run
+        evaluated on its own (`run_on_geometry`)."""
+        plan = self.plan
+        dense = self._dense_bytes(plan)
+        n = self.num_samples
+        if self.uses_family:
+            runs = self.g_e * n * 1536 + self.g_e * self.e_c * n * 512
+        else:
+            runs = self.g_e * self.e_c * n * 4096
+        return int(self.g_c * dense + runs)
+
+    # -- the index structure -----------------------------------------------------------------
+    def _geo_values(self, g: np.ndarray) -> np.ndarray:
+        if self.plan.mode != "grid":
+            return np.stack([self._runs[a.param][g] for a in self._geo_axes], -1) if (
+                self._geo_axes) else np.zeros((len(g), 0))  # fmt: skip
+        idx = np.unravel_index(g, [len(a.values) for a in self._geo_axes] or [1])
+        cols = [a.values[i] for a, i in zip(self._geo_axes, idx, strict=False)]
+        return np.stack(cols, -1) if cols else np.zeros((len(g), 0))
+
+    def _var_values(self, g: np.ndarray, e: np.ndarray) -> np.ndarray:
+        if self.plan.mode != "grid":
+            r = g if self._geo_axes else e  # (g_c, e_c) run indices
+            cols = [self._runs[a.param][r] for a in self._var_axes]
+            return np.stack(cols, -1) if cols else np.zeros(r.shape + (0,))
+        idx = np.unravel_index(e, [len(a.values) for a in self._var_axes] or [1])
+        cols = [a.values[i] for a, i in zip(self._var_axes, idx, strict=False)]
+        return np.stack(cols, -1) if cols else np.zeros(e.shape + (0,))
+
+    def _mu_values(self) -> np.ndarray:
+        return self._mu_axes[0].values if self._mu_axes else np.array([self._mu0])
+
+    def _chunk_indices(self, i):
+        gb, eb = divmod(i, self._e_blocks)
+        g = np.arange(gb * self.g_c, min((gb + 1) * self.g_c, self.G))
+        e = np.arange(eb * self.e_c, min((eb + 1) * self.e_c, self.E))
+        return g, e
+
+    def chunk_runs(self, i: int) -> np.ndarray:
+        g, e = self._chunk_indices(i)
+        if self.plan.mode != "grid":
+            return g if self._geo_axes else e
+        k = np.arange(self.K)
+        G, E, K = np.meshgrid(g, e, k, indexing="ij")
+        per_axis = {}
+        for axes, flat in ((self._geo_axes, G), (self._var_axes, E), (self._mu_axes, K)):
+            if axes:
+                for a, ix in zip(axes, np.unravel_index(flat, [len(a.values) for a in axes]),
+                                 strict=True):  # fmt: skip
+                    per_axis[a.label] = ix
+        if not self._axes:
+            return np.zeros(1, dtype=int)
+        idx = [per_axis[a.label] for a in self._axes]
+        return np.ravel_multi_index(idx, self.plan.shape).reshape(-1)
+
+    # -- sampling ------------------------------------------------------------------------------
+    def _num_samples(self) -> int:
+        """Instants per run: the base run's duration over the config's dt, plus one. Every
+        run is sampled on that many instants over its own duration, so a run whose profile
+        is scaled in time (speed scale c) is sampled at dt / c: the samples follow the run.
+        (Peaks and integrals do not depend on the grid's step, `sampling`.)"""
+        plan = self.plan
+        base = plan.duration if plan.duration is not None else float(plan.scenario.profile.duration)
+        return max(2, int(round(base / plan.dt)) + 1)
+
+    # -- the compiled chunk function -----------------------------------------------------------
+    def _build(self, grouped: bool = True):
+        """The chunk function (gv, ev, mu) -> result arrays (g_c, e_c, K, ...): the chunk's
+        geometries solved together, then evaluated ``g_e`` at a time where ``grouped`` (a
+        sharded chunk is evaluated all at once: its batch is split over the devices)."""
+        plan = self.plan
+        robot0, scenario0, settings = plan.robot, plan.scenario, plan.settings
+        geo_names = [a.param for a in self._geo_axes]
+        var_names = [a.param for a in self._var_axes]
+        n = self.num_samples
+        broadcast_mu = plan.mode == "grid"
+        family = self.uses_family
+        group = self.g_e
+
+        def base(gv):
+            return apply(robot0, scenario0, dict(zip(geo_names, gv, strict=True)))
+
+        def solve(gv, ev_block):
+            robot_g, sc_g = base(gv)
+
+            def end_distance(ev):
+                robot_e, sc_e = apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
+                return sc_e.profile.distance(run_duration(plan, robot_e, sc_e))
+
+            sigma_end = jnp.max(jax.vmap(end_distance)(ev_block))
+            return solve_path_geometry(robot_g, sc_g.path, sigma_end, settings)
+
+        def one_geometry(gv, ev_block, geometry, mu):
+            robot_g, sc_g = base(gv)
+            if family:
+                t_base = jnp.linspace(0.0, sc_g.profile.duration, n)
+                fam = speed_family(robot_g, sc_g, geometry, t_base)
+
+            def evaluate(ev):
+                if family:  # the time-scaled family: no geometry lookup, no linear solve
+                    values = dict(zip(var_names, ev, strict=True))
+                    scale = values.pop(SPEED_SCALE, 1.0)
+                    robot_e, _ = apply(robot_g, sc_g, values)
+                    s = run_scaled(robot_e, sc_g, geometry, fam, scale, polish=False).summary
+                else:
+                    robot_e, sc_e = apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
+                    t = jnp.linspace(0.0, run_duration(plan, robot_e, sc_e), n)
+                    s = run_on_geometry(robot_e, sc_e, geometry, t, polish=False).summary
+                if not broadcast_mu:  # zip / lhs: each run's own mu is already applied
+                    return jax.vmap(lambda m: _summary_outputs(robot_e, s, 1.0))(mu)
+                return jax.vmap(lambda m: _summary_outputs(robot_e, s, robot_e.mu / m))(mu)
+
+            return jax.vmap(evaluate)(ev_block)
+
+        evaluate_all = jax.vmap(one_geometry, in_axes=(0, 0, 0, None))
+
+        def fn(gv, ev, mu):
+            geometries = jax.vmap(solve)(gv, ev)
+            g = gv.shape[0]
+            if not grouped or group >= g or g % group:
+                return evaluate_all(gv, ev, geometries, mu)
+            # One group after another: each group's working set stays small.
+            arrays, static = eqx.partition((gv, ev, geometries), eqx.is_array)
+            split = jax.tree.map(lambda x: x.reshape((g // group, group) + x.shape[1:]), arrays)
+
+            def one_group(xs):
+                gv_k, ev_k, geo_k = eqx.combine(xs, static)
+                return evaluate_all(gv_k, ev_k, geo_k, mu)
+
+            out = jax.lax.map(one_group, split)
+            return jax.tree.map(lambda x: x.reshape((g,) + x.shape[2:]), out)
+
+        return eqx.filter_jit(fn)
+
+    def _inputs(self, i):
+        g, e = self._chunk_indices(i)
+        gp = np.concatenate([g, np.full(self.g_c - len(g), g[-1])])
+        ep = np.concatenate([e, np.full(self.e_c - len(e), e[-1])])
+        gv = self._geo_values(gp)
+        G2 = np.repeat(gp[:, None], self.e_c, 1)
+        E2 = np.repeat(ep[None, :], self.g_c, 0)
+        ev = self._var_values(G2, E2)
+        return jnp.asarray(gv), jnp.asarray(ev), jnp.asarray(self._mu_values()), len(g), len(e)
+
+    # -- the exported-program cache -----------------------------------------------------------
+    def program_key(self) -> str:
+        """SHA-256 of everything the traced chunk function depends on: nonholo's source, the
+        versions of the libraries that trace and lower it, the backend and precision, the
+        base robot, scenario and solver settings (their structure and every value), the
+        swept parameters' names and kinds, the sampling and the chunk shapes. Axis values
+        are inputs of the function, not part of it."""
+        h = hashlib.sha256()
+        h.update(_source_digest())
+        for mod in ("jax", "jaxlib", "diffrax", "equinox", "lineax", "optimistix", "numpy"):
+            h.update(f"{mod}={getattr(sys.modules.get(mod), '__version__', '?')};".encode())
+        device = jax.devices()[0]
+        h.update(
+            f"{jax.default_backend()};{device.device_kind};x64="
+            f"{jax.config.jax_enable_x64};eqx={os.environ.get('EQX_ON_ERROR')};".encode()
+        )
+        plan = self.plan
+        leaves, treedef = jax.tree.flatten((plan.robot, plan.scenario, plan.settings))
+        h.update(str(treedef).encode())
+        for leaf in leaves:
+            if eqx.is_array_like(leaf):
+                arr = np.asarray(leaf)
+                h.update(f"{arr.dtype}{arr.shape}".encode() + arr.tobytes())
+            else:
+                h.update(repr(leaf).encode())
+        static = (plan.mode, plan.duration, self.num_samples, self.uses_family,
+                  [a.param for a in self._geo_axes], [a.param for a in self._var_axes],
+                  [a.param for a in self._mu_axes], self.g_c, self.g_e, self.e_c,
+                  self.K)  # fmt: skip
+        h.update(repr(static).encode())
+        return h.hexdigest()
+
+    def _unsharded(self):
+        """The chunk function for unsharded calls: the traced one exported into the
+        persistent cache folder, or read from it (a file that does not load is traced and
+        written again); the traced function where the cache is off."""
+        if self._program is not None:
+            return self._program
+        cache = jax.config.jax_compilation_cache_dir
+        if not cache:
+            self._fn = self._fn or self._build()
+            self._program, self.program_source = self._fn, "traced"
+            return self._program
+        path = Path(cache) / "nonholo-programs" / f"{self.program_key()}.jaxexport"
+        exported = None
+        if path.is_file():
+            try:
+                exported = export.deserialize(bytearray(path.read_bytes()))
+                self.program_source = "read from the cache"
+            except Exception:  # a truncated or foreign file: trace again
+                exported = None
+        if exported is None:
+            gv, ev, mu, _, _ = self._inputs(0)
+            self._fn = self._fn or self._build()
+            exported = export.export(jax.jit(self._fn))(gv, ev, mu)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp.write_bytes(exported.serialize())
+                os.replace(tmp, path)  # atomic: a concurrent reader sees all of it or nothing
+                self.program_source = "traced, exported to the cache"
+            except OSError:  # a read-only or full cache folder: go on without keeping it
+                self.program_source = "traced (the cache folder is not writable)"
+        self._program = jax.jit(exported.call)
+        return self._program
+
+    def compile(self, sharding=None) -> float:
+        """Build (trace, or read from the cache) and compile the chunk function by evaluating
+        the first chunk (with ``sharding``: the sharded function that `evaluate` will call
+        with it); returns the seconds it took."""
+        start = time.perf_counter()
+        self.evaluate(0, sharding=sharding)
+        return time.perf_counter() - start
+
+    def evaluate(self, i: int, sharding=None) -> dict[str, np.ndarray]:
+        gv, ev, mu, ng, ne = self._inputs(i)
+        if sharding is None:
+            fn = self._unsharded()
+        else:
+            self._fn_sharded = self._fn_sharded or self._build(grouped=False)
+            fn = self._fn_sharded
+            # The run axis is split evenly over the devices: pad it to a multiple of their
+            # number with copies of the last geometry (dropped below, as the chunk's padding).
+            extra = -gv.shape[0] % sharding.num_devices
+            if extra:
+                pad = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)])
+                gv, ev = pad(gv), pad(ev)
+            gv, ev = jax.device_put(gv, sharding), jax.device_put(ev, sharding)
+        out = fn(gv, ev, mu)  # each (g_c, e_c, K, ...)
+        out = {k: np.asarray(v)[:ng, :ne] for k, v in out.items()}
+        if self.plan.mode != "grid":
+            flat = {k: v.reshape((ng * ne,) + v.shape[3:]) for k, v in out.items()}
+            return flat
+        return {k: v.reshape((ng * ne * self.K,) + v.shape[3:]) for k, v in out.items()}
+
+
+def _source_digest() -> bytes:
+    """SHA-256 of nonholo's Python source (every module of the package, by relative path)."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
+    return h.digest()
