@@ -133,8 +133,8 @@ def test_path_is_differentiable_in_radius():
 
 
 def test_heading_derivative_at_the_first_join_takes_a_side():
-    """Issue 9: grad(heading) at s = 1.75 m of the paper path was 0.25 1/m, the average of the
-    line's 0 and the arc's 0.5."""
+    """grad(heading) at s = 1.75 m of the paper path takes a side: not 0.25 1/m, the average of
+    the line's 0 and the arc's 0.5."""
     path = nh.paper_path()
     assert float(jax.grad(path.heading)(1.75)) == 0.5  # the arc that starts there
     assert float(jax.grad(path.heading)(1.75, True)) == 0.0  # the line that ends there

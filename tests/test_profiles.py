@@ -98,9 +98,9 @@ def test_trapezoid_covers_its_distance_and_is_differentiable():
 
 
 def test_derivatives_at_the_end_of_the_acceleration():
-    """Issue 9: at t = 2 s, the end of the acceleration of TrapezoidProfile(1, 0.5, 0.5, 6),
-    autodiff gave d sigma / d accel = 0; both one-sided derivatives are 2 s^2 (sigma = a t^2 / 2
-    before, v t - v^2 / (2 a) after)."""
+    """At t = 2 s, the end of the acceleration of TrapezoidProfile(1, 0.5, 0.5, 6), plain
+    autodiff of a `where` gives d sigma / d accel = 0; both one-sided derivatives are 2 s^2
+    (sigma = a t^2 / 2 before, v t - v^2 / (2 a) after)."""
 
     def at(left):
         return jax.jacfwd(lambda a: nh.TrapezoidProfile(1.0, a, 0.5, 6.0).evaluate(2.0, left))(0.5)
@@ -138,7 +138,7 @@ def test_one_sided_derivatives_at_every_knot(name):
 
 
 def test_profile_that_starts_after_zero():
-    """Issue 9: knots from t = 1 s; time runs from 0 with v held at v[0], sigma(0) = 0."""
+    """Knots from t = 1 s; time runs from 0 with v held at v[0], sigma(0) = 0."""
     p = nh.KnotProfile([1.0, 5.0], [0.5, 0.5])
     ts = jnp.array([0.0, 0.5, 1.0, 3.0, 5.0, 6.0])
     assert_close(jax.vmap(p.distance)(ts), 0.5 * ts, rtol=1e-15, name="sigma", unit="m")

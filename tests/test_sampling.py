@@ -1,9 +1,9 @@
 """Peaks and energies that do not depend on the sampling (events at joins and knots, peaks
 refined inside smooth pieces, Gauss-Lobatto quadrature per interval), and their gradients.
 
-The references are the same quantities at a fine grid (dt = 2.5 ms) plus events; the
-uniform-grid maxima of the landed core, which missed spikes by up to 7 %, are checked to
-differ, so the tests can tell the two apart."""
+The references are the same quantities at a fine grid (dt = 2.5 ms) plus events; the maxima
+of a uniform grid alone, which miss spikes by up to 7 %, are checked to differ, so the tests
+can tell the two apart."""
 
 import dataclasses
 
@@ -76,7 +76,7 @@ def test_coarse_grid_gives_the_fine_answer(reference):
 
 
 def test_a_uniform_grid_alone_misses_the_spikes():
-    """The landed core's sampled maximum of the two-wheeled robot's slip ratio at dt = 10 ms
+    """A uniform grid's maximum of the two-wheeled robot's slip ratio at dt = 10 ms
     (0.869) was 7 % below the converged 0.938: check the events reproduce the converged value
     and the uniform grid alone does not."""
     case = "two_wheel-arcs"

@@ -103,7 +103,7 @@ def _slopes(f, x0, j):
 
 
 RTOL = 1e-5
-#: v*: the issue's bound (the envelope search, not the run, limits it).
+#: v*: bounded by the envelope search's tolerance, not by the run.
 RTOL_V_STAR = 1e-4
 
 

@@ -28,7 +28,7 @@ def test_infeasible_path_stops_early_and_says_where():
     s = r.summary
     assert int(s.status) == INFEASIBLE and not bool(s.ok)
     # It stops on the arc, a little after E enters it at s_E = 2 m, in a few hundred steps
-    # (the landed core ran 65,540 steps into max_steps on such a path).
+    # (without the infeasibility event a solve runs 65,540 steps into max_steps there).
     assert 2.0 < float(s.stop_s_E) < 2.0 + 0.3 * np.pi, float(s.stop_s_E)
     assert int(s.num_steps) < 500, int(s.num_steps)
     assert np.all(np.isnan(np.asarray(s.peak_slip_ratio)))

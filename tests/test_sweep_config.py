@@ -1,4 +1,4 @@
-"""Sweep configs (issue 6, host side): the shipped files, parameter names and kinds, `apply`
+"""Sweep configs (host side): the shipped files, parameter names and kinds, `apply`
 under jit and vmap against host-built models, Latin hypercubes, and one named error per
 mistake. No ODE solves; one small compile (the apply test)."""
 
@@ -28,10 +28,7 @@ from nonholo.sweep import (
 )
 
 SWEEPS = pathlib.Path(__file__).resolve().parents[1] / "sweeps"
-TimeScaledProfile = getattr(profiles, "TimeScaledProfile", None)
-needs_time_scaled = pytest.mark.skipif(
-    TimeScaledProfile is None, reason="nonholo._model.profiles.TimeScaledProfile has not landed yet"
-)
+TimeScaledProfile = profiles.TimeScaledProfile
 
 
 # -- shipped configs ---------------------------------------------------------------------------
@@ -289,7 +286,6 @@ def test_apply_trapezoid_and_clothoid():
         apply(robot, base, {"robot.m1": jnp.ones(2)})
 
 
-@needs_time_scaled
 def test_apply_speed_scale_last():
     robot, sc = nh.robocar_c80(), nh.paper_scenario()
     f = _batched(robot, sc)
