@@ -280,7 +280,7 @@ def test_paper_motor_torques(paper_loads, t0, t1, paper, what):
 
 
 def test_paper_motor_torque_at_rest(paper_loads):
-    """README (what differs): at rest the smooth sign turns the rolling resistance off, so the
+    """docs/models.md (what differs): at rest the smooth sign turns the rolling resistance off, so the
     first sample's M_NS (t = 0, accelerating at 0.1 m/s^2 on S1) is the inertial part alone,
     (M r^2 + 3 I_z2) (a / r) / i_N = 31.71 * (0.1 / 0.15) / 60 = 0.352333 N m, and M_NS is 0
     after the stop (t > 37.5 s)."""
@@ -299,7 +299,7 @@ def test_friction_limits(paper_loads):
 
 
 def test_paper_peak_friction_of_2z_and_wheel_4(paper_loads):
-    """README and docs/models.md (agreement with the paper): the peak ground force is 866 N on
+    """docs/models.md (agreement with the paper): the peak ground force is 866 N on
     the substitute wheel 2z (wheels 2 and 3 together: |(lambda1, lambda2)|, whatever their
     split) and 755 N on wheel 4, against the paper's 971 N and 808 N. Measured: 865.727 N
     (at t = 18.5 s) and 755.242 N (t = 26.99 s); the tolerance is the printed digits'."""
@@ -379,7 +379,7 @@ def test_steering_moment_depends_on_sign_width_only_where_phi_rate_is_small(
 
 
 def test_paper_run_shares_of_regularised_samples(paper_three, paper_loads):
-    """README and docs/models.md (the smooth sign): of the paper run's moving samples
+    """docs/models.md (the smooth sign): of the paper run's moving samples
     (v_A > 0, dt = 10 ms), about 29% have 0 < |phi'| < 3 w, and about 45% are flagged
     `sign_regularised`: those and the samples with phi' = 0 (on the first straight; every
     sample flagged for psi' or alpha4' has |phi'| < 3 w too). Measured: 1,105 and 1,704 of

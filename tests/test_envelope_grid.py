@@ -63,7 +63,7 @@ def test_search_closed_form_and_bisection_agree_over_a_20x20_grid(kind):
         return affine.residual, cf.v_star, cf.status
 
     # One point per call, as `nonholo envelope` evaluates (programs of many vmapped searches
-    # once wedged XLA:CPU: a LAPACK deadlock, since removed; README, development).
+    # once wedged XLA:CPU, through a LAPACK call since replaced by plain XLA operations).
     @jax.jit
     def searched(radius, mu):
         robot, sc, geometry, family = setup(radius)

@@ -124,7 +124,7 @@ def test_paper_peak_frame_rate_and_steering_on_A1(paper_three):
 
 
 def test_paper_frame_rate_on_A2(paper_three):
-    """README and docs/models.md (agreement with the paper): on the right arc A2 (R = 3 m,
+    """docs/models.md (agreement with the paper): on the right arc A2 (R = 3 m,
     1.0 m/s) the frame rate reaches 0.344 rad/s, the paper's text says 0.324. A2 is the run's
     only right turn, so its peak is the run's most negative frame rate. Measured: 0.343730
     rad/s at t = 27.0 s (not settled: the steady state is 0.3446); the tolerance is the
@@ -151,7 +151,7 @@ def test_paper_two_wheel_frame_rate_plateau(paper_two):
 
 @pytest.mark.parametrize("l1, plateau", [(0.13, 0.2505), (0.22, 0.2515)])
 def test_paper_two_wheel_plateau_pins_l1_only_loosely(simulate_jit, ts, l1, plateau):
-    """README (fitted values): the plateau at t = 12 s moves by 1e-3 rad/s from l1 = 0.13 m
+    """docs/models.md (fitted values): the plateau at t = 12 s moves by 1e-3 rad/s from l1 = 0.13 m
     to 0.22 m (0.20 m, the fit: 0.25126). Measured: 0.250530 and 0.251526 rad/s; the tolerance
     is the printed digits'. (l1 is an array leaf: the paper run's program, no new compile.)"""
     m = simulate_jit(nh.pioneer_2dx(l1=l1), nh.paper_scenario(), ts, nh.PRECISE)

@@ -198,7 +198,7 @@ def jacobian(f, x, geometry, mode: str):
     traced once. Forward mode takes one `jax.jvp` per parameter in a `jax.lax.map`
     (sequential), not `jax.jacfwd` (a vmap): batching the tangents would batch the
     envelope's search loops (such programs once hung XLA:CPU, a LAPACK deadlock since
-    removed: README, development), and the sequential map keeps the memory of one tangent."""
+    replaced by plain XLA operations), and the sequential map keeps the memory of one tangent."""
     fx = lambda x: f(x, geometry)
     if mode == "reverse":
         value, pullback, aux = jax.vjp(fx, x, has_aux=True)
