@@ -75,7 +75,8 @@ def _reference(tmp_path, cfg):
 
 def _load(out):
     ds = open_results(out, decode=False).load()
-    del ds.attrs["created"]  # the one attribute two runs of a config differ in
+    # the attributes two runs of a config differ in: when (and, resumed, how) each was written
+    del ds.attrs["created"], ds.attrs["history"]
     return ds
 
 
@@ -418,7 +419,8 @@ def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
     odd = REAL_CONFIG.replace("chunk = 8", "chunk = 6")
     two = _real_sweep(tmp_path, "two", "--no-progress", "--no-figures", "--no-cache",
                       config=odd, XLA_FLAGS=flags)  # fmt: skip
-    config = ("config", "config_sha256", "chunk", "num_chunks", "chunks_total", "chunks_done")
+    config = ("config", "config_sha256", "chunk", "num_chunks", "chunks_total", "chunks_done",
+              "history")  # fmt: skip
     drop = lambda attrs: {k: v for k, v in attrs.items() if k not in config}
 
     def strip(ds):

@@ -514,8 +514,18 @@ def sensitivities(
     # A pipe or file gets the whole table (rich would squeeze it into 80 columns).
     (out if out.is_terminal else Console(width=180)).print(table)
     if out_file is not None:
+        from nonholo._files.conventions import global_attrs
         from nonholo._files.datasets import write_dataset
 
+        title = f"nonholo sensitivities: {plan.robot_kind} on {plan.scenario_name} ({config.name})"
+        ds.attrs.update(global_attrs(title, "sensitivities"))
+        for name, what in (("metric", "metric name"), ("parameter", "parameter name"),
+                           ("metric_units", "units of the metric"),
+                           ("parameter_units", "units of the parameter"),
+                           ("gradient_units", "units of the gradient"),
+                           ("kind", "what the parameter changes")):  # fmt: skip
+            if name in ds.variables:  # labels: dimensionless
+                ds[name].attrs.update({"units": "1", "long_name": what, **ds[name].attrs})
         write_dataset(ds, out_file)
         _print_path(out_file)
     if ds.attrs["status"] != "ok":

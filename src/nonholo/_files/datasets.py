@@ -1,4 +1,5 @@
-"""Results on disk: a run's time series as an xarray dataset (netCDF via h5netcdf)."""
+"""Results on disk: a run's time series as an xarray dataset (netCDF via h5netcdf), with
+the CF attributes of `conventions`."""
 
 from __future__ import annotations
 
@@ -10,28 +11,42 @@ import numpy as np
 import xarray as xr
 
 from .._model.motion import Motion
-from .conventions import versions
+from .conventions import global_attrs
+
+#: CF flag attributes of the time series that are flags (their units are "1").
+SERIES_FLAGS = {
+    "sign_regularised": {"flag_values": [0, 1], "flag_meanings": "not_regularised regularised"},
+}
+
+
+def series_attrs(name: str, units: str, long_name: str) -> dict:
+    """A time series' variable attributes: units, description, CF flags where a flag."""
+    return {"units": units, "long_name": long_name, **SERIES_FLAGS.get(name, {})}
+
+
+def _title(robot, scenario_name: str) -> str:
+    return f"nonholo time series of one run: {robot.kind} on {scenario_name}"
 
 
 def motion_dataset(motion: Motion, robot, scenario_name: str, loads=None) -> xr.Dataset:
     """A `Motion` (and its `Loads`, if given) as a dataset on dimension ``t`` (s); units and
-    descriptions in each variable's attrs."""
+    descriptions in each variable's attrs, the CF globals (`conventions.global_attrs`)."""
     t = np.asarray(motion.t)
     data = {}
     series = dict(motion.series())
     if loads is not None:
         series.update(loads.series())
     for name, (values, units, long_name) in series.items():
-        data[name] = xr.Variable("t", np.asarray(values), {"units": units, "long_name": long_name})
+        data[name] = xr.Variable("t", np.asarray(values), series_attrs(name, units, long_name))
     ds = xr.Dataset(data, coords={"t": xr.Variable("t", t, {"units": "s", "long_name": "time"})})
     params = {f"param_{k}": v if isinstance(v, str) else float(np.asarray(v))
               for k, v in _parameters(robot).items()}  # fmt: skip
+    ds.attrs.update(global_attrs(_title(robot, scenario_name), "motion_dataset"))
     ds.attrs.update(
         robot=robot.kind,
         scenario=scenario_name,
         ok=int(bool(motion.ok)),
         solver_steps=int(np.asarray(motion.num_steps)),
-        nonholo_version=versions()["nonholo_version"],
         **params,
     )
     return ds
@@ -44,6 +59,9 @@ def _parameters(robot) -> dict:
 
 
 def write_dataset(ds: xr.Dataset, path: FsPath) -> None:
+    """Write ``ds`` to the netCDF-4 file ``path`` (h5netcdf), atomically. Its attributes
+    are written as they are: nonholo's datasets carry the CF ones (`conventions`)."""
+    path = FsPath(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
     ds.to_netcdf(tmp, engine="h5netcdf")
@@ -71,6 +89,7 @@ def run_dataset(run, robot, scenario_name: str, with_events: bool = False) -> xr
         ds["sample_kind"] = xr.Variable("t", kind.astype(np.int8), {
             "units": "1", "long_name": "sample kind", "flag_values": [0, 1, 2],
             "flag_meanings": "left_limit grid right_limit"})  # fmt: skip
+    ds.attrs.update(global_attrs(_title(robot, scenario_name), "run_dataset"))
     ds.attrs.update(summary_attrs(run.summary, robot))
     return ds
 

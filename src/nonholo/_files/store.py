@@ -4,7 +4,8 @@ Layout (zarr format 3; xarray reads every array of the root group as a variable)
 
     results.zarr/
       zarr.json          root attributes: the config text and its sha256, the versions of
-                         nonholo, jax, diffrax and equinox, the date, robot, scenario, mode
+                         nonholo, jax, diffrax and equinox, the date, robot, scenario, mode,
+                         the CF globals (`conventions`); and the consolidated metadata
       <label>/           grid mode: one coordinate per axis (its values, ``units``)
       run/, <label>/     zip and lhs modes: a ``run`` dimension, the parameters on it
       <variable>/        one array per `Evaluator.variables` entry, dims = `SweepPlan.dims`
@@ -21,9 +22,17 @@ unmarked chunk is computed again. Writing a chunk twice writes the same values (
 task is safe). Two writers whose chunks share a zarr chunk must not write at the same time
 (read-modify-write): the dask executor takes a `distributed.Lock` around each write.
 
+The root zarr.json also holds the metadata of every array and group below it (zarr's
+consolidated metadata, `consolidate`), so ``xarray.open_zarr`` reads the store with one
+request and without a warning. Chunks change no metadata: the consolidated copy is written
+when the store is created, again when it is resumed or its attributes change
+(`SweepStore.update_attrs`), and when a sweep ends (`SweepStore.consolidate`). nonholo
+itself reads each node's own zarr.json.
+
 Opening a store executes no code: `check_store_safe` reads the JSON metadata and refuses
 anything but zarr format 3 with numeric or boolean arrays and the plain codecs (no object
-dtype, no pickle, no format-2 metadata) before xarray opens it.
+dtype, no pickle, no format-2 metadata), in each node's zarr.json and in the consolidated
+copy, before xarray opens it.
 """
 
 from __future__ import annotations
@@ -42,7 +51,14 @@ from pathlib import Path as FsPath
 
 import numpy as np
 
-from .conventions import VERSION_KEYS, versions
+from .conventions import (
+    CONVENTIONS,
+    VERSION_KEYS,
+    append_history,
+    derived_attrs,
+    global_attrs,
+    versions,
+)
 
 STORE_NAME = "results.zarr"
 MANIFEST = "_manifest"
@@ -144,8 +160,9 @@ def chunk_layout(evaluator, num_runs: int) -> str:
 
 def check_store_safe(path: str | FsPath) -> None:
     """Refuse a store whose metadata could make reading it run code or build objects: only
-    zarr format 3, numeric/boolean data types and the codecs in `SAFE_CODECS`. Reads JSON
-    only (nothing is decoded)."""
+    zarr format 3, numeric/boolean data types and the codecs in `SAFE_CODECS`, in every
+    zarr.json and in the consolidated metadata a group's zarr.json holds (what a reader
+    using it sees instead of the nodes' own files). Reads JSON only (nothing is decoded)."""
     path = FsPath(path)
     if not (path / "zarr.json").is_file():
         raise StoreError(f"{path} is not a zarr (format 3) store: no zarr.json")
@@ -154,18 +171,49 @@ def check_store_safe(path: str | FsPath) -> None:
         if found is not None:
             raise StoreError(f"{found}: zarr format 2 metadata is refused (format 3 only)")
     for meta_file in sorted(path.rglob("zarr.json")):
-        meta = json.loads(meta_file.read_text())
-        where = meta_file.parent
-        if meta.get("zarr_format") != 3:
-            raise StoreError(f"{where}: zarr_format {meta.get('zarr_format')!r}, expected 3")
-        if meta.get("node_type") != "array":
-            continue
-        dtype = meta.get("data_type")
-        if not (isinstance(dtype, str) and dtype in SAFE_DATA_TYPES):
-            raise StoreError(f"{where}: data type {dtype!r} refused (numeric or bool only)")
-        if meta.get("storage_transformers"):
-            raise StoreError(f"{where}: storage transformers are refused")
-        _check_codecs(meta.get("codecs", []), where)
+        _check_node(json.loads(meta_file.read_text()), meta_file.parent)
+
+
+def _check_node(meta, where) -> None:
+    if not isinstance(meta, dict):
+        raise StoreError(f"{where}: metadata is not a JSON object")
+    if meta.get("zarr_format") != 3:
+        raise StoreError(f"{where}: zarr_format {meta.get('zarr_format')!r}, expected 3")
+    node = meta.get("node_type")
+    if node == "group":
+        consolidated = meta.get("consolidated_metadata")
+        if consolidated is None:
+            return
+        if not isinstance(consolidated, dict) or consolidated.get("kind") != "inline":
+            raise StoreError(f"{where}: consolidated metadata refused (only kind 'inline')")
+        members = consolidated.get("metadata") or {}
+        if not isinstance(members, dict):
+            raise StoreError(f"{where}: consolidated metadata is not a JSON object")
+        for name, member in members.items():
+            _check_node(member, f"{where} (consolidated metadata of {name!r})")
+        return
+    if node != "array":
+        raise StoreError(f"{where}: node type {node!r} refused (group or array only)")
+    dtype = meta.get("data_type")
+    if not (isinstance(dtype, str) and dtype in SAFE_DATA_TYPES):
+        raise StoreError(f"{where}: data type {dtype!r} refused (numeric or bool only)")
+    if meta.get("storage_transformers"):
+        raise StoreError(f"{where}: storage transformers are refused")
+    _check_codecs(meta.get("codecs", []), where)
+
+
+def consolidate(path: str | FsPath) -> None:
+    """Write the metadata of every node below the store's root into its zarr.json (zarr's
+    consolidated metadata), replacing what was there: ``xarray.open_zarr`` then reads it
+    without a warning. Zarr notes that format 3 does not specify consolidated metadata yet;
+    nonholo knows, so that note is silenced here."""
+    import zarr
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings(
+            "ignore", message="Consolidated metadata is currently not part", category=UserWarning
+        )
+        zarr.consolidate_metadata(str(path), zarr_format=3)
 
 
 def _check_codecs(codecs, where) -> None:
@@ -180,8 +228,10 @@ def _check_codecs(codecs, where) -> None:
 
 
 def _root_attrs(plan, num_chunks: int) -> dict:
+    now = _dt.datetime.now(_dt.UTC)
+    title = f"nonholo sweep: {plan.robot_kind} on {plan.scenario_name}"
     attrs = {
-        "title": f"nonholo sweep: {plan.robot_kind} on {plan.scenario_name}",
+        **global_attrs(title, "sweep", when=now),
         "format": FORMAT,
         "config": plan.config_text,
         "config_sha256": plan.config_sha256,
@@ -194,8 +244,7 @@ def _root_attrs(plan, num_chunks: int) -> dict:
         "num_runs": int(plan.num_runs),
         "num_chunks": int(num_chunks),
         "chunk": int(plan.chunk) if plan.chunk is not None else None,
-        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        **versions(),
+        "created": now.isoformat(timespec="seconds"),
     }
     return _jsonable(attrs)
 
@@ -234,13 +283,31 @@ class SweepStore:
 
     @classmethod
     def open(cls, path: str | FsPath, *, mode: str = "r+") -> SweepStore:
-        """Reopen a store (``mode="r"`` to read only)."""
+        """Reopen a store (``mode="r"`` to read only). Reads each node's own metadata, not
+        the consolidated copy."""
         import zarr
 
         path = FsPath(path)
         if not (path / MANIFEST / "zarr.json").is_file():
             raise StoreError(f"{path} is not a finished nonholo sweep store (no {MANIFEST})")
-        return cls(path, zarr.open_group(path, mode=mode, zarr_format=3))
+        group = zarr.open_group(path, mode=mode, zarr_format=3, use_consolidated=False)
+        return cls(path, group)
+
+    def consolidate(self) -> None:
+        """Refresh the consolidated metadata (`consolidate`): after the store's arrays or
+        attributes changed, and when a sweep ends."""
+        consolidate(self.path)
+
+    def update_attrs(self, attrs: Mapping) -> None:
+        """Set root attributes (those set to None are left out), then refresh the
+        consolidated metadata. The root's zarr.json keeps its consolidated copy
+        meanwhile (the children did not change), so a reader never finds it missing."""
+        import zarr
+
+        group = zarr.open_group(self.path, mode="r+", zarr_format=3)  # keeps the copy
+        group.attrs.update(_attrs(attrs))
+        self.consolidate()
+        self._group = zarr.open_group(self.path, mode="r+", zarr_format=3, use_consolidated=False)
 
     @classmethod
     def create(cls, path: str | FsPath, plan, evaluator, *, layout_sha256: str) -> SweepStore:
@@ -295,7 +362,8 @@ class SweepStore:
             var_extra = {}
         else:
             n = int(plan.num_runs)
-            coord("run", "run", np.arange(n, dtype=np.int64), {"long_name": "run index"})
+            run_attrs = {"units": "1", "long_name": "run index"}
+            coord("run", "run", np.arange(n, dtype=np.int64), run_attrs)
             run_values = plan.run_values()
             for ax in plan.axes:
                 values = np.asarray(run_values[ax.param])
@@ -333,6 +401,7 @@ class SweepStore:
         manifest.create_array(
             "done", shape=(evaluator.num_chunks,), chunks=(1,), dtype="uint8", fill_value=0
         )
+        consolidate(path)
         return cls.open(path)
 
     def done(self) -> np.ndarray:
@@ -522,7 +591,13 @@ def prepare_store(out_dir: str | FsPath, plan, evaluator, *, fresh: bool = False
     with ``resumed`` the number of chunks already finished."""
     decision = inspect_store(out_dir, plan, evaluator, fresh=fresh)
     if decision.action == "resume":
-        return SweepStore.open(decision.path), decision.done
+        store = SweepStore.open(decision.path)
+        history = store.attrs.get("history")
+        what = f"sweep (resumed, {decision.done} of {decision.total} chunks on disk)"
+        # (a store of an earlier nonholo gains the CF globals and its consolidated metadata)
+        attrs = {"Conventions": CONVENTIONS, "history": append_history(history, what)}
+        store.update_attrs(attrs)  # and consolidates
+        return store, decision.done
     if decision.action in ("replace", "remake"):
         shutil.rmtree(decision.path)
     FsPath(out_dir).mkdir(parents=True, exist_ok=True)
@@ -608,5 +683,6 @@ def export_netcdf(out: str | FsPath, to: str | FsPath, *, allow_partial: bool = 
             "chunks computed; finish the sweep or pass --allow-partial"
         )
     ds = ds.load().drop_encoding()
+    ds.attrs = derived_attrs(ds.attrs, "export")  # the store's title, versions and history
     write_dataset(ds, to)
     return to

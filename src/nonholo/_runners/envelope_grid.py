@@ -292,11 +292,12 @@ def envelope_dataset(plan, opts, results):
     coords = {}
     if grid:
         for a in plan.axes:
-            coords[a.label] = (a.label, a.values, {"units": a.units, "parameter": a.param})
+            coords[a.label] = (a.label, a.values, {"units": a.units, "long_name": a.param,
+                                                   "parameter": a.param})  # fmt: skip
     else:
         for a in plan.axes:
-            coords[a.label] = ("run", plan.run_values()[a.param],
-                               {"units": a.units, "parameter": a.param})  # fmt: skip
+            coords[a.label] = ("run", plan.run_values()[a.param], {
+                "units": a.units, "long_name": a.param, "parameter": a.param})  # fmt: skip
     meta = {
         "v_star": ("1", "largest slip-safe speed scale c (profile played c times as fast)", {}),
         "v_A_peak": ("m/s", "peak speed of A at v_star", {}),
@@ -326,14 +327,16 @@ def envelope_dataset(plan, opts, results):
     for k, (u, what, extra) in meta.items():
         data[k] = (dims, results[k].reshape(shape), {"units": u, "long_name": what, **extra})
     ds = xr.Dataset(data, coords=coords)
+    from .._files.conventions import global_attrs, versions
+
+    title = f"nonholo speed envelopes: {plan.robot_kind} on {plan.scenario_name}"
+    ds.attrs.update(global_attrs(title, "envelope"))
     ds.attrs.update({
         "config": plan.config_text, "config_sha256": plan.config_sha256,
         "envelope_speed": opts["speed"], "envelope_lower": opts["lower"],
         "envelope_upper": opts["upper"], "envelope_rtol": opts["rtol"],
         "envelope_fastest": int(opts["fastest"]),
     })  # fmt: skip
-    from .._files.conventions import versions
-
     ds.attrs.update({f"version_{k}": v for k, v in versions().items()})
     return ds
 

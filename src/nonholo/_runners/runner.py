@@ -240,6 +240,7 @@ def run_sweep(
         except KeyboardInterrupt:
             report.interrupted = True
     end = time.perf_counter()
+    store.consolidate()  # the store's consolidated metadata, as the sweep leaves it
     if getattr(executor, "name", None) == "local":
         report.program = getattr(evaluator, "program_source", None)
     # Locally the compile precedes the first chunk; dask workers compile as their first

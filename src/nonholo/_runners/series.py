@@ -7,7 +7,7 @@ duration over ``dt``, spread over the run's own duration), and the named series 
 grid samples go to ``OUT/series.nc`` (netCDF-4): dimensions ``series_run`` and ``sample``;
 ``t`` (s) per run and sample; per run its index in the sweep (``run_index``), its axis
 values (coordinates named by the axes' labels) and its ``status``. The variables carry the
-units and descriptions of ``timeseries.nc``.
+units and descriptions of ``timeseries.nc``; the file the CF globals (`conventions`).
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ import numpy as np
 import xarray as xr
 
 from .._evaluation.runs import STATUS, run
+from .._files.conventions import global_attrs
+from .._files.datasets import series_attrs
 from .._model.params import apply
 from .compute import run_duration
 
@@ -60,20 +62,23 @@ def series_dataset(plan, num_samples: int) -> xr.Dataset:
         status.append(int(result.summary.status))
     dims = ("series_run", "sample")
     ds = xr.Dataset(
-        {name: xr.Variable(dims, np.stack(v), {"units": meta[name][0],
-                                              "long_name": meta[name][1]})
+        {name: xr.Variable(dims, np.stack(v), series_attrs(name, *meta[name]))
          for name, v in data.items()},
         coords={
-            "run_index": ("series_run", idx, {"long_name": "index of the run in the sweep"}),
+            "run_index": ("series_run", idx, {"units": "1",
+                                              "long_name": "index of the run in the sweep"}),
             "t": xr.Variable(dims, np.stack(times), {"units": "s", "long_name": "time"}),
         },
     )  # fmt: skip
     ds["status"] = xr.Variable("series_run", np.asarray(status, np.int8), {
-        "long_name": "run status", "flag_values": list(range(len(STATUS))),
+        "units": "1", "long_name": "run status", "flag_values": list(range(len(STATUS))),
         "flag_meanings": " ".join(STATUS)})  # fmt: skip
     for a in plan.axes:
         ds = ds.assign_coords({a.label: ("series_run", values[a.param][idx],
-                                         {"long_name": a.param})})  # fmt: skip
+                                         {"units": a.units, "long_name": a.param})})  # fmt: skip
+    title = (f"nonholo sweep time series of {len(idx)} runs: {plan.robot_kind} on "
+             f"{plan.scenario_name}")  # fmt: skip
+    ds.attrs.update(global_attrs(title, "sweep"))
     ds.attrs.update(config_sha256=plan.config_sha256, robot=plan.robot_kind,
                     scenario=plan.scenario_name)  # fmt: skip
     return ds
