@@ -4,6 +4,7 @@ sampling step halves, and an infeasible member of a chunk is flagged without dis
 chunk-mates."""
 
 import dataclasses
+import math
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -14,7 +15,15 @@ from conftest import assert_close
 from nonholo._evaluation.runs import INFEASIBLE, OK, run
 from nonholo._files.sweep_file import sweep_from_dict
 from nonholo._model.params import apply
-from nonholo._runners.compute import Evaluator
+from nonholo._runners.compute import (
+    ARENA_HEAP_MAX,
+    CPU_EVALUATION_GROUP,
+    Budget,
+    Evaluator,
+    Footprint,
+    Widths,
+    layout,
+)
 from nonholo._runners.executors import evaluate_chunks
 
 run_jit = eqx.filter_jit(run)
@@ -135,7 +144,7 @@ def test_distinct_geometries_solved_together_and_evaluated_in_groups():
                   "values": [1.0, 1.7, 2.6, 4.0]}],
     }  # fmt: skip
     plan = sweep_from_dict(cfg)
-    ev = Evaluator(plan)
+    ev = Evaluator(plan, Budget.for_device(_Device("cpu")))
     assert (ev.num_chunks, ev.g_c, ev.g_e) == (1, 4, 2)
     grouped = ev.evaluate(0)
     gv, evv, mu, _, _ = ev._inputs(0)
@@ -156,6 +165,106 @@ def test_distinct_geometries_solved_together_and_evaluated_in_groups():
                      unit="J")  # fmt: skip
         assert_close(grouped["peak_slip_ratio"][r], jnp.max(s.peak_slip_ratio), rtol=1e-6,
                      name=f"run {r}: peak slip ratio", unit="1")  # fmt: skip
+
+    # A budget that holds one geometry: four chunks of one, the same results: flags and step
+    # counts exactly, numbers far inside the solver's tolerance (1e-8). A solve alone and one
+    # vmapped over four round differently; a small difference of large terms (an RMS motor
+    # torque) keeps that at up to 2e-10 relative (measured).
+    small = Budget(ev.footprint.bytes(Widths(1, 1, 1)), grouped=True)
+    narrow = Evaluator(plan, small)
+    assert (narrow.num_chunks, narrow.g_c, narrow.g_e, narrow.e_c) == (4, 1, 1, 1)
+    assert narrow.estimated_bytes <= small.bytes < ev.estimated_bytes
+    one_by_one = _all(narrow)
+    for name, values in grouped.items():
+        if values.dtype.kind == "f":
+            assert_close(one_by_one[name], values, rtol=1e-9, name=f"{name}, budgets", unit="SI")
+        else:
+            np.testing.assert_array_equal(one_by_one[name], values, err_msg=name)
+
+
+class _Device:
+    """A stand-in for a JAX device: its platform and what ``memory_stats()`` returns."""
+
+    def __init__(self, platform, stats=None):
+        self.platform, self._stats = platform, stats
+
+    def memory_stats(self):
+        return self._stats
+
+
+def test_the_budget_follows_the_device():
+    """CPU: glibc's arena heap (64 MiB on 64-bit), evaluated in groups; a device that reports
+    its memory: that limit shared by the chunks in flight, half of it kept free, no groups; a
+    device that reports nothing: the CPU's figure, no groups."""
+    assert ARENA_HEAP_MAX == 2 * 4 * 2**20 * 8  # 2 * DEFAULT_MMAP_THRESHOLD_MAX, LP64
+    assert Budget.for_device(_Device("cpu")) == Budget(ARENA_HEAP_MAX, True, "cpu")
+    gpu = _Device("gpu", {"bytes_limit": 60 * 2**30, "bytes_in_use": 2**30})
+    assert Budget.for_device(gpu, in_flight=2) == Budget(15 * 2**30, False, "gpu")
+    assert Budget.for_device(gpu, in_flight=3) == Budget(10 * 2**30, False, "gpu")
+    assert Budget.for_device(_Device("gpu", None)) == Budget(ARENA_HEAP_MAX, False, "gpu")
+
+
+MIB = 2**20
+CPU = Budget(ARENA_HEAP_MAX, grouped=True)
+GPU = Budget(15 * 2**30, grouped=False)
+
+
+@pytest.mark.parametrize("budget", [CPU, GPU, Budget(8 * MIB, True), Budget(3 * MIB, False)])
+@pytest.mark.parametrize("footprint", [
+    Footprint(1_835_008, 1_230_336, 410_112),  # radius_speed_friction: a speed family
+    Footprint(230_272, 0, 3_280_896),  # two_wheel_design: runs on their own
+    Footprint(14_680_960, 0, 1_642_496),  # 16,384 steps, 401 instants
+    Footprint(70 * MIB, 0, 1_000),  # one geometry alone over the CPU's budget
+])  # fmt: skip
+@pytest.mark.parametrize("G, E, K, chunk", [
+    (25, 20, 20, 4096), (100, 100, 100, 10_000), (4096, 1, 1, 4096), (12, 1, 8, 96),
+    (7, 3, 1, 2), (1, 500, 2, 300), (3, 1, 1, 3), (33, 1, 4, 100_000),
+])  # fmt: skip
+def test_the_widths_stay_within_the_budget_and_the_chunk(G, E, K, chunk, footprint, budget):
+    """`layout` (no compile): a chunk's estimated temporaries stay within the budget (or it
+    holds one geometry and one variant), its runs within the user's chunk (at least one
+    evaluation with its friction values), groups divide the geometries, and no chunk is left
+    mostly padding."""
+    w = layout(G, E, K, chunk, footprint, budget)
+    g_c, g_e, e_c = w
+    assert 1 <= g_e <= g_c <= G and 1 <= e_c <= E and g_c % g_e == 0, w
+    assert g_c * e_c * K <= max(chunk, K), w
+    assert footprint.bytes(w) <= budget.bytes or w == (1, 1, 1), (w, footprint.bytes(w))
+    if g_e < g_c:  # groups only on a CPU, of single runs, at most the group width
+        assert budget.grouped and E == 1 and g_e <= CPU_EVALUATION_GROUP and g_c >= 2 * g_e
+    # evened out: less padding than one run (one group) per chunk
+    grouped = g_e < g_c
+    chunks_g, chunks_e = math.ceil(G / g_c), math.ceil(E / e_c)
+    assert chunks_g * g_c - G < chunks_g * (g_e if grouped else 1), w
+    assert chunks_e * e_c - E < chunks_e, w
+    # and not needlessly narrow: one more group (or geometry) would not fit, or not save a chunk
+    if E == 1 or e_c == E:
+        step = g_e if grouped else 1
+        wider = Widths(g_c + step, g_e if grouped else g_c + step, e_c)
+        fits = (wider.g_c <= G and wider.g_c * e_c * K <= max(chunk, K)
+                and footprint.bytes(wider) <= budget.bytes // (2 if grouped else 1))  # fmt: skip
+        assert not (fits and math.ceil(G / wider.g_c) < chunks_g), (w, wider)
+
+
+def test_the_shipped_sweeps_widths_on_a_cpu():
+    """The widths of sweeps/*.toml under the CPU budget (no compile): every chunk within
+    glibc's arena heap by the estimate."""
+    from pathlib import Path
+
+    from nonholo._files.sweep_file import load_sweep
+
+    sweeps = Path(__file__).resolve().parents[1] / "sweeps"
+    expected = {  # (g_c, g_e, e_c), chunks
+        "radius_speed_friction": ((5, 5, 20), 5),
+        "two_wheel_design": ((142, 2, 1), 29),
+        "paper": ((1, 1, 1), 1),
+        "million": ((1, 1, 100), 100),
+        "notebook_small": ((4, 4, 4), 1),
+    }
+    for name, (widths, chunks) in expected.items():
+        ev = Evaluator(load_sweep(sweeps / f"{name}.toml"), CPU)
+        assert ((ev.g_c, ev.g_e, ev.e_c), ev.num_chunks) == (widths, chunks), name
+        assert ev.estimated_bytes <= ARENA_HEAP_MAX, name
 
 
 @pytest.mark.slow  # a sweep of its own (~2 min); tests/test_status.py checks single runs

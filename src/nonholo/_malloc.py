@@ -18,9 +18,8 @@ heaps of at most 64 MiB, so a block larger than that, there, is still mapped and
 every call. XLA packs a call's temporaries into one such block: a chunk whose temporaries
 stay under 64 MiB (``radius_speed_friction``'s 54 MiB) gains, a larger one does not
 (``two_wheel_design`` evaluated 100 geometries at a time: 5.6 MiB per geometry as measured
-with 10 and 16 per chunk; sweeps evaluate at most 10 geometries at a time for this reason,
-`compute.MAX_GEOMETRIES`, and where each has a single run solve up to 100
-together but evaluate them 2 at a time: 30 MiB for two_wheel_design's chunks). One arena
+with 10 and 16 per chunk). On a CPU, sweeps size their chunks to stay under that heap by
+their estimate (`compute.ARENA_HEAP_MAX`, `compute.layout`). One arena
 for all threads (``M_ARENA_MAX = 1``) would cover those too, but was measured to slow
 XLA's compile by ~20%, which outweighs it for most sweeps. It is a no-op where the C
 library is not glibc, and the environment variable ``NONHOLO_MALLOC=default`` turns it off.

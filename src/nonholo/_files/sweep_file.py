@@ -15,7 +15,7 @@ axes to sweep; loaded into a `SweepPlan` (host side, before anything is compiled
     atol = 1e-8
     [sweep]
     mode = "grid"                      # grid (product) | zip (equal lengths) | lhs
-    chunk = 4096                       # optional: runs per compiled batch
+    chunk = 4096                       # optional: at most this many runs per compiled batch
     [[axes]]
     param = "path.segments.1.radius"   # dotted parameter name (`nonholo.params`)
     label = "R1"                       # optional dimension name (default: param)
@@ -65,7 +65,9 @@ from .scenario_file import (
     scenario_from_dict,
 )
 
-#: Runs per compiled batch unless ``[sweep] chunk`` says otherwise.
+#: The most runs per compiled batch unless ``[sweep] chunk`` says otherwise: a cap, not a
+#: width (the batches are as wide as the device's memory budget allows within it,
+#: `nonholo._runners.compute.layout`; results do not depend on it).
 DEFAULT_CHUNK = 4096
 #: At most this many runs in one sweep.
 MAX_RUNS = 100_000_000
@@ -206,8 +208,8 @@ class SweepPlan:
       ``file`` as written, or ``"inline"``.
     - `dt` (s); `duration` (s): the sampled time of every run, or None: each run samples
       its own profile's duration (with ``profile.speed_scale`` = c, the base duration / c).
-    - `mode`: ``"grid"``, ``"zip"`` or ``"lhs"``; `chunk`: runs per compiled batch (at most
-      the number of runs).
+    - `mode`: ``"grid"``, ``"zip"`` or ``"lhs"``; `chunk`: the most runs per compiled batch
+      (at most the number of runs; the batches' widths, `compute.layout`, may be smaller).
     - `series`: time-series names to keep for `series_runs` evenly spread runs (0: none).
     - `envelope`: the ``[envelope]`` table as given, or None.
 

@@ -16,9 +16,9 @@ In grid mode the runs form the product (geometries G) x (profile and dynamics va
 (friction values K). A chunk is a rectangle of that product: ``g_c`` geometries times ``e_c``
 variants (all K friction values broadcast), so each chunk solves ``g_c`` geometries and vmaps
 ``run_on_geometry`` over its variants, ``g_e`` geometries at a time (``g_e < g_c`` only where
-each geometry has a single run: `SINGLE_RUN_GROUP`). In zip and lhs modes each run carries
-its own values; runs share one geometry if no geometry axis is swept, else each run solves
-its own.
+each geometry has a single run, on a CPU). The widths follow from the chunk's estimated
+memory and the device (`layout`, `Budget`). In zip and lhs modes each run carries its own
+values; runs share one geometry if no geometry axis is swept, else each run solves its own.
 
 One function is compiled per sweep (fixed chunk shapes; the last chunk is padded with
 copies of its last run and the padding dropped), so no value retraces it. Where JAX's
@@ -34,6 +34,7 @@ a solo `nonholo.run` on the same instants.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import os
@@ -53,37 +54,129 @@ from .._model.geometry import solve_path_geometry
 from .._model.params import SPEED_SCALE, apply
 
 KINDS = ("geometry", "profile", "dynamics", "limit")
-#: At most this many (geometry, variant) evaluations per compiled chunk. Larger vmapped
-#: chunks (200 evaluations of the paper run) used to hang inside XLA:CPU: batched LAPACK
-#: calls deadlocked its thread pool, and a run has none now (`linalg`). The limit
-#: stays because still larger chunks were no faster (radius_speed_friction.toml: 1.97 s
-#: compute in 3 chunks of up to 204 evaluations, 1.99 s in 9 of 64, on an earlier kernel) and
-#: hold more memory. It was 64 until 100 let radius_speed_friction.toml's 25 geometries of 20
-#: speeds fill 5 chunks with none padded (0.73 -> 0.55-0.62 s), and million.toml (chunk =
-#: 10,000) solve each geometry's speed family once instead of three times.
-MAX_EVALUATIONS = 100
-#: At most this many geometry solves per chunk. A distinct-geometry run holds ~5.6 MiB of
-#: XLA temporaries (the dense solution and its ~2,400 sampled states; two-wheeled paper
-#: run, `compiled.memory_analysis()`): 10 of them fit a malloc thread arena's 64 MiB heap,
-#: which `nonholo._malloc` keeps, and the cache, where 100 do not (two_wheel_design.toml,
-#: 500 geometries on this 2-core machine: 1.75 s in chunks of 10 against 2.65 s in chunks
-#: of 100; 16: 2.9-3.3 s, 5: 2.1 s). Speed-family chunks (5 geometries x 20 speeds in
-#: radius_speed_friction.toml) stay under it.
-MAX_GEOMETRIES = 10
-#: Where every geometry has a single run (a distinct-geometry sweep: one variant each, or
-#: zip / lhs runs with a geometry axis), the solve is a large share of a run and gains from
-#: a wide batch (its steps are small operations), while the evaluation on top is bound by
-#: the memory it streams. A chunk then solves up to `MAX_EVALUATIONS` geometries together
-#: (their dense solutions within `DENSE_BUDGET` bytes, and keeping `MIN_CHUNKS` chunks where
-#: that leaves `MAX_GEOMETRIES` in each) and evaluates them `SINGLE_RUN_GROUP` at a time,
-#: one group after another (`jax.lax.map`). two_wheel_design.toml, 2 chunks at once on this
-#: 2-core machine, max_steps 256: 468-480 runs/s with 10 geometries solved and evaluated
-#: together; 592-638 runs/s solving 100 and evaluating 2 at a time (5 at a time: 524-582;
-#: 1: 531; 100 solved with max_steps 2048, 184 MB of dense solutions: 433).
-SINGLE_RUN_GROUP = 2
-DENSE_BUDGET = 32 * 2**20
-#: A chunk is also the unit of progress, of resumption and of the chunks computed at once.
-MIN_CHUNKS = 8
+
+
+# -- chunk widths ------------------------------------------------------------------------------
+#: The largest heap of a thread's malloc arena in glibc on 64-bit systems: HEAP_MAX_SIZE =
+#: 2 * DEFAULT_MMAP_THRESHOLD_MAX = 2 * 4 MiB * sizeof(long) (glibc, malloc/arena.c and
+#: malloc/malloc.c). XLA:CPU allocates a call's temporaries as one block, which a thread's
+#: arena reuses between calls only below this size (`nonholo._malloc`); a larger one is mapped
+#: and zeroed again on every call. The same figure bounds a chunk on every CPU, so that a sweep
+#: is cut into the same chunks on any of them.
+ARENA_HEAP_MAX = 64 * 2**20
+#: Bytes per grid instant of a chunk's evaluation temporaries: a speed family's share per
+#: geometry (its motion and inverted reaction matrices) and per run, or a run evaluated on
+#: its own (`run_on_geometry`). Fitted, not derived: to XLA:CPU's
+#: `compiled.memory_analysis()` of the chunk functions of the shipped sweeps/*.toml
+#: (radius_speed_friction, million, notebook_small, paper, two_wheel_design: within 15%,
+#: two_wheel_design 13% under).
+FITTED_FAMILY_GEOMETRY_BYTES = 1536
+FITTED_FAMILY_RUN_BYTES = 512
+FITTED_RUN_BYTES = 4096
+#: Runs evaluated together, on a CPU, where each geometry of a chunk has a single run.
+#: Measured, not derived: two_wheel_design.toml on a 2-core x86-64 VM, 100 geometries solved
+#: per chunk and evaluated 1, 2 or 5 at a time: 531, 592-638 and 524-582 runs/s. The
+#: evaluation streams memory, so a wider group does not make it faster.
+CPU_EVALUATION_GROUP = 2
+
+
+class Footprint(NamedTuple):
+    """A chunk's estimated temporaries, by part (bytes): `solve` per geometry solved (its dense
+    solution), `geometry` per geometry evaluated (a speed family's shared part, else 0) and
+    `run` per run evaluated; all friction values of a run ride on it at no cost."""
+
+    solve: int
+    geometry: int
+    run: int
+
+    def bytes(self, widths: Widths) -> int:
+        """The temporaries of a chunk of these widths."""
+        g_c, g_e, e_c = widths
+        return g_c * self.solve + g_e * (self.geometry + e_c * self.run)
+
+
+class Widths(NamedTuple):
+    """A chunk: ``g_c`` geometries solved together and evaluated ``g_e`` at a time (one group
+    after another), each with ``e_c`` of its profile / dynamics variants."""
+
+    g_c: int
+    g_e: int
+    e_c: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Budget:
+    """What one chunk's temporaries may take on a device (`bytes`), and whether a chunk whose
+    geometries have a single run each is evaluated in small groups (`grouped`). `for_device`:
+
+    - CPU: `ARENA_HEAP_MAX`, grouped;
+    - a device that reports its memory (``memory_stats()["bytes_limit"]``, e.g. a GPU): that
+      limit shared by the chunks computed at once (the local executor's `CHUNK_THREADS`), with
+      half of it left to the programs, the chunk's inputs and outputs and the estimate's error
+      (the footprint is fitted on a CPU); not grouped (the batch is what keeps it busy);
+    - any other device: the CPU's figure, not grouped."""
+
+    bytes: int
+    grouped: bool
+    platform: str = "cpu"
+
+    @classmethod
+    def for_device(cls, device=None, in_flight: int | None = None) -> Budget:
+        device = device if device is not None else jax.devices()[0]
+        if device.platform == "cpu":
+            return cls(ARENA_HEAP_MAX, True, "cpu")
+        try:
+            limit = int((device.memory_stats() or {}).get("bytes_limit", 0))
+        except Exception:  # a backend without memory statistics
+            limit = 0
+        if limit <= 0:
+            return cls(ARENA_HEAP_MAX, False, device.platform)
+        if in_flight is None:
+            from .executors import CHUNK_THREADS as in_flight
+        return cls(limit // (2 * max(1, in_flight)), False, device.platform)
+
+
+def _even(total: int, most: int, multiple: int = 1) -> int:
+    """The width, at most ``most`` (a multiple of ``multiple``), that covers ``total`` in the
+    fewest chunks with the least padding."""
+    most = max(multiple, most // multiple * multiple)
+    count = math.ceil(total / most)
+    return min(most, math.ceil(math.ceil(total / count) / multiple) * multiple)
+
+
+def layout(G: int, E: int, K: int, chunk: int, footprint: Footprint, budget: Budget) -> Widths:
+    """The widths of a sweep's chunks, for G geometries with E profile / dynamics variants each
+    and K friction values per run (`Evaluator`), from the user's ``chunk`` (runs), the
+    chunk's estimated temporaries (`footprint`) and the device's `budget`.
+
+    A chunk holds at most ``chunk // K`` evaluations (the friction values ride on each), and
+    its temporaries at most ``budget.bytes`` (but always one geometry and one variant):
+
+    - where a geometry with all its variants fits, as many such geometries as fit
+      (``e_c = E``, ``g_e = g_c``); else one geometry, its variants in blocks as large as fit;
+    - where each geometry has a single run (E == 1) and the budget is grouped (a CPU): the
+      solves take half the budget (their dense solutions) and the evaluation the other half,
+      `CPU_EVALUATION_GROUP` runs at a time, where that makes two groups or more: the solver's
+      many small steps gain from a wide batch, the evaluation does not.
+
+    Each width is then evened out: the fewest chunks its limit allows, as equal as they come
+    (the last one padded). The widths change how runs are batched, not their results (beyond
+    rounding)."""
+    per_chunk = max(1, chunk // K)
+    B = budget.bytes
+    if E == 1 and budget.grouped:
+        half = B // 2
+        per_run = max(1, footprint.geometry + footprint.run)
+        group = max(1, min(CPU_EVALUATION_GROUP, half // per_run))
+        most = min(G, per_chunk, half // max(1, footprint.solve))
+        if most >= 2 * group:
+            return Widths(_even(G, most, group), group, 1)
+    one = footprint.solve + footprint.geometry + E * footprint.run  # a geometry, all variants
+    if E <= per_chunk and one <= B:
+        g = _even(G, max(1, min(G, per_chunk // E, B // one)))
+        return Widths(g, g, E)
+    room = (B - footprint.solve - footprint.geometry) // max(1, footprint.run)
+    return Widths(1, 1, _even(E, max(1, min(E, per_chunk, room))))
 
 
 class VariableInfo(NamedTuple):
@@ -187,9 +280,11 @@ class Evaluator:
       `evaluate(i)` (result arrays for those runs), `compile()` (seconds), `variables`
       (`result_variables`), `num_geometries` (distinct geometry solves of the whole sweep),
       `num_samples` (grid instants per run), `estimated_bytes` (one chunk's temporaries).
+    - ``budget``: the `Budget` the chunk widths are laid out for (default: this process's
+      first JAX device, `Budget.for_device`).
     """
 
-    def __init__(self, plan):
+    def __init__(self, plan, budget: Budget | None = None):
         self.plan = plan
         robot = plan.robot
         self.variables = result_variables(robot)
@@ -210,20 +305,6 @@ class Evaluator:
             self._mu_axes = []
             self._runs = {a.param: np.asarray(values[a.param], float) for a in self._axes}
             self.G, self.E, self.K = (R, 1, 1) if self._geo_axes else (1, R, 1)
-        per_chunk = max(1, min(plan.chunk // self.K, MAX_EVALUATIONS))
-        #: Geometries solved together in a chunk (`g_c`), evaluated ``g_e`` at a time.
-        if self.E == 1:
-            self.g_c, self.g_e = self._single_run_chunk(plan, per_chunk)
-            self.e_c = 1
-        elif self.E <= per_chunk:
-            self.g_c = self.g_e = min(self.G, max(1, per_chunk // self.E), MAX_GEOMETRIES)
-            self.e_c = self.E
-        else:  # blocks of a geometry's variants, as even as they come (the last one padded)
-            self.g_c = self.g_e = 1
-            self.e_c = math.ceil(self.E / math.ceil(self.E / per_chunk))
-        self._e_blocks = math.ceil(self.E / self.e_c)
-        self.num_chunks = math.ceil(self.G / self.g_c) * self._e_blocks
-        self.num_geometries = self.G
         # Variants that differ only in speed scale and dynamic parameters sit at the same
         # distances as the base run (each sampled over its own duration): they share one
         # `SpeedFamily` per geometry (`nonholo.run_scaled`).
@@ -232,6 +313,16 @@ class Evaluator:
         # direct solve per sample is cheaper.)
         self.uses_family = plan.duration is None and profile_axes <= {SPEED_SCALE} and self.E > 1
         self.num_samples = self._num_samples()
+        #: The device's `Budget` and the chunk's `Footprint`, from which `layout` takes the
+        #: widths: ``g_c`` geometries solved together in a chunk, evaluated ``g_e`` at a time,
+        #: each with ``e_c`` variants.
+        self.budget = budget if budget is not None else Budget.for_device()
+        self.footprint = self._footprint()
+        widths = layout(self.G, self.E, self.K, plan.chunk, self.footprint, self.budget)
+        self.g_c, self.g_e, self.e_c = widths
+        self._e_blocks = math.ceil(self.E / self.e_c)
+        self.num_chunks = math.ceil(self.G / self.g_c) * self._e_blocks
+        self.num_geometries = self.G
         self._mu0 = float(np.asarray(robot.mu))
         self._fn = None  # the traced chunk function (evaluated in groups)
         self._fn_sharded = None  # the traced chunk function for sharded calls
@@ -239,38 +330,21 @@ class Evaluator:
         #: Where the unsharded chunk function came from: "traced", "traced, exported to the
         #: cache" or "read from the cache" (no tracing).
         self.program_source: str | None = None
-        self.estimated_bytes = self._estimate_bytes()
+        self.estimated_bytes = self.footprint.bytes(widths)
 
-    def _dense_bytes(self, plan) -> int:
-        """One geometry's dense solution: ``max_steps`` x 16 rows x the state's size."""
-        return (plan.settings.max_steps + 1) * 16 * len(plan.robot.state_names) * 8
-
-    def _single_run_chunk(self, plan, per_chunk: int) -> tuple[int, int]:
-        """``(g_c, g_e)`` where each geometry has a single run: as many geometries as
-        `MAX_GEOMETRIES` (or up to ``per_chunk`` while their dense solutions fit
-        `DENSE_BUDGET` and the sweep keeps `MIN_CHUNKS` chunks), evaluated
-        `SINGLE_RUN_GROUP` at a time where that makes two groups or more."""
-        grow = min(DENSE_BUDGET // self._dense_bytes(plan), math.ceil(self.G / MIN_CHUNKS))
-        width = max(1, min(self.G, per_chunk, max(MAX_GEOMETRIES, grow)))
-        if width < 2 * SINGLE_RUN_GROUP:
-            return width, width
-        return width // SINGLE_RUN_GROUP * SINGLE_RUN_GROUP, SINGLE_RUN_GROUP
-
-    def _estimate_bytes(self) -> int:
-        """One chunk's XLA temporaries, by a model fitted to `compiled.memory_analysis()` of
-        the shipped configs (radius_speed_friction, million, notebook_small, paper,
-        two_wheel_design: within 15%, the last 13% under): each geometry's dense solution
-        (``max_steps`` x 16 rows x the state's size, in doubles), plus per grid instant
-        1.5 KiB per geometry and 0.5 KiB per run of a speed family, or 4 KiB per run
-        evaluated on its own (`run_on_geometry`)."""
+    def _footprint(self) -> Footprint:
+        """The chunk's temporaries by part: each geometry's dense solution (``max_steps`` + 1
+        steps of the solver's dense information, for Dopri8 its 14 stages and the step's two
+        end states, in doubles), and per grid instant the evaluation's `FITTED_*` bytes."""
         plan = self.plan
-        dense = self._dense_bytes(plan)
+        solver = plan.settings.solver
+        tableau = getattr(type(solver), "tableau", None)
+        rows = len(tableau.c) + 1 + 2 if tableau is not None else 16  # Dopri8: 14 + 2
+        solve = (plan.settings.max_steps + 1) * rows * len(plan.robot.state_names) * 8
         n = self.num_samples
         if self.uses_family:
-            runs = self.g_e * n * 1536 + self.g_e * self.e_c * n * 512
-        else:
-            runs = self.g_e * self.e_c * n * 4096
-        return int(self.g_c * dense + runs)
+            return Footprint(solve, n * FITTED_FAMILY_GEOMETRY_BYTES, n * FITTED_FAMILY_RUN_BYTES)
+        return Footprint(solve, 0, n * FITTED_RUN_BYTES)
 
     # -- the index structure -----------------------------------------------------------------
     def _geo_values(self, g: np.ndarray) -> np.ndarray:

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Any
 
-from .._files.store import ChunkWriter, StoreError, SweepStore
+from .._files.store import ChunkWriter, StoreError, SweepStore, chunk_layout
 from .._malloc import keep_freed_memory
 
 
@@ -248,8 +248,17 @@ def _worker_state(job: SweepJob):
     if plan.config_sha256 != job.config_sha256:
         raise StoreError(f"{job.config} changed while the sweep was running")
     evaluator = job.backend.evaluator(plan)
+    store = SweepStore.open(job.store)
+    # Chunk widths follow the device's memory (`compute.Budget`): a worker on another kind of
+    # device would cut the sweep into other chunks than the store's, and chunk i would name
+    # other runs here than in the runner.
+    if chunk_layout(evaluator, int(plan.num_runs)) != store.layout_sha256:
+        raise StoreError(
+            f"this worker cuts {job.config} into other chunks than {job.store} holds "
+            "(chunk widths follow the device: run the workers on the runner's kind of device)"
+        )
     compile_s = compile_evaluator(evaluator, chunk_sharding(job.shard))
-    _WORKER[key] = (evaluator, SweepStore.open(job.store))
+    _WORKER[key] = (evaluator, store)
     return (*_WORKER[key], compile_s)
 
 
