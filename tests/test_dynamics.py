@@ -280,8 +280,8 @@ def test_paper_motor_torques(paper_loads, t0, t1, paper, what):
 
 
 def test_paper_motor_torque_at_rest(paper_loads):
-    """docs/models.md (what differs): at rest the smooth sign turns the rolling resistance off, so the
-    first sample's M_NS (t = 0, accelerating at 0.1 m/s^2 on S1) is the inertial part alone,
+    """docs/models.md (what differs): at rest the smooth sign turns the rolling resistance off,
+    so the first sample's M_NS (t = 0, accelerating at 0.1 m/s^2 on S1) is the inertial part alone,
     (M r^2 + 3 I_z2) (a / r) / i_N = 31.71 * (0.1 / 0.15) / 60 = 0.352333 N m, and M_NS is 0
     after the stop (t > 37.5 s)."""
     L = paper_loads

@@ -90,7 +90,7 @@ def test_reduced_reaction_solve_equals_the_whole_system(kind):
     from nonholo._model.dynamics import reaction_inverse_matrix, reaction_matrix, solve_reactions
 
     robot = nh.robocar_c80() if kind == "three_wheel" else nh.pioneer_2dx()
-    actuated = type(robot).actuated_coordinates
+    actuated = robot.actuated_coordinates  # derived from `actuation` itself
     B = np.asarray(robot.actuation())
     assert np.array_equal(B, np.eye(B.shape[0])[:, list(actuated)])
     rng = np.random.default_rng(3)

@@ -307,31 +307,16 @@ def test_loads_scale_with_the_speed_as_the_speed_family_assumes(kind):
     assert_close(normal, at_1, rtol=0.0, atol=0.0)
 
 
-def test_without_load_transfer_wheel_3_takes_wheel_2s_peak():
-    """Under the optimistic split with h_z = 0, wheels 2 and 3 carry equal loads and forces,
-    so a run searches wheel 2's peak only (`identical_contacts`); with h_z > 0, h_z traced or
-    the default split (the wheels' spin inertia makes their circumferential forces differ),
-    every wheel is searched. The summary is the same either way: the robot closed over
-    (concrete, aliased) against the robot passed in (traced, every wheel searched)."""
+def test_without_load_transfer_wheels_2_and_3_peak_alike():
+    """Under the optimistic split with h_z = 0, wheels 2 and 3 carry equal loads and forces:
+    each searched on its own, their peaks agree (value, instant, component)."""
     robot = nh.robocar_c80(axle_share="optimistic_bound")
-    assert robot.identical_contacts() == {1: 0}
-    assert nh.robocar_c80().identical_contacts() == {}
-    assert _with(robot, h_z=0.3).identical_contacts() == {}
-    assert nh.pioneer_2dx().identical_contacts() == {}
-    seen = []
-    jax.jit(lambda h: seen.append(_with(robot, h_z=h).identical_contacts()) or h)(0.0)
-    assert seen == [{}]
-
     scenario = nh.paper_scenario()
     t = jnp.linspace(0.0, scenario.profile.duration, 101)
     geometry = jax.jit(solve_path_geometry)(robot, scenario.path, scenario.profile.distance(
         t[-1]), nh.SolverSettings(1e-8, 1e-8))  # fmt: skip
-    summary = lambda r: run_on_geometry(r, scenario, geometry, t, polish=False).summary
-    aliased = jax.jit(lambda: summary(robot))()
-    searched = jax.jit(summary)(robot)
-    for name in ("peak_slip_ratio", "peak_slip_time", "peak_slip_s_E", "peak_torque",
-                 "energy", "peak_power"):  # fmt: skip
-        assert_close(getattr(aliased, name), getattr(searched, name), rtol=1e-12, name=name)
-    assert np.array_equal(aliased.peak_slip_component, searched.peak_slip_component)
-    ratio = np.asarray(aliased.peak_slip_ratio)
-    assert ratio[0] == ratio[1]
+    s = jax.jit(lambda r: run_on_geometry(r, scenario, geometry, t, polish=False).summary)(robot)
+    ratio, when = np.asarray(s.peak_slip_ratio), np.asarray(s.peak_slip_time)
+    assert abs(ratio[0] - ratio[1]) <= 1e-12 * ratio[0], ratio
+    assert abs(when[0] - when[1]) <= 1e-9, when
+    assert s.peak_slip_component[0] == s.peak_slip_component[1]

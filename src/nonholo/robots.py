@@ -1,5 +1,6 @@
 """Robot models and what a new robot declares: its parts (`Coordinate`, `Part`, `Actuator`),
-derived from `AbstractRobot`."""
+derived from `AbstractRobot`, and the registry of robot kinds that sweep files name
+(`ROBOTS`: kind -> preset function). docs/robots.md walks through adding a robot."""
 
 from ._model.robots import ROBOTS as ROBOTS
 from ._model.robots import AbstractRobot as AbstractRobot

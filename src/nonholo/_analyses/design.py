@@ -119,15 +119,11 @@ class DesignProblem(eqx.Module):
 def speed_actuators(robot, motors: Sequence[str] | None = None) -> list[int]:
     """Indices of the actuators whose motor speeds the speed limit bounds: those of the
     motor series ``motors``, or (None) every actuator with a motor of its own that enters
-    the robot's drive moment (`AbstractRobot.drive_torque`, linear in the moments: its
-    coefficients are read from unit moments)."""
+    the robot's drive moment (`AbstractRobot.drive_actuators`, read off `drive_torque`)."""
     if motors is not None:
         names = [a.motor_series for a in robot.actuators]
         return [names.index(m) for m in motors]
-    nu = len(robot.actuators)
-    coef = np.asarray(robot.drive_torque(jnp.eye(nu)))
-    return [j for j, a in enumerate(robot.actuators)
-            if a.motor_series is not None and coef[j] != 0.0]  # fmt: skip
+    return [j for j in robot.drive_actuators if robot.actuators[j].motor_series is not None]
 
 
 def _num_samples(problem: DesignProblem) -> int:

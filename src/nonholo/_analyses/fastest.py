@@ -197,7 +197,7 @@ def _coefficients(robot, scenario, y, piece) -> _Coefficients:
         qd, qdd = d1 * v, d2 * v**2 + d1 * a
         u, lam, _ = inverse_dynamics(robot.kinetic_energy, robot.load_constraints,
                                      lambda q, qd: Q, B, q, qd, qdd,
-                                     type(robot).actuated_coordinates)  # fmt: skip
+                                     robot.actuated_coordinates)  # fmt: skip
         return (*friction_cones(robot, q, qd, qdd, lam), u)
 
     zero = jnp.zeros(nq)

@@ -358,11 +358,12 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     duration = t[-1] - t[0]
     span = jnp.where(duration > 0, duration, 1.0)
     rms_motor = jnp.sqrt(total((u_s / ratios) ** 2, (u_q / ratios) ** 2) / span)
+    drive_ratio = robot.drive_gear_ratio()
     if robot.drive_actuator is not None:  # the drive moment is that actuator's moment
         k = robot.drive_actuator
-        rms_drive_motor = rms_motor[k] * (ratios[k] / ratios[0])
+        rms_drive_motor = rms_motor[k] * (ratios[k] / drive_ratio)
     else:
-        drive = lambda u: jax.vmap(robot.drive_torque)(u) / ratios[0]
+        drive = lambda u: jax.vmap(robot.drive_torque)(u) / drive_ratio
         rms_drive_motor = jnp.sqrt(total(drive(u_s) ** 2, drive(u_q) ** 2) / span)
     # Energy since t[0] at each sample: cumulative over the time-ordered intervals (for the
     # loads' series; a summary alone does not form it).
@@ -391,15 +392,11 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     frozen = jax.lax.stop_gradient((robot, scenario, geometry))
 
     # Each metric is searched, except the drive moment where it is one actuator's moment
-    # (`AbstractRobot.drive_actuator`): the same values, so the same peak at the same instant.
+    # (`AbstractRobot.drive_actuator`, derived from the robot's `drive_torque`): the same
+    # values, so the same peak at the same instant.
     M = g.shape[1]
     drive_k = nw + nu
     alias = {drive_k: nw + robot.drive_actuator} if robot.drive_actuator is not None else {}
-    # Likewise a contact whose loads equal another's at every sample (`identical_contacts`):
-    # its slip ratio and its load ratio.
-    for k, other in robot.identical_contacts().items():
-        alias[k] = other
-        alias[nw + nu + 2 + k] = nw + nu + 2 + other
     searched = [k for k in range(M) if k not in alias]
     where = np.array([searched.index(alias.get(k, k)) for k in range(M)])
     idx = np.array(searched)
@@ -457,7 +454,7 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
         peak_torque=nan(peak[nw:nw + nu]), peak_torque_time=nan(peak_t[nw:nw + nu]),
         peak_motor_torque=nan(peak[nw:nw + nu] / ratios), rms_motor_torque=nan(rms_motor),
         peak_drive_torque=nan(peak[nw + nu]),
-        peak_drive_motor_torque=nan(peak[nw + nu] / ratios[0]),
+        peak_drive_motor_torque=nan(peak[nw + nu] / drive_ratio),
         rms_drive_motor_torque=nan(rms_drive_motor), energy=nan(energy),
         peak_power=nan(peak[nw + nu + 1]), travel_time=profile.duration,
         min_load_ratio=nan(min_load_ratio), min_load_time=nan(peak_t[lr]),

@@ -10,10 +10,35 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+#: The figures of the source paper that a run's figures reproduce, per robot kind: figure ->
+#: the paper's figure number. Titles cite these numbers and file names carry them
+#: (``fig5_path.png``); a robot kind not listed (a robot of the user's) gets titles without a
+#: citation and plain file names (``path.png``, ``kinematics.png``, ``loads.png``).
+PAPER_FIGURES = {
+    "three_wheel": {"path": 5, "kinematics": 6, "loads": 8},
+    "two_wheel": {"path": 5, "kinematics": 7, "loads": 8},
+}
+
+
+def paper_figure(robot, figure: str) -> int | None:
+    """The paper's number of ``figure`` (``"path"``, ``"kinematics"``, ``"loads"``) for
+    ``robot``'s kind (`PAPER_FIGURES`), or None."""
+    return PAPER_FIGURES.get(robot.kind, {}).get(figure)
+
+
+def _cite(title: str, number: int | None) -> str:
+    return title if number is None else f"{title} (paper Fig. {number})"
+
+
+def _file_name(robot, figure: str) -> str:
+    number = paper_figure(robot, figure)
+    return f"{figure}.png" if number is None else f"fig{number}_{figure}.png"
+
 
 def path_figure(ds, path=None, robot=None):
-    """The paper's Fig. 5: the guide path and the traces of the robot's points (every
-    ``x_<p>``/``y_<p>`` pair of the dataset; ``robot``, if given, names them)."""
+    """The guide path and the traces of the robot's points (every ``x_<p>``/``y_<p>`` pair
+    of the dataset; ``robot``, if given, names them); for the shipped robots the paper's
+    figure of `PAPER_FIGURES`."""
     fig, ax = plt.subplots(figsize=(7, 6), layout="constrained")
     if path is not None:
         import jax
@@ -53,17 +78,14 @@ def _panels(ds, panels, title):
 
 def kinematics_figure(ds, robot):
     """The robot's kinematics figure, panel by panel as ``robot.kinematics_panels`` declares
-    (the paper's Fig. 6 for the three-wheeled robot, Fig. 7 for the two-wheeled one); without
-    a declaration: the wheel speeds, each reported coordinate, and the speed of A."""
+    (for the shipped robots the paper's figure of `PAPER_FIGURES`); without a declaration:
+    the wheel speeds, each reported coordinate, and the speed of A."""
     panels = list(robot.kinematics_panels)
     if not panels:
         panels = [(tuple(f"omega_{w}" for w in robot.wheel_names), "wheel speed [rad/s]")]
         panels += [((c.name,), f"{c.name} [{c.units}]") for c in robot.coordinate_parts if c.report]
         panels.append((("v_A",), "v_A [m/s]"))
-    title = f"{robot.kind} kinematics"
-    if robot.paper_figure is not None:
-        title += f" (paper Fig. {robot.paper_figure})"
-    return _panels(ds, panels, title)
+    return _panels(ds, panels, _cite(f"{robot.kind} kinematics", paper_figure(robot, "kinematics")))
 
 
 def save(fig, path) -> None:
@@ -72,26 +94,28 @@ def save(fig, path) -> None:
 
 
 def run_figures(ds, robot, path, out_dir) -> list:
-    """Write a run's figures into ``out_dir``: ``fig5_path.png``, the kinematics figure
-    (``fig<N>_kinematics.png`` with the robot's paper figure number, else
-    ``kinematics.png``) and ``fig8_loads.png`` (if the dataset has loads). Returns the paths."""
+    """Write a run's figures into ``out_dir``: the path figure, the kinematics figure and
+    (if the dataset has loads) the loads figure, named after the paper's figure that each
+    reproduces for the robot's kind (`PAPER_FIGURES`: ``fig5_path.png``,
+    ``fig6_kinematics.png`` or ``fig7_kinematics.png``, ``fig8_loads.png``), else
+    ``path.png``, ``kinematics.png``, ``loads.png``. Returns the paths."""
     from pathlib import Path as FsPath
 
     out_dir = FsPath(out_dir)
-    written = [out_dir / "fig5_path.png"]
+    written = [out_dir / _file_name(robot, "path")]
     save(path_figure(ds, path, robot), written[-1])
-    number = robot.paper_figure
-    written.append(out_dir / (f"fig{number}_kinematics.png" if number else "kinematics.png"))
+    written.append(out_dir / _file_name(robot, "kinematics"))
     save(kinematics_figure(ds, robot), written[-1])
     if "drive_motor_torque" in ds:
-        written.append(out_dir / "fig8_loads.png")
+        written.append(out_dir / _file_name(robot, "loads"))
         save(loads_figure(ds, robot), written[-1])
     return written
 
 
 def loads_figure(ds, robot):
-    """The paper's Fig. 8: drive motor torque, multipliers, friction on each wheel contact
-    against its mu N limit, and the other actuators' moments (as the robot declares them)."""
+    """Drive motor torque, multipliers, friction on each wheel contact against its mu N
+    limit, and the other actuators' moments (as the robot declares them); for the shipped
+    robots the paper's figure of `PAPER_FIGURES`."""
     contacts = list(robot.wheel_contacts)
     lambdas = [v for v in ds.data_vars if v.startswith("lambda_")]
     others = [a.series for a in robot.actuators if a.series != "drive_torque"]
@@ -119,7 +143,7 @@ def loads_figure(ds, robot):
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("t [s]")
-    fig.suptitle(f"{robot.kind} loads (paper Fig. 8)")
+    fig.suptitle(_cite(f"{robot.kind} loads", paper_figure(robot, "loads")))
     return fig
 
 

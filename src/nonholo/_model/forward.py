@@ -72,7 +72,7 @@ def simulate_forward(
         z, zd, zdd = kinematics_at(robot, scenario, y_ref, v, a)
         u, _, _ = inverse_dynamics(robot.kinetic_energy, robot.load_constraints,
                                 robot.passive_forces, B, z[1:], zd[1:], zdd[1:],
-                                type(robot).actuated_coordinates)  # fmt: skip
+                                robot.actuated_coordinates)  # fmt: skip
         if kp is not None:
             u = u + kp * (B.T @ (z[1:] - q))
         if kd is not None:

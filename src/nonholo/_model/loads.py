@@ -55,7 +55,8 @@ class Loads(eqx.Module):
       `friction_limit` mu N (N), shape (n, nw) (`AbstractRobot.wheel_loads`);
       `normal_load_static`: each contact's static load (`AbstractRobot.normal_loads`), (nw,)
     - `drive`: the robot's drive moment (`AbstractRobot.drive_torque`) and `drive_motor` the
-      same at the motor side (N m)
+      same at the motor side, over the drive's gear ratio (`AbstractRobot.drive_gear_ratio`)
+      (N m)
     - `power` (W) and `energy` (J) of the actuators
     - `regularised`: per sample, whether a rate that enters a resistance through the smooth
       sign (``robot.smooth_sign_coordinates``) lies within `REGULARISED_WIDTHS` sign widths
@@ -147,7 +148,7 @@ def loads_at(robot, q, qd, qdd):
         q,
         qd,
         qdd,
-        type(robot).actuated_coordinates,
+        robot.actuated_coordinates,
     )
     friction, normal = robot.wheel_loads(q, qd, qdd, lam)
     return u, lam, friction, normal, result
@@ -163,7 +164,7 @@ def reaction_inverse(robot, q: Float[Array, "n nq"]) -> tuple[Array, lx.RESULTS]
 
     def one(q):
         inv = reaction_inverse_matrix(robot.load_constraints, B, q,
-                                      type(robot).actuated_coordinates)  # fmt: skip
+                                      robot.actuated_coordinates)  # fmt: skip
         ok = jnp.all(jnp.isfinite(inv))
         return inv, lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.singular)
 
@@ -220,7 +221,8 @@ def loads_from_solution(robot, motion: Motion, x: Float[Array, "n nq"], results,
     ok = motion.ok & ~jnp.any(failed) & finite & also_ok
     floats = dict(
         primary, energy=energy, u_motor=u / ratios, drive=robot.drive_torque(u),
-        drive_motor=robot.drive_torque(u) / ratios[0], friction_limit=robot.mu * normal,
+        drive_motor=robot.drive_torque(u) / robot.drive_gear_ratio(),
+        friction_limit=robot.mu * normal,
     )  # fmt: skip
     floats = {k: jnp.where(ok, x, jnp.nan) for k, x in floats.items()}
     return Loads(t=motion.t, **floats, normal_load_static=robot.normal_loads(),

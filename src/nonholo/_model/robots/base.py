@@ -1,11 +1,17 @@
-r"""The interface every robot implements.
+r"""The interface every robot implements, and what the library derives from it.
 
 A robot is an `eqx.Module` whose physical parameters are array leaves. Its kinematics is a
 driftless ODE in the distance $\sigma$ travelled by point A (docs/models.md):
 the *geometry state* ``y`` holds the path parameter $s$ of the sensor point E first, then
 whatever the robot integrates. From ``y`` the robot builds its generalised coordinates ``q``;
 rates and accelerations follow by the chain rule (`nonholo`). For the dynamics the
-robot provides its kinetic energy, Pfaffian constraints and generalised forces.
+robot provides its kinetic energy, Pfaffian constraints, generalised forces, actuator map,
+ground forces and normal loads. docs/robots.md walks through adding a robot.
+
+What the generic code needs beyond the declarations (which coordinates the actuators drive,
+which actuators make up the drive moment, which contacts carry the same loads) the library
+reads off the declarations themselves (`derive_structure`), by evaluating them eagerly on
+concrete values: no robot states it.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ import abc
 from typing import ClassVar, NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -66,7 +73,7 @@ class AbstractRobot(eqx.Module):
     - `point_parts`: the points `points` returns; ``"A"`` (the point whose speed the profile
       prescribes) and ``"E"`` (the sensor point on the guide path) are always among them.
     - `actuators`: the actuators, in the order of the columns of `actuation`.
-    - `contacts`: the wheel-ground contacts whose friction `contact_forces` returns.
+    - `contacts`: the wheel-ground contacts whose friction `friction_forces` returns.
     - `smooth_sign_coordinates`: coordinates whose rate enters a resistance through the
       smooth sign tanh(rate / sign_width); where such a rate is within a few widths of zero
       the resistance, and any moment that balances it, depends on the regularisation.
@@ -74,18 +81,16 @@ class AbstractRobot(eqx.Module):
       `geometry_rhs`, `kinematic_margin`); a sweep over any other parameter reuses the
       solved geometry.
     - `kinematics_panels`: the kinematics figure, panel by panel: (series names, axis label).
-    - `paper_figure`: the number of the paper's kinematics figure this robot reproduces.
-    - `actuated_coordinates`: where each actuator drives one coordinate of its own, the
-      index in ``q`` of actuator j's coordinate; `actuation` must then be exactly that
-      selection of the identity's columns (tests/test_linalg.py checks the robots here). The
-      inverse dynamics then eliminates only the multipliers' square system
-      (`dynamics.solve_reactions`); None: the whole reaction system.
-    - `drive_actuator`: the index of the actuator whose moment `drive_torque` is, where it is
-      one actuator's (then the drive moment's peak is that actuator's, not searched again);
-      None where the drive moment combines several.
+    - `positive_fields`: the parameters that must be > 0 (checked at construction; `mu` and
+      `sign_width` always are).
+
+    Parameters every robot has (fields of its own): `mu`, the sliding friction coefficient of
+    its contacts (the no-slip limit mu N), and `sign_width`, the width of `smooth_sign`.
 
     Derived from these for convenience: `coordinate_names`, `wheel_names`, `point_names`,
-    `actuator_names`, `wheel_contacts` (tuples of the parts' names).
+    `actuator_names`, `wheel_contacts` (tuples of the parts' names). Derived by evaluating
+    the declarations (`derive_structure`): `actuated_coordinates`, `drive_actuators`,
+    `drive_actuator`, `drive_gear_ratio`.
     """
 
     kind: ClassVar[str]
@@ -97,10 +102,7 @@ class AbstractRobot(eqx.Module):
     contacts: ClassVar[tuple[Part, ...]]
     smooth_sign_coordinates: ClassVar[tuple[str, ...]] = ()
     kinematic_fields: ClassVar[tuple[str, ...]] = ()
-    actuated_coordinates: ClassVar[tuple[int, ...] | None] = None
     kinematics_panels: ClassVar[tuple[tuple[tuple[str, ...], str], ...]] = ()
-    paper_figure: ClassVar[int | None] = None
-    drive_actuator: ClassVar[int | None] = None
     positive_fields: ClassVar[tuple[str, ...]] = ()
 
     coordinate_names: ClassVar[tuple[str, ...]]
@@ -126,7 +128,8 @@ class AbstractRobot(eqx.Module):
                 raise TypeError(f"{cls.__name__}.point_parts must include {sorted(missing)}")
 
     def __check_init__(self):
-        for name in self.positive_fields:
+        # mu and sign_width are every robot's; the robot names its other positive fields
+        for name in dict.fromkeys((*self.positive_fields, "mu", "sign_width")):
             check_positive(type(self).__name__, name, getattr(self, name))
 
     # -- kinematics --------------------------------------------------------------------------
@@ -163,6 +166,10 @@ class AbstractRobot(eqx.Module):
         """Pfaffian no-slip constraint matrix A(q), such that A(q) qd = 0 (shape (nc, nq))."""
 
     # -- dynamics (the constrained-Lagrange engine, `dynamics`, uses these) ------------
+    #: Sliding friction coefficient of the wheel-ground contacts (-): a contact slips where
+    #: its friction reaches mu times its normal load.
+    mu: eqx.AbstractVar[Array]
+    #: Width of the smooth sign of the resistances, `smooth_sign` (rad/s or m/s).
     sign_width: eqx.AbstractVar[Array]
 
     @abc.abstractmethod
@@ -224,14 +231,6 @@ class AbstractRobot(eqx.Module):
         normal = self.dynamic_normal_loads(q, qd, qdd)
         return self.friction_forces(q, qdd, lam, normal), normal
 
-    def identical_contacts(self) -> dict[int, int]:
-        """Contacts whose friction and normal load equal another's at every sample, for these
-        parameter values: ``{contact: the contact it equals}`` (indices into
-        `wheel_contacts`). A run takes such a contact's peak from the other's search instead
-        of searching again (`nonholo`). Decided on concrete values only (a traced
-        parameter gives none). The default: none."""
-        return {}
-
     def friction_cones(self, q: Array, qd: Array, qdd: Array, lam: Array
                        ) -> tuple[Array, Array, Array]:  # fmt: skip
         """The no-slip conditions of one sample as friction cones |F_c| <= mu N_c, with F_c
@@ -258,6 +257,154 @@ class AbstractRobot(eqx.Module):
     def smooth_sign(self, x):
         """tanh(x / sign_width): the sign of a rate, smooth so that loads are differentiable."""
         return jnp.tanh(x / self.sign_width)
+
+    # -- derived from the declarations (`derive_structure`); no robot states these ---------
+    @property
+    def actuated_coordinates(self) -> tuple[int, ...] | None:
+        """Where each actuator drives one coordinate of its own (`actuation` is exactly a
+        selection of the identity's columns): the index in ``q`` of actuator j's coordinate.
+        The inverse dynamics then eliminates only the multipliers' square system
+        (`dynamics.solve_reactions`); None: the whole reaction system."""
+        return derive_structure(self).actuated_coordinates
+
+    @property
+    def drive_actuators(self) -> tuple[int, ...]:
+        """The actuators whose moments enter the drive moment (`drive_torque`)."""
+        return derive_structure(self).drive_actuators
+
+    @property
+    def drive_actuator(self) -> int | None:
+        """The actuator whose moment the drive moment is, where it is one actuator's (then
+        the drive moment's peak is that actuator's, not searched again); None where the
+        drive moment combines several."""
+        return derive_structure(self).drive_actuator
+
+    def drive_gear_ratio(self) -> Array:
+        """The gear ratio of the drive: the drive moment at the motor side is `drive_torque`
+        over it. That of the first actuator in `drive_actuators` (the drive's actuators are
+        taken to share one ratio, as the two-wheeled robot's two drive motors do)."""
+        return self.gear_ratios()[self.drive_actuators[0]]
+
+
+class Structure(NamedTuple):
+    """What the library reads off a robot's declarations (`derive_structure`).
+
+    - `actuated_coordinates`: the coordinate each actuator drives, where `actuation` is a
+      selection of the identity's columns at every probe; else None.
+    - `drive_actuators`: the actuators with a nonzero coefficient in `drive_torque` (linear
+      in the moments) at some probe.
+    - `drive_actuator`: k where `drive_torque` returns actuator k's moment itself (bit for bit)
+      at every probe; else None."""
+
+    actuated_coordinates: tuple[int, ...] | None
+    drive_actuators: tuple[int, ...]
+    drive_actuator: int | None
+
+
+#: How many probes `derive_structure` evaluates, and the seed of their random values.
+PROBES, PROBE_SEED = 3, 20240607
+_STRUCTURES: dict = {}
+_CACHE_SIZE = 256
+
+
+def _probe_key(robot):
+    """The cache key of a robot's structure: its class, its tree structure (static fields
+    included), and per leaf its shape and dtype, and its value where it is concrete. None
+    where a part is not hashable (then nothing is cached)."""
+    leaves, treedef = jax.tree_util.tree_flatten(robot)
+    key = [type(robot), treedef]
+    for x in leaves:
+        if isinstance(x, jax.core.Tracer):
+            key.append(("traced", np.shape(x), str(x.dtype)))
+        else:
+            a = np.asarray(x)
+            key.append(("value", a.shape, str(a.dtype), a.tobytes()))
+    try:
+        hash(tuple(key))
+    except TypeError:
+        return None
+    return tuple(key)
+
+
+def _probes(robot, rng):
+    """`PROBES` copies of ``robot`` on concrete values: its concrete leaves as they are, each
+    traced leaf (a swept or differentiated parameter) at a generic value, random in [0.5, 2)
+    and drawn anew for each probe. Built without ``__init__`` (no checks: a generic value need
+    not be a valid design; the structure is read, not the physics)."""
+    leaves, treedef = jax.tree_util.tree_flatten(robot)
+    for _ in range(PROBES):
+        new = []
+        for x in leaves:
+            if not isinstance(x, jax.core.Tracer):
+                new.append(x)
+                continue
+            shape, dtype = np.shape(x), np.dtype(x.dtype)
+            if np.issubdtype(dtype, np.floating):
+                new.append(rng.uniform(0.5, 2.0, size=shape).astype(dtype))
+            else:
+                new.append(np.ones(shape, dtype))
+        yield jax.tree_util.tree_unflatten(treedef, new)
+
+
+def _selection(B: np.ndarray) -> tuple[int, ...] | None:
+    """The rows of a selection of the identity's columns (one entry per column, exactly 1,
+    in distinct rows), else None."""
+    rows = []
+    for j in range(B.shape[1]):
+        nz = np.flatnonzero(B[:, j])
+        if len(nz) != 1 or B[nz[0], j] != 1.0:
+            return None
+        rows.append(int(nz[0]))
+    return tuple(rows) if len(set(rows)) == len(rows) else None
+
+
+def _read_structure(robot) -> Structure:
+    rng = np.random.default_rng(PROBE_SEED)
+    name = type(robot).__name__
+    nu = len(robot.actuators)
+    selections, drive_coef, drive_is = set(), set(), set()
+    with jax.ensure_compile_time_eval():
+        for probe in _probes(robot, rng):
+            B = np.asarray(probe.actuation(), dtype=float)
+            if B.shape != (len(robot.coordinate_names), nu):
+                raise TypeError(
+                    f"{name}.actuation() has shape {B.shape}; the robot declares "
+                    f"{len(robot.coordinate_names)} coordinates and {nu} actuators"
+                )
+            selections.add(_selection(B))
+            eye = jnp.eye(nu)
+            coef = [float(np.asarray(probe.drive_torque(eye[j]))) for j in range(nu)]
+            drive_coef.update(j for j in range(nu) if coef[j] != 0.0)
+            u = jnp.asarray(rng.normal(size=nu))
+            drive = np.asarray(probe.drive_torque(u))
+            drive_is.add(tuple(j for j in range(nu) if drive == np.asarray(u[j])))
+    if not drive_coef:
+        raise TypeError(f"{name}.drive_torque depends on no actuator")
+    drive_actuators = tuple(sorted(drive_coef))
+    drive = drive_is.pop() if len(drive_is) == 1 else ()
+    return Structure(
+        actuated_coordinates=selections.pop() if len(selections) == 1 else None,
+        drive_actuators=drive_actuators,
+        drive_actuator=drive[0] if len(drive) == 1 and drive == drive_actuators else None,
+    )
+
+
+def derive_structure(robot) -> Structure:
+    """The `Structure` of ``robot``, read off its declarations by evaluating them eagerly (no
+    jit: numpy and JAX on concrete values, also while ``robot`` is being traced) at `PROBES`
+    probes: `actuation`, and `drive_torque` at unit and at random moments. Each probe takes
+    the robot's concrete parameters as they are and its traced ones at generic random values,
+    so a structure that holds only at special values of a traced parameter is not seen (the
+    safe side: the general path is taken). Cached per class, tree structure and concrete
+    values."""
+    key = _probe_key(robot)
+    if key is None:
+        return _read_structure(robot)
+    if key not in _STRUCTURES:
+        if len(_STRUCTURES) >= _CACHE_SIZE:
+            _STRUCTURES.clear()
+        _STRUCTURES[key] = _read_structure(robot)
+    return _STRUCTURES[key]
 
 
 #: How the lumped force of a rigid axle is shared between its two wheels (`axle_share` of

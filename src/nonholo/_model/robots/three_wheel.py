@@ -134,9 +134,6 @@ class ThreeWheelRobot(AbstractRobot):
         (("v_A",), "v_A [m/s]"),
     )
     kinematic_fields: ClassVar[tuple[str, ...]] = ("l", "k", "r")
-    actuated_coordinates: ClassVar[tuple[int, ...] | None] = (4, 5)  # M_n on psi, M_s on phi
-    paper_figure: ClassVar[int | None] = 6
-    drive_actuator: ClassVar[int | None] = 0  # the drive moment M_n (`drive_torque`)
     positive_fields: ClassVar[tuple[str, ...]] = (
         "l", "l2", "k", "r", "m1", "m2", "m4", "I_x2", "I_x4", "I_z1", "I_z2",
         "mu", "i_N", "i_s", "g", "sign_width",
@@ -365,16 +362,6 @@ class ThreeWheelRobot(AbstractRobot):
         zero = jnp.zeros_like(d)
         half = 0.5 * f2z
         return jnp.stack([half + jnp.stack([d, zero]), half - jnp.stack([d, zero]), f4])
-
-    def identical_contacts(self) -> dict[int, int]:
-        """Under the optimistic split without load transfer (a concrete h_z = 0) wheels 2 and
-        3 carry equal loads and equal halves of the substitute wheel's force, bit for bit:
-        wheel 3's peak is wheel 2's. Under the default split their circumferential forces
-        differ by the wheels' spin inertia (`friction_forces`): none."""
-        if self.axle_share != "optimistic_bound":
-            return {}
-        h_z = concrete(self.h_z)
-        return {1: 0} if h_z is not None and h_z.ndim == 0 and float(h_z) == 0.0 else {}
 
     def friction_cones(self, q: Array, qd: Array, qdd: Array, lam: Array
                        ) -> tuple[Array, Array, Array]:  # fmt: skip

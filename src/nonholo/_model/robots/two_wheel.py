@@ -136,9 +136,6 @@ class TwoWheelRobot(AbstractRobot):
         (("v_A",), "v_A [m/s]"),
     )
     kinematic_fields: ClassVar[tuple[str, ...]] = ("r", "l2", "r2", "l1", "l")
-    # tau_2 on alpha_2, tau_3 on alpha_3, tau_beta on beta
-    actuated_coordinates: ClassVar[tuple[int, ...] | None] = (3, 4, 5)
-    paper_figure: ClassVar[int | None] = 7
     positive_fields: ClassVar[tuple[str, ...]] = (
         "r", "l2", "r2", "l1", "l", "mu", "g", "m1", "m2", "m4", "I_z1", "I_x2", "I_z2",
         "I_x4", "I_z4", "i_N", "sign_width",
