@@ -50,6 +50,7 @@ import numpy as np
 import xarray as xr
 
 from .._errors import ConfigError
+from .._evaluation import metrics as _metrics
 from .._evaluation import runs as _runs
 from .._evaluation.runs import STATUS, Summary, run_on_geometry
 from .._model import params as P
@@ -66,31 +67,10 @@ EXTERNAL_METRICS = {
 
 
 def summary_metrics(robot) -> dict[str, tuple[Callable[[Summary], jax.Array], str, str]]:
-    """``name -> (extract from a Summary, units, description)``, named as a sweep's result
-    variables (`compute.result_variables`) from the robot's declarations."""
-    out: dict = {}
-    for j, w in enumerate(robot.wheel_contacts):
-        out[f"peak_slip_ratio_{w}"] = (lambda s, j=j: s.peak_slip_ratio[j], "1",
-                                       f"largest slip ratio of wheel {w}")  # fmt: skip
-    out["peak_slip_ratio"] = (lambda s: jnp.max(s.peak_slip_ratio), "1",
-                              "largest slip ratio over the wheels")  # fmt: skip
-    out["peak_drive_torque"] = (lambda s: s.peak_drive_torque, "N m", "largest |drive moment|")
-    out["peak_drive_motor_torque"] = (lambda s: s.peak_drive_motor_torque, "N m",
-                                      "largest |drive moment| at the motor side")  # fmt: skip
-    out["rms_drive_motor_torque"] = (lambda s: s.rms_drive_motor_torque, "N m",
-                                     "RMS drive moment at the motor side")  # fmt: skip
-    for i, a in enumerate(robot.actuators):
-        out[f"peak_{a.series}"] = (lambda s, i=i: s.peak_torque[i], "N m",
-                                   f"largest |{a.description}|")  # fmt: skip
-        if a.motor_series is not None:
-            out[f"peak_{a.motor_series}"] = (lambda s, i=i: s.peak_motor_torque[i], "N m",
-                                             f"largest |{a.description}| at the motor")  # fmt: skip
-            out[f"rms_{a.motor_series}"] = (lambda s, i=i: s.rms_motor_torque[i], "N m",
-                                            f"RMS {a.description} at the motor")  # fmt: skip
-    out["energy"] = (lambda s: s.energy, "J", "actuator energy over the run")
-    out["peak_power"] = (lambda s: s.peak_power, "W", "largest |actuator power|")
-    out["travel_time"] = (lambda s: s.travel_time, "s", "time of the profile's last knot")
-    return out
+    """``name -> (extract from a Summary, units, description)``: the differentiable metrics of
+    the robot's metric table (`metrics.summary_metrics`, as a sweep's result variables)."""
+    return {name: (lambda s, m=m: m.extract(s, 1.0), m.units, m.long_name)
+            for name, m in _metrics.summary_metrics(robot).items() if m.differentiable}  # fmt: skip
 
 
 def metric_names(robot) -> tuple[str, ...]:

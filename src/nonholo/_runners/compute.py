@@ -49,7 +49,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import export
 
-from .._evaluation.runs import STATUS, run_on_geometry, run_scaled, speed_family
+from .._evaluation.metrics import summary_metrics
+from .._evaluation.runs import run_on_geometry, run_scaled, speed_family
 from .._model.geometry import solve_path_geometry
 from .._model.params import SPEED_SCALE, apply
 
@@ -189,84 +190,15 @@ class VariableInfo(NamedTuple):
 
 
 def result_variables(robot) -> dict[str, VariableInfo]:
-    """The per-run result variables of a sweep of ``robot``, named after its declarations."""
-    contacts = robot.wheel_contacts
-    f8 = lambda units, what: VariableInfo("float64", units, what, {})
-    out = {
-        "status": VariableInfo("int8", "1", "run status", {
-            "flag_values": list(range(len(STATUS))), "flag_meanings": " ".join(STATUS)}),
-        "slips": VariableInfo("bool", "1", "some wheel exceeds mu N (slip ratio >= 1)", {}),
-        "peak_slip_ratio": f8("1", "largest |friction| / (mu N) over wheels and the run"),
-        "slip_margin": f8("1", "1 - peak_slip_ratio (the run slips below 0)"),
-        "binding_wheel": VariableInfo("int8", "1", "wheel whose slip ratio peaks highest", {
-            "flag_values": list(range(len(contacts))), "flag_meanings": " ".join(contacts)}),
-        "binding_component": VariableInfo("int8", "1", "larger friction component there", {
-            "flag_values": [0, 1], "flag_meanings": "circumferential transverse"}),
-        "binding_time": f8("s", "time of the binding wheel's peak slip ratio"),
-        "binding_s_E": f8("m", "path position of E at the binding peak"),
-    }  # fmt: skip
-    for w in contacts:
-        out[f"peak_slip_ratio_{w}"] = f8("1", f"largest slip ratio of wheel {w}")
-    out["min_tip_margin"] = f8("1", "smallest normal load / its static value over wheels and "
-                               "the run (the robot tips at 0)")  # fmt: skip
-    out["lifted"] = VariableInfo("int8", "1", "some wheel lifts off: its normal load reaches "
-                                 "0 (min_tip_margin <= 0; its slip ratio is then inf)", {
-        "flag_values": [0, 1], "flag_meanings": "on_ground lifted"})  # fmt: skip
-    out["first_limit"] = VariableInfo("int8", "1", "the nearer limit: slip (slip_margin < "
-                                      "min_tip_margin) or tip (also where a wheel lifted)", {
-        "flag_values": [0, 1], "flag_meanings": "slip tip"})  # fmt: skip
-    out["peak_drive_torque"] = f8("N m", "largest |drive moment|")
-    out["peak_drive_motor_torque"] = f8("N m", "largest |drive moment| at the motor side")
-    out["rms_drive_motor_torque"] = f8("N m", "RMS drive moment at the motor side")
-    for a in robot.actuators:
-        out[f"peak_{a.series}"] = f8("N m", f"largest |{a.description}|")
-        if a.motor_series is not None:
-            out[f"peak_{a.motor_series}"] = f8("N m", f"largest |{a.description}| at the motor")
-            out[f"rms_{a.motor_series}"] = f8("N m", f"RMS {a.description} at the motor")
-    out["energy"] = f8("J", "actuator energy over the run")
-    out["peak_power"] = f8("W", "largest |actuator power|")
-    out["travel_time"] = f8("s", "time of the profile's last knot")
-    out["regularised_fraction"] = f8("1", "share of moving samples in the smooth-sign band")
-    out["num_steps"] = VariableInfo("int32", "1", "ODE steps of the geometry solve", {})
-    return out
+    """The per-run result variables of a sweep of ``robot``: its metric table
+    (`metrics.summary_metrics`), every metric."""
+    return {name: VariableInfo(m.dtype, m.units, m.long_name, m.attrs)
+            for name, m in summary_metrics(robot).items()}  # fmt: skip
 
 
 def _summary_outputs(robot, s, mu_ratio) -> dict:
     """Result variables of one run from its `Summary`; ``mu_ratio`` = mu_0 / mu."""
-    ratio = s.peak_slip_ratio * mu_ratio
-    peak = jnp.max(ratio)
-    b = jnp.argmax(s.peak_slip_ratio)
-    out = {
-        "status": s.status.astype(jnp.int8),
-        "slips": peak >= 1.0,
-        "peak_slip_ratio": peak,
-        "slip_margin": 1.0 - peak,
-        "binding_wheel": b.astype(jnp.int8),
-        "binding_component": s.peak_slip_component[b].astype(jnp.int8),
-        "binding_time": s.peak_slip_time[b],
-        "binding_s_E": s.peak_slip_s_E[b],
-    }
-    for j, w in enumerate(robot.wheel_contacts):
-        out[f"peak_slip_ratio_{w}"] = ratio[j]
-    # The tip margin does not depend on mu; the nearer limit does (through the slip margin).
-    out["min_tip_margin"] = s.tip_margin
-    out["lifted"] = jnp.any(s.lifted).astype(jnp.int8)
-    # a lifted wheel's slip ratio is inf by convention: the nearer limit there is tip
-    out["first_limit"] = (jnp.any(s.lifted) | (s.tip_margin < 1.0 - peak)).astype(jnp.int8)
-    out["peak_drive_torque"] = s.peak_drive_torque
-    out["peak_drive_motor_torque"] = s.peak_drive_motor_torque
-    out["rms_drive_motor_torque"] = s.rms_drive_motor_torque
-    for i, a in enumerate(robot.actuators):
-        out[f"peak_{a.series}"] = s.peak_torque[i]
-        if a.motor_series is not None:
-            out[f"peak_{a.motor_series}"] = s.peak_motor_torque[i]
-            out[f"rms_{a.motor_series}"] = s.rms_motor_torque[i]
-    out["energy"] = s.energy
-    out["peak_power"] = s.peak_power
-    out["travel_time"] = s.travel_time
-    out["regularised_fraction"] = s.regularised_fraction
-    out["num_steps"] = s.num_steps.astype(jnp.int32)
-    return out
+    return {name: m.extract(s, mu_ratio) for name, m in summary_metrics(robot).items()}
 
 
 def run_duration(plan, robot, scenario):
