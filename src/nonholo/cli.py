@@ -444,9 +444,11 @@ def envelope(
             err.print(line, markup=False, highlight=False)
     _print_path(target)
     if figures:
-        for p in envmod.envelope_figures(ds, plan.robot, out_dir):
+        from nonholo._files import figures as figs
+
+        for p in figs.envelope_figures(ds, plan.robot, out_dir):
             err.print(f"figure: {p}", markup=False, highlight=False)
-        p = envmod.fastest_figure(kept, out_dir)
+        p = figs.fastest_figure(kept, out_dir)
         if p is not None:
             err.print(f"figure: {p}", markup=False, highlight=False)
 

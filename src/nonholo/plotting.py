@@ -1,5 +1,7 @@
 """Figures of runs, sweeps and envelopes (matplotlib, Agg backend)."""
 
+from ._files.figures import envelope_figures as envelope_figures
+from ._files.figures import fastest_figure as fastest_figure
 from ._files.figures import kinematics_figure as kinematics_figure
 from ._files.figures import loads_figure as loads_figure
 from ._files.figures import path_figure as path_figure
@@ -10,6 +12,8 @@ from ._files.figures import sweep_figures as sweep_figures
 from ._files.figures import torque_figure as torque_figure
 
 __all__ = [
+    "envelope_figures",
+    "fastest_figure",
     "kinematics_figure",
     "loads_figure",
     "path_figure",

@@ -320,13 +320,3 @@ def check(problem: DesignProblem,
     theta = jnp.asarray(list(values.values()))
     J, T, g, ok, _, _ = _figures_and_jacobian(_forward(problem), theta, jnp.zeros_like(theta), n)
     return np.asarray(J), float(T), np.asarray(g), bool(ok)
-
-
-__all__ = [
-    "DesignProblem",
-    "DesignResult",
-    "check",
-    "constraint_names",
-    "optimise",
-    "speed_actuators",
-]

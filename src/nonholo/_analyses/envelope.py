@@ -379,9 +379,3 @@ def closed_form_envelope(affine: AffineLoads, mu, lower=0.05, upper=5.0) -> Clos
     v = jnp.where(status == FOUND, v, jnp.where(status == NO_SLIP, upper, jnp.nan))
     v = derivative_only_where(v, status == FOUND)
     return ClosedForm(v_star=v, status=status, binding_cause=cause, sample=sample, wheel=wheel)
-
-
-__all__ = ["AFFINE_RTOL", "CAUSES", "ENVELOPE_STATUS", "AffineLoads", "ClosedForm", "Envelope",
-           "affine_loads", "closed_form_envelope", "derivative_only_where",
-           "envelope_on_family", "limit_margin", "sampled_margin", "slip_margin",
-           "speed_envelope"]  # fmt: skip

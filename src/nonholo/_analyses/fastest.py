@@ -531,7 +531,3 @@ def scenario_toml(scenario: Scenario, fastest: FastestProfile, dt: float | None 
         "",
     ]
     return "\n".join(lines)
-
-
-__all__ = ["FastestProfile", "cone_interval", "fastest_profile", "friction_cones",
-           "linear_interval", "scenario_toml"]  # fmt: skip

@@ -386,8 +386,3 @@ def table_rows(ds: xr.Dataset) -> list[list[str]]:
 
 TABLE_COLUMNS = ("metric", "value", "units", "parameter", "theta", "gradient", "gradient units",
                  "elasticity")  # fmt: skip
-
-__all__ = ["EXTERNAL_METRICS", "base_values", "choose_mode",
-           "default_metrics", "default_params", "from_plan", "metric_names", "metric_units",
-           "num_samples", "sensitivities", "series_jacobian", "series_names", "table_rows",
-           "validate"]  # fmt: skip

@@ -27,7 +27,6 @@ import numpy as np
 from .._model.dynamics import lagrangian_terms
 from .._model.geometry import Geometry, SolverSettings, solve_path_geometry
 from .._model.loads import (
-    REGULARISED_WIDTHS,
     Loads,
     loads_at,
     loads_from_solution,
@@ -473,10 +472,6 @@ def run(robot, scenario: Scenario, t: Float[Array, " n"], settings: SolverSettin
     geometry = solve_path_geometry(robot, scenario.path, scenario.profile.distance(t[-1]),
                                    settings)  # fmt: skip
     return run_on_geometry(robot, scenario, geometry, t)
-
-
-__all__ = ["COMPONENTS", "REGULARISED_WIDTHS", "STATUS", "Run", "SpeedFamily", "Summary", "run",
-           "run_on_geometry", "run_scaled", "speed_family"]  # fmt: skip
 
 
 def series_names(robot) -> tuple[str, ...]:

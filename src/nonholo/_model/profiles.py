@@ -317,13 +317,3 @@ def paper_profile() -> KnotProfile:
         t=[0.0, 5.0, 18.5, 21.5, 30.0, 37.5, 40.0],
         v=[0.0, 0.5, 0.5, 1.0, 1.0, 0.0, 0.0],
     )
-
-
-__all__ = [
-    "AbstractProfile",
-    "KnotProfile",
-    "TimeScaledProfile",
-    "TrapezoidProfile",
-    "paper_profile",
-    "ScalarLike",
-]

@@ -250,36 +250,6 @@ def compute_fastest(plan, opts, out_dir, *, progress=None):
     return times, kept, failures
 
 
-def fastest_figure(kept, out_dir):
-    """Speed of A against the maximum-velocity curve along the distance of A, for the first
-    runs' fastest profiles. Returns the written path (None without a profile)."""
-    if not kept:
-        return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for k, (label, fp) in enumerate(kept):
-        color = f"C{k}"
-        sigma = np.asarray(fp.sigma)
-        ax.plot(sigma, np.asarray(fp.profile.v), color=color,
-                label=f"{label}: fastest ({float(fp.travel_time):.4g} s)")  # fmt: skip
-        ax.plot(sigma, np.asarray(fp.v_max), color=color, ls=":", lw=1,
-                label=f"{label}: maximum-velocity curve")  # fmt: skip
-    ax.set_xlabel("distance travelled by A, sigma [m]")
-    ax.set_ylabel("v_A [m/s]")
-    ax.set_title("fastest slip-safe profile")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    p = out_dir / "fastest.png"
-    fig.tight_layout()
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
-    return p
-
-
 def envelope_dataset(plan, opts, results):
     """The labelled dataset of `compute_envelopes`' results."""
     import xarray as xr
@@ -327,7 +297,7 @@ def envelope_dataset(plan, opts, results):
     for k, (u, what, extra) in meta.items():
         data[k] = (dims, results[k].reshape(shape), {"units": u, "long_name": what, **extra})
     ds = xr.Dataset(data, coords=coords)
-    from .._files.conventions import global_attrs, versions
+    from .._files.conventions import global_attrs
 
     title = f"nonholo speed envelopes: {plan.robot_kind} on {plan.scenario_name}"
     ds.attrs.update(global_attrs(title, "envelope"))
@@ -337,68 +307,4 @@ def envelope_dataset(plan, opts, results):
         "envelope_upper": opts["upper"], "envelope_rtol": opts["rtol"],
         "envelope_fastest": int(opts["fastest"]),
     })  # fmt: skip
-    ds.attrs.update({f"version_{k}": v for k, v in versions().items()})
     return ds
-
-
-def envelope_figures(ds, robot, out_dir) -> list:
-    """v_star against the first axis for each value of the second (lines), and a heatmap
-    over the first two axes with the binding wheel marked. Returns the written paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    paths = []
-    dims = [d for d in ds.v_star.dims if d != "run"]
-    if not dims:
-        return paths
-    x = dims[0]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    v = ds.v_star
-    if len(dims) >= 2:
-        y = dims[1]
-        other = {d: 0 for d in dims[2:]}
-        for j in range(ds.sizes[y]):
-            line = v.isel({y: j, **other})
-            ax.plot(ds[x], line, marker=".", label=f"{y} = {float(ds[y][j]):.3g}")
-        if ds.sizes[y] <= 10:
-            ax.legend(fontsize=7)
-    else:
-        ax.plot(ds[x], v.isel({d: 0 for d in dims[1:]}), marker=".")
-    ax.set_xlabel(f"{x} [{ds[x].attrs.get('units', '')}]")
-    ax.set_ylabel("v* (speed scale)")
-    ax.set_title("largest slip-safe speed scale")
-    ax.grid(alpha=0.3)
-    p = out_dir / "v_star.png"
-    fig.tight_layout()
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
-    paths.append(p)
-    if len(dims) >= 2:
-        y = dims[1]
-        sel = {d: 0 for d in dims[2:]}
-        vv = v.isel(sel).transpose(y, x)
-        bw = ds.binding_wheel.isel(sel).transpose(y, x)
-        fig, ax = plt.subplots(figsize=(6.5, 4.5))
-        mesh = ax.pcolormesh(ds[x], ds[y], vv, shading="nearest", cmap="viridis")
-        fig.colorbar(mesh, ax=ax, label="v* (speed scale)")
-        names = robot.wheel_contacts
-        markers = "os^vD"
-        X, Y = np.meshgrid(ds[x].values, ds[y].values)
-        for k, w in enumerate(names):
-            m = np.asarray(bw) == k
-            if m.any():
-                ax.scatter(X[m], Y[m], s=12, marker=markers[k % len(markers)],
-                           facecolors="none", edgecolors="w", linewidths=0.7,
-                           label=f"binds: wheel {w}")  # fmt: skip
-        ax.legend(fontsize=7, loc="upper left")
-        ax.set_xlabel(f"{x} [{ds[x].attrs.get('units', '')}]")
-        ax.set_ylabel(f"{y} [{ds[y].attrs.get('units', '')}]")
-        ax.set_title("slip-safe speed envelope")
-        p = out_dir / "v_star_map.png"
-        fig.tight_layout()
-        fig.savefig(p, dpi=120)
-        plt.close(fig)
-        paths.append(p)
-    return paths
