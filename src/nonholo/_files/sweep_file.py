@@ -77,7 +77,8 @@ MAX_SAMPLES = 2_000_000
 DEFAULT_SERIES_RUNS = 10
 #: Named scenarios for ``[scenario] preset``.
 SCENARIOS = {"paper": paper_scenario}
-#: Keys of the ``[envelope]`` table (validated for finiteness only; used by a later issue).
+#: Keys of the ``[envelope]`` table (finite numbers here; their ranges are checked by
+#: ``envelope_grid.envelope_options`` when ``nonholo envelope`` reads them).
 ENVELOPE_KEYS = (
     "speed",
     "lower",
@@ -161,7 +162,7 @@ class OutputsSection(_Strict):
 
 
 class EnvelopeSection(_Strict):
-    # Left open for the envelope issue: known keys only, any TOML value, finite numbers.
+    # Known keys only, any TOML value, finite numbers (ranges: `envelope_options`).
     speed: Any = None
     lower: Any = None
     upper: Any = None
