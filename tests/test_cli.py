@@ -87,20 +87,20 @@ def test_two_wheel_from_scenario_file(tmp_path):
         '[profile]\nkind = "trapezoid"\ncruise_speed = 0.6\naccel = 0.3\ndecel = 0.3\n'
         "distance = 3.0\n[sampling]\ndt = 0.05\n"
     )
-    proc = _run(
-        "simulate",
-        "--robot",
-        "two_wheel",
-        "--scenario",
-        str(scenario),
-        "--out",
-        str(tmp_path / "out"),
-        "--no-figures",
-        "--set",
-        "h_z=0.3",
-    )
+    cache = tmp_path / "cache"  # its own persistent cache: this run compiles, the next reads
+    args = ("simulate", "--robot", "two_wheel", "--scenario", str(scenario), "--no-figures",
+            "--set", "h_z=0.3", "--cache-dir", str(cache))  # fmt: skip
+    proc = _run(*args, "--out", str(tmp_path / "out"))
     assert proc.returncode == 0, proc.stderr
+    compiled = {p.name for p in cache.iterdir()}
+    assert compiled, "simulate wrote nothing into its compilation cache"
+    # The same command again compiles nothing new: every program comes from the cache.
+    proc = _run(*args, "--out", str(tmp_path / "again"))
+    assert proc.returncode == 0, proc.stderr
+    assert {p.name for p in cache.iterdir()} == compiled
+    again = xr.open_dataset(tmp_path / "again" / "timeseries.nc")
     ds = xr.open_dataset(tmp_path / "out" / "timeseries.nc")
+    xr.testing.assert_identical(again.drop_attrs(), ds.drop_attrs())
     assert "phi" not in ds and "omega_4" in ds and ds.attrs["robot"] == "two_wheel"
     # --set h_z: the loads move with the accelerations (load transfer), their sum does not
     assert ds.attrs["param_h_z"] == 0.3

@@ -21,6 +21,26 @@ app = typer.Typer(
 err = Console(stderr=True)
 out = Console()
 
+#: The persistent compilation cache options every computing verb takes: a program compiled
+#: once on this machine is read back by the next command that needs it.
+CacheDir = Annotated[
+    FsPath | None,
+    typer.Option(
+        help="JAX compilation cache folder (default: $NONHOLO_CACHE_DIR, else ~/.cache/nonholo/jax)"
+    ),
+]
+Cache = Annotated[bool, typer.Option(help="use JAX's persistent compilation cache")]
+
+
+def _configure_jax(cache_dir: FsPath | None, cache: bool):
+    """The persistent cache (and equinox's checks as NaN, which the cache needs) for this
+    command; returns the cache folder (None: off)."""
+    from nonholo._runners import runner
+
+    path = runner.cache_dir(cache_dir, enabled=cache)
+    runner.configure_jax(path)
+    return path
+
 
 def _robot_kinds() -> tuple[str, ...]:
     from nonholo._model.robots import ROBOTS
@@ -77,8 +97,11 @@ def simulate(
             "repeatable), e.g. --set h_z=0.5 --set mu=0.3",
         ),
     ] = None,
+    cache_dir: CacheDir = None,
+    cache: Cache = True,
 ) -> None:
-    """Run one scenario: writes OUT/timeseries.nc and the figures (paper Figs. 5-8).
+    """Run one scenario: writes OUT/timeseries.nc and the figures (for the shipped robots
+    after the paper's Figs. 5-8).
 
     Peaks, energy and the slip check come from the sampling grid plus every join and knot
     instant, refined inside smooth pieces, so they do not depend on the scenario's dt."""
@@ -89,6 +112,7 @@ def simulate(
         _fail(f"--out: {out_dir} exists and is not a folder")
 
     with err.status("importing JAX ..."):
+        _configure_jax(cache_dir, cache)
         import equinox as eqx
         import jax.numpy as jnp
 
@@ -202,14 +226,8 @@ def sweep(
     scheduler: Annotated[
         str | None, typer.Option(help="address of a running dask scheduler (tcp://host:port)")
     ] = None,
-    cache_dir: Annotated[
-        FsPath | None,
-        typer.Option(
-            help="JAX compilation cache folder (default: $NONHOLO_CACHE_DIR, else "
-            "~/.cache/nonholo/jax)"
-        ),
-    ] = None,
-    cache: Annotated[bool, typer.Option(help="use JAX's persistent compilation cache")] = True,
+    cache_dir: CacheDir = None,
+    cache: Cache = True,
     shard: Annotated[
         bool, typer.Option(help="shard each chunk over the local JAX devices (if several)")
     ] = True,
@@ -240,8 +258,7 @@ def sweep(
 
         if executor == "dask" and not executors.DaskExecutor.available():
             _fail("--executor dask needs dask.distributed: pip install 'nonholo[dask]'")
-        cache_path = runner.cache_dir(cache_dir, enabled=cache)
-        runner.configure_jax(cache_path)
+        cache_path = _configure_jax(cache_dir, cache)
     backend = executors.BACKEND
     try:
         plan = backend.load(config)
@@ -367,7 +384,8 @@ def envelope(
         FsPath, typer.Option("--out", help="output folder: envelope.zarr and the figures")
     ],
     figures: Annotated[bool, typer.Option(help="write the PNG figures")] = True,
-    cache: Annotated[bool, typer.Option(help="use JAX's persistent compilation cache")] = True,
+    cache_dir: CacheDir = None,
+    cache: Cache = True,
 ) -> None:
     """Largest slip-safe speed scale v* at every point of a config's axes.
 
@@ -384,9 +402,8 @@ def envelope(
         from nonholo._errors import ConfigError
         from nonholo._files.sweep_file import load_sweep
         from nonholo._runners import envelope_grid as envmod
-        from nonholo._runners import runner
 
-        runner.configure_jax(runner.cache_dir(None, enabled=cache))
+        _configure_jax(cache_dir, cache)
     try:
         plan = load_sweep(config)
         opts = envmod.envelope_options(plan)
@@ -474,6 +491,8 @@ def sensitivities(
     out_file: Annotated[
         FsPath | None, typer.Option("--out", help="also write the table as netCDF (FILE.nc)")
     ] = None,
+    cache_dir: CacheDir = None,
+    cache: Cache = True,
 ) -> None:
     """Gradients and elasticities d ln(metric) / d ln(parameter) of the config's base run."""
     if not config.is_file():
@@ -481,6 +500,7 @@ def sensitivities(
     if out_file is not None and out_file.is_dir():
         _fail(f"--out {out_file} is a folder, not a file")
     with err.status("importing JAX ..."):
+        _configure_jax(cache_dir, cache)
         from nonholo import sensitivities as sens
         from nonholo._errors import ConfigError
         from nonholo._files.sweep_file import load_sweep
