@@ -17,15 +17,8 @@ import pytest
 import nonholo as nh
 from nonholo._files.scenario_file import ConfigError
 from nonholo._model import profiles
-from nonholo.sweep import (
-    apply,
-    classify,
-    load_sweep,
-    parameter_names,
-    sweep_from_dict,
-    units,
-    validate_names,
-)
+from nonholo.params import apply, classify, parameter_names, units, validate_names
+from nonholo.sweep import load_sweep, sweep_from_dict
 
 SWEEPS = pathlib.Path(__file__).resolve().parents[1] / "sweeps"
 TimeScaledProfile = profiles.TimeScaledProfile

@@ -1,5 +1,5 @@
 """Parameter sweeps from config files: load a plan, run it into a results store, open the
-results, compute envelopes over its grid (sweeps/README.md)."""
+results, compute envelopes over its grid (sweeps/README.md). Parameter names: `nonholo.params`."""
 
 from ._files.store import StoreError as StoreError
 from ._files.store import export_netcdf as export_netcdf
@@ -10,11 +10,6 @@ from ._files.sweep_file import Axis as Axis
 from ._files.sweep_file import SweepPlan as SweepPlan
 from ._files.sweep_file import load_sweep as load_sweep
 from ._files.sweep_file import sweep_from_dict as sweep_from_dict
-from ._model.params import apply as apply
-from ._model.params import classify as classify
-from ._model.params import parameter_names as parameter_names
-from ._model.params import units as units
-from ._model.params import validate_names as validate_names
 from ._runners.envelope_grid import compute_envelopes as compute_envelopes
 from ._runners.envelope_grid import compute_fastest as compute_fastest
 from ._runners.runner import SweepReport as SweepReport
@@ -26,19 +21,14 @@ __all__ = [
     "StoreError",
     "SweepPlan",
     "SweepReport",
-    "apply",
-    "classify",
     "compute_envelopes",
     "compute_fastest",
     "export_netcdf",
     "load_sweep",
     "open_results",
-    "parameter_names",
     "prepare_store",
     "run_sweep",
     "store_path",
     "sweep_from_dict",
-    "units",
-    "validate_names",
     "write_series",
 ]
