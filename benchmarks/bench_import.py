@@ -1,7 +1,7 @@
-"""What ``import nonholo`` costs beyond ``import jax``: each in a fresh interpreter, the median
-of several tries (after one untimed warm-up of each, so that the file cache is warm), and the
-cost of the first use of the model (``nonholo.simulate``, which loads diffrax and the model)
-and of the sweep files (``nonholo.sweep``: pydantic, xarray, zarr).
+"""What ``import nonholo`` and ``nonholo --help`` cost against ``import jax``: each in a fresh
+interpreter, the median of several tries (after one untimed warm-up of each, so that the file
+cache is warm), and the cost of the first use of the model (``nonholo.simulate``, which loads
+JAX, diffrax and the model) and of the sweep files (``nonholo.sweep``: pydantic, xarray, zarr).
 
     python benchmarks/bench_import.py [--tries 7]
 """
@@ -19,12 +19,14 @@ PROBES = {
     "import nonholo": "import nonholo",
     "nonholo.simulate (model loaded)": "import nonholo; nonholo.simulate",
     "nonholo.sweep (files loaded)": "import nonholo.sweep",
+    "nonholo --help": "import sys; sys.argv = ['nonholo', '--help']; "
+    "from nonholo.cli import main; main()",
 }
 
 
 def _time(code: str) -> float:
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-c", code], check=True)
+    subprocess.run([sys.executable, "-c", code], check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - start
 
 

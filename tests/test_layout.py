@@ -120,13 +120,27 @@ def test_every_public_name_resolves():
         nonholo.nope  # noqa: B018
 
 
-HEAVY = ("xarray", "zarr", "matplotlib", "pydantic", "rich", "typer", "h5netcdf", "diffrax")
+HEAVY = ("jax", "numpy", "xarray", "zarr", "matplotlib", "pydantic", "rich", "typer",
+         "h5netcdf", "diffrax")  # fmt: skip
 
 
 def test_import_loads_no_file_figure_or_command_library():
-    """What ``import nonholo`` costs beyond ``import jax`` (benchmarks/bench_import.py times
-    it): none of these load until a name that needs them is used."""
-    probe = f"import sys, nonholo; print(sorted(m for m in {HEAVY!r} if m in sys.modules))"
+    """``import nonholo`` loads none of these (benchmarks/bench_import.py times it) until a
+    name that needs them is used; JAX, imported afterwards, computes in float64."""
+    probe = (
+        f"import os, sys; os.environ.pop('JAX_ENABLE_X64', None); import nonholo; "
+        f"print(sorted(m for m in {HEAVY!r} if m in sys.modules)); "
+        f"import jax.numpy as jnp; print(jnp.ones(1).dtype)"
+    )
     proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                           timeout=120, check=True)  # fmt: skip
-    assert proc.stdout.strip() == "[]", proc.stdout
+    assert proc.stdout.split() == ["[]", "float64"], proc.stdout
+
+
+def test_import_after_jax_enables_float64():
+    """Where JAX is imported first, ``import nonholo`` switches its configuration."""
+    probe = ("import os; os.environ.pop('JAX_ENABLE_X64', None); import jax, nonholo; "
+             "import jax.numpy as jnp; print(jnp.ones(1).dtype)")  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                          timeout=120, check=True)  # fmt: skip
+    assert proc.stdout.split() == ["float64"], proc.stdout

@@ -13,22 +13,26 @@ The package is layered, each layer a private folder that imports only from the o
 The public API is what this module lists (`__all__`) and the namespaces `nonholo.robots`,
 `nonholo.params`, `nonholo.envelope`, `nonholo.fastest`, `nonholo.sensitivities`,
 `nonholo.design`, `nonholo.sweep` and `nonholo.plotting`. Names load on first use, so that
-``import nonholo`` costs little more than ``import jax``.
+``import nonholo`` imports nothing heavy (not even JAX) until a name is used.
 
 Importing nonholo enables float64 in JAX (``jax_enable_x64``) unless the environment variable
-``JAX_ENABLE_X64`` is set, in which case the user's choice stands. It changes nothing else in
-the process; `keep_freed_memory` (which the ``nonholo`` command calls) tunes glibc's malloc
-for XLA's CPU buffers.
+``JAX_ENABLE_X64`` is set, in which case the user's choice stands. It does so without
+importing JAX: where JAX is not imported yet, it sets ``JAX_ENABLE_X64=1``, which JAX reads
+when it is imported (so arrays a script creates afterwards are float64, whether or not it
+uses nonholo first; the variable is inherited by subprocesses); where JAX is imported already,
+it updates JAX's configuration. It changes nothing else in the process; `keep_freed_memory`
+(which the ``nonholo`` command calls) tunes glibc's malloc for XLA's CPU buffers.
 """
 
 import importlib
-import importlib.metadata
 import os
-
-import jax
+import sys
 
 if "JAX_ENABLE_X64" not in os.environ:
-    jax.config.update("jax_enable_x64", True)
+    if "jax" in sys.modules:  # imported already: its configuration has been read
+        sys.modules["jax"].config.update("jax_enable_x64", True)
+    else:  # read by JAX when it is imported; importing JAX here would cost a second
+        os.environ["JAX_ENABLE_X64"] = "1"
 
 #: Each public name and the private module that defines it.
 _API = {
@@ -61,14 +65,21 @@ _NAMESPACES = ("cli", "design", "envelope", "fastest", "params", "plotting", "ro
 
 __all__ = sorted(_WHERE)
 
-try:
-    __version__ = importlib.metadata.version("nonholo")
-except importlib.metadata.PackageNotFoundError:  # pragma: no cover - not installed
-    __version__ = "0.0.0"
+
+
+def _version() -> str:
+    import importlib.metadata
+
+    try:
+        return importlib.metadata.version("nonholo")
+    except importlib.metadata.PackageNotFoundError:  # pragma: no cover - not installed
+        return "0.0.0"
 
 
 def __getattr__(name: str):
-    if name in _WHERE:
+    if name == "__version__":
+        value = _version()
+    elif name in _WHERE:
         value = getattr(importlib.import_module(_WHERE[name]), name)
     elif name in _NAMESPACES:
         value = importlib.import_module(f"{__name__}.{name}")
