@@ -45,6 +45,23 @@ def _grid(dt):
     }
 
 
+def _paper_inline(S3=8.0, extra=None):
+    """The paper's scenario as an inline [scenario] table, its last line ``S3`` long (m),
+    and with ``extra`` one more line after it."""
+    segments = [
+        {"kind": "line", "length": 1.75},
+        {"kind": "arc", "radius": 2.0, "angle_deg": 90.0, "turn": "left"},
+        {"kind": "line", "length": 6.439},
+        {"kind": "arc", "radius": 3.0, "angle_deg": 90.0, "turn": "right"},
+        {"kind": "line", "length": S3},
+    ] + ([{"kind": "line", "length": extra}] if extra is not None else [])
+    return {
+        "path": {"segments": segments},
+        "profile": {"kind": "knots", "t": [0.0, 5.0, 18.5, 21.5, 30.0, 37.5, 40.0],
+                    "v": [0.0, 0.5, 0.5, 1.0, 1.0, 0.0, 0.0]},
+    }  # fmt: skip
+
+
 def _all(ev):
     out = {}
     for i in range(ev.num_chunks):
@@ -148,7 +165,7 @@ def test_distinct_geometries_solved_together_and_evaluated_in_groups():
     assert (ev.num_chunks, ev.g_c, ev.g_e) == (1, 4, 2)
     grouped = ev.evaluate(0)
     gv, evv, mu, _, _ = ev._inputs(0)
-    at_once = ev._build(grouped=False)(gv, evv, mu)
+    at_once = ev._build(grouped=False)(gv, evv, mu, ev._base_leaves())
     for name, values in grouped.items():
         whole = np.asarray(at_once[name]).reshape(values.shape)
         if values.dtype.kind == "f":
@@ -169,7 +186,7 @@ def test_distinct_geometries_solved_together_and_evaluated_in_groups():
     # A budget that holds one geometry: four chunks of one, the same results: flags and step
     # counts exactly, numbers far inside the solver's tolerance (1e-8). A solve alone and one
     # vmapped over four round differently; a small difference of large terms (an RMS motor
-    # torque) keeps that at up to 2e-10 relative (measured).
+    # torque of 1.8e-3 N m) keeps that at up to 2.3e-12 N m, 1.3e-9 relative (measured).
     small = Budget(ev.footprint.bytes(Widths(1, 1, 1)), grouped=True)
     narrow = Evaluator(plan, small)
     assert (narrow.num_chunks, narrow.g_c, narrow.g_e, narrow.e_c) == (4, 1, 1, 1)
@@ -177,7 +194,8 @@ def test_distinct_geometries_solved_together_and_evaluated_in_groups():
     one_by_one = _all(narrow)
     for name, values in grouped.items():
         if values.dtype.kind == "f":
-            assert_close(one_by_one[name], values, rtol=1e-9, name=f"{name}, budgets", unit="SI")
+            assert_close(one_by_one[name], values, rtol=1e-9, atol=1e-10, name=f"{name}, budgets",
+                         unit="SI")  # fmt: skip
         else:
             np.testing.assert_array_equal(one_by_one[name], values, err_msg=name)
 
@@ -345,8 +363,9 @@ def test_series_of_evenly_spread_runs_equal_their_solo_runs(grid_results):
 def test_the_traced_program_is_kept_in_the_cache_and_read_back(grid_results):
     """With JAX's persistent cache on (as in this test session), the traced chunk function is
     exported next to it; a second evaluator of the same sweep reads it without tracing and
-    gives the same numbers, one whose base robot differs has another key, the key is the
-    same in another process, and a file that does not load is traced and written again."""
+    gives the same numbers, one whose base robot, scenario and tolerances differ in value
+    reads it too, the key is the same in another process, and a file that does not load is
+    traced and written again."""
     import json
     import subprocess
     import sys
@@ -368,9 +387,37 @@ def test_the_traced_program_is_kept_in_the_cache_and_read_back(grid_results):
     for name, values in first.items():
         np.testing.assert_array_equal(out[name], values, err_msg=name)
 
+    # Values of the base robot and scenario are inputs of the program: a config that changes
+    # them alone (a preset override, a segment's length, tolerances) reads the same program
+    # and compiles nothing new, and its numbers are its own (against solo runs).
     changed = _grid(0.2)
     changed["robot"]["overrides"] = {"m4": 55.0}
-    assert Evaluator(sweep_from_dict(changed)).program_key() != key
+    changed["scenario"] = _paper_inline(S3=9.0)
+    changed["solver"] = {"rtol": 1e-10, "atol": 1e-9}
+    other = Evaluator(sweep_from_dict(changed))
+    assert other.program_key() == key
+    entries = lambda: sorted(p.name for p in Path(jax.config.jax_compilation_cache_dir).iterdir())
+    before = entries()
+    res = other.evaluate(0)
+    assert other.program_source == "read from the cache"
+    assert entries() == before  # no new program compiled (a persistent-cache hit)
+    assert not np.allclose(res["energy"], first["energy"], rtol=1e-6, atol=0.0)
+    plan = other.plan
+    values = plan.run_values()
+    for r in other.chunk_runs(0)[[0, -1]]:
+        robot, sc = apply(plan.robot, plan.scenario,
+                          {p: jnp.asarray(v[r]) for p, v in values.items()})  # fmt: skip
+        t = jnp.linspace(0.0, sc.profile.duration, other.num_samples)
+        s = run_jit(robot, sc, t, plan.settings).summary
+        i = list(other.chunk_runs(0)).index(r)
+        for name, (field, k) in SUMMARY.items():
+            solo = np.asarray(getattr(s, field))
+            solo = solo[k] if k is not None else solo
+            assert_close(res[name][i], solo, rtol=1e-6, name=f"run {r}: {name}", unit="SI")
+    # A config of another structure (here, one segment more) is another program, for now.
+    longer = _grid(0.2)
+    longer["scenario"] = _paper_inline(S3=4.0, extra=4.0)
+    assert Evaluator(sweep_from_dict(longer)).program_key() != key
     code = ("import json, sys; from nonholo._runners.compute import Evaluator; "
             "from nonholo._files.sweep_file import sweep_from_dict; "
             "print(Evaluator(sweep_from_dict(json.loads(sys.argv[1]))).program_key())")  # fmt: skip
@@ -404,6 +451,7 @@ def test_the_estimated_memory_is_xlas_own_figure_within_a_third(grid_results):
     # fitted to (the fit: the shipped sweeps/ configs, within 15%).
     ev, _ = grid_results
     gv, evv, mu, _, _ = ev._inputs(0)
-    temp = ev._unsharded().lower(gv, evv, mu).compile().memory_analysis().temp_size_in_bytes
+    compiled = ev._unsharded().lower(gv, evv, mu, ev._base_leaves()).compile()
+    temp = compiled.memory_analysis().temp_size_in_bytes
     print(f"estimated {ev.estimated_bytes / 2**20:.1f} MiB, XLA {temp / 2**20:.1f} MiB")
     assert abs(ev.estimated_bytes / temp - 1) < 1 / 3

@@ -35,24 +35,20 @@ a solo `nonholo.run` on the same instants.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
-import os
-import sys
 import time
-from pathlib import Path
 from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import export
 
 from .._evaluation.metrics import summary_metrics
 from .._evaluation.runs import run_on_geometry, run_scaled, speed_family
 from .._model.geometry import solve_path_geometry
 from .._model.params import SPEED_SCALE, apply
+from .programs import cached_program, program_key, structure_key
 
 KINDS = ("geometry", "profile", "dynamics", "limit")
 
@@ -257,6 +253,7 @@ class Evaluator:
         self.num_geometries = self.G
         self._mu0 = float(np.asarray(robot.mu))
         self._fn = None  # the traced chunk function (evaluated in groups)
+        self._leaves = None  # the base robot's, scenario's and settings' arrays
         self._fn_sharded = None  # the traced chunk function for sharded calls
         self._program = None  # the unsharded one, from the exported-program cache if on
         #: Where the unsharded chunk function came from: "traced", "traced, exported to the
@@ -333,57 +330,82 @@ class Evaluator:
         return max(2, int(round(base / plan.dt)) + 1)
 
     # -- the compiled chunk function -----------------------------------------------------------
-    def _build(self, grouped: bool = True):
-        """The chunk function (gv, ev, mu) -> result arrays (g_c, e_c, K, ...): the chunk's
-        geometries solved together, then evaluated ``g_e`` at a time where ``grouped`` (a
-        sharded chunk is evaluated all at once: its batch is split over the devices)."""
+    def _base_structure(self):
+        """The base robot, scenario and solver settings split into their array leaves (the
+        program's last input, `base_leaves`) and the rest: the tree's structure and its
+        static fields (segment kinds, solver type, step budget), which the program is built
+        for."""
         plan = self.plan
-        robot0, scenario0, settings = plan.robot, plan.scenario, plan.settings
+        arrays, static = eqx.partition((plan.robot, plan.scenario, plan.settings), eqx.is_array)
+        leaves, treedef = jax.tree.flatten(arrays)
+        if plan.duration is not None:  # the config's fixed duration (s), an input too
+            leaves = [*leaves, jnp.asarray(plan.duration, dtype=float)]
+        return leaves, treedef, static
+
+    def _build(self, grouped: bool = True):
+        """The chunk function (gv, ev, mu, base_leaves) -> result arrays (g_c, e_c, K, ...):
+        the chunk's geometries solved together, then evaluated ``g_e`` at a time where
+        ``grouped`` (a sharded chunk is evaluated all at once: its batch is split over the
+        devices). The base robot, scenario and settings come in as their array leaves
+        (`_base_structure`), not as constants: a config that changes their values alone
+        (another preset override, other lengths or radii, other tolerances) runs the same
+        program."""
+        plan = self.plan
+        _, base_treedef, base_static = self._base_structure()
         geo_names = [a.param for a in self._geo_axes]
         var_names = [a.param for a in self._var_axes]
         n = self.num_samples
         broadcast_mu = plan.mode == "grid"
         family = self.uses_family
         group = self.g_e
+        fixed_duration = plan.duration is not None
 
-        def base(gv):
-            return apply(robot0, scenario0, dict(zip(geo_names, gv, strict=True)))
+        def fn(gv, ev, mu, base_leaves):
+            duration = base_leaves[-1] if fixed_duration else None
+            leaves = base_leaves[:-1] if fixed_duration else base_leaves
+            robot0, scenario0, settings = eqx.combine(
+                jax.tree.unflatten(base_treedef, leaves), base_static
+            )
 
-        def solve(gv, ev_block):
-            robot_g, sc_g = base(gv)
+            def base(gv):
+                return apply(robot0, scenario0, dict(zip(geo_names, gv, strict=True)))
 
-            def end_distance(ev):
-                robot_e, sc_e = apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
-                return sc_e.profile.distance(run_duration(plan, robot_e, sc_e))
+            def run_end(scenario):
+                return duration if duration is not None else scenario.profile.duration
 
-            sigma_end = jnp.max(jax.vmap(end_distance)(ev_block))
-            return solve_path_geometry(robot_g, sc_g.path, sigma_end, settings)
+            def solve(gv, ev_block):
+                robot_g, sc_g = base(gv)
 
-        def one_geometry(gv, ev_block, geometry, mu):
-            robot_g, sc_g = base(gv)
-            if family:
-                t_base = jnp.linspace(0.0, sc_g.profile.duration, n)
-                fam = speed_family(robot_g, sc_g, geometry, t_base)
+                def end_distance(ev):
+                    _, sc_e = apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
+                    return sc_e.profile.distance(run_end(sc_e))
 
-            def evaluate(ev):
-                if family:  # the time-scaled family: no geometry lookup, no linear solve
-                    values = dict(zip(var_names, ev, strict=True))
-                    scale = values.pop(SPEED_SCALE, 1.0)
-                    robot_e, _ = apply(robot_g, sc_g, values)
-                    s = run_scaled(robot_e, sc_g, geometry, fam, scale, polish=False).summary
-                else:
-                    robot_e, sc_e = apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
-                    t = jnp.linspace(0.0, run_duration(plan, robot_e, sc_e), n)
-                    s = run_on_geometry(robot_e, sc_e, geometry, t, polish=False).summary
-                if not broadcast_mu:  # zip / lhs: each run's own mu is already applied
-                    return jax.vmap(lambda m: _summary_outputs(robot_e, s, 1.0))(mu)
-                return jax.vmap(lambda m: _summary_outputs(robot_e, s, robot_e.mu / m))(mu)
+                sigma_end = jnp.max(jax.vmap(end_distance)(ev_block))
+                return solve_path_geometry(robot_g, sc_g.path, sigma_end, settings)
 
-            return jax.vmap(evaluate)(ev_block)
+            def one_geometry(gv, ev_block, geometry, mu):
+                robot_g, sc_g = base(gv)
+                if family:
+                    t_base = jnp.linspace(0.0, sc_g.profile.duration, n)
+                    fam = speed_family(robot_g, sc_g, geometry, t_base)
 
-        evaluate_all = jax.vmap(one_geometry, in_axes=(0, 0, 0, None))
+                def evaluate(ev):
+                    if family:  # the time-scaled family: no geometry lookup, no linear solve
+                        values = dict(zip(var_names, ev, strict=True))
+                        scale = values.pop(SPEED_SCALE, 1.0)
+                        robot_e, _ = apply(robot_g, sc_g, values)
+                        s = run_scaled(robot_e, sc_g, geometry, fam, scale, polish=False).summary
+                    else:
+                        robot_e, sc_e = apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
+                        t = jnp.linspace(0.0, run_end(sc_e), n)
+                        s = run_on_geometry(robot_e, sc_e, geometry, t, polish=False).summary
+                    if not broadcast_mu:  # zip / lhs: each run's own mu is already applied
+                        return jax.vmap(lambda m: _summary_outputs(robot_e, s, 1.0))(mu)
+                    return jax.vmap(lambda m: _summary_outputs(robot_e, s, robot_e.mu / m))(mu)
 
-        def fn(gv, ev, mu):
+                return jax.vmap(evaluate)(ev_block)
+
+            evaluate_all = jax.vmap(one_geometry, in_axes=(0, 0, 0, None))
             geometries = jax.vmap(solve)(gv, ev)
             g = gv.shape[0]
             if not grouped or group >= g or g % group:
@@ -411,71 +433,45 @@ class Evaluator:
         ev = self._var_values(G2, E2)
         return jnp.asarray(gv), jnp.asarray(ev), jnp.asarray(self._mu_values()), len(g), len(e)
 
+    def _base_leaves(self) -> list:
+        if self._leaves is None:
+            self._leaves = self._base_structure()[0]
+        return self._leaves
+
     # -- the exported-program cache -----------------------------------------------------------
     def program_key(self) -> str:
-        """SHA-256 of everything the traced chunk function depends on: nonholo's source, the
-        versions of the libraries that trace and lower it, the backend and precision, the
-        base robot, scenario and solver settings (their structure and every value), the
-        swept parameters' names and kinds, the sampling and the chunk shapes. Axis values
-        are inputs of the function, not part of it."""
-        h = hashlib.sha256()
-        h.update(_source_digest())
-        for mod in ("jax", "jaxlib", "diffrax", "equinox", "lineax", "optimistix", "numpy"):
-            h.update(f"{mod}={getattr(sys.modules.get(mod), '__version__', '?')};".encode())
-        device = jax.devices()[0]
-        h.update(
-            f"{jax.default_backend()};{device.device_kind};x64="
-            f"{jax.config.jax_enable_x64};eqx={os.environ.get('EQX_ON_ERROR')};".encode()
-        )
+        """The key of the traced chunk function (`programs.program_key`): besides nonholo's
+        source and the libraries, the base robot, scenario and solver settings by structure
+        (`programs.structure_key`: the shapes of their arrays and their static fields; the
+        arrays' values are inputs of the program), the swept parameters' names and kinds,
+        the sampling and the chunk shapes. Axis values are inputs of the function, not part
+        of it."""
         plan = self.plan
-        leaves, treedef = jax.tree.flatten((plan.robot, plan.scenario, plan.settings))
-        h.update(str(treedef).encode())
-        for leaf in leaves:
-            if eqx.is_array_like(leaf):
-                arr = np.asarray(leaf)
-                h.update(f"{arr.dtype}{arr.shape}".encode() + arr.tobytes())
-            else:
-                h.update(repr(leaf).encode())
-        static = (plan.mode, plan.duration, self.num_samples, self.uses_family,
+        static = (plan.mode, plan.duration is None, self.num_samples, self.uses_family,
                   [a.param for a in self._geo_axes], [a.param for a in self._var_axes],
                   [a.param for a in self._mu_axes], self.g_c, self.g_e, self.e_c,
                   self.K)  # fmt: skip
-        h.update(repr(static).encode())
-        return h.hexdigest()
+        return program_key(
+            "sweep chunk",
+            structure_key((plan.robot, plan.scenario, plan.settings)),
+            repr(static),
+        )
 
     def _unsharded(self):
         """The chunk function for unsharded calls: the traced one exported into the
-        persistent cache folder, or read from it (a file that does not load is traced and
-        written again); the traced function where the cache is off."""
-        if self._program is not None:
-            return self._program
-        cache = jax.config.jax_compilation_cache_dir
-        if not cache:
-            self._fn = self._fn or self._build()
-            self._program, self.program_source = self._fn, "traced"
-            return self._program
-        path = Path(cache) / "nonholo-programs" / f"{self.program_key()}.jaxexport"
-        exported = None
-        if path.is_file():
-            try:
-                exported = export.deserialize(bytearray(path.read_bytes()))
-                self.program_source = "read from the cache"
-            except Exception:  # a truncated or foreign file: trace again
-                exported = None
-        if exported is None:
+        persistent cache folder, or read from it (`programs.cached_program`); the traced
+        function where the cache is off."""
+        if self._program is None:
             gv, ev, mu, _, _ = self._inputs(0)
-            self._fn = self._fn or self._build()
-            exported = export.export(jax.jit(self._fn))(gv, ev, mu)
-            tmp = path.with_suffix(f".{os.getpid()}.tmp")
-            try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp.write_bytes(exported.serialize())
-                os.replace(tmp, path)  # atomic: a concurrent reader sees all of it or nothing
-                self.program_source = "traced, exported to the cache"
-            except OSError:  # a read-only or full cache folder: go on without keeping it
-                self.program_source = "traced (the cache folder is not writable)"
-        self._program = jax.jit(exported.call)
+            fn = lambda *args: self._built()(*args)
+            self._program, self.program_source = cached_program(
+                fn, (gv, ev, mu, self._base_leaves()), self.program_key()
+            )
         return self._program
+
+    def _built(self):
+        self._fn = self._fn or self._build()
+        return self._fn
 
     def compile(self, sharding=None) -> float:
         """Build (trace, or read from the cache) and compile the chunk function by evaluating
@@ -499,18 +495,9 @@ class Evaluator:
                 pad = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)])
                 gv, ev = pad(gv), pad(ev)
             gv, ev = jax.device_put(gv, sharding), jax.device_put(ev, sharding)
-        out = fn(gv, ev, mu)  # each (g_c, e_c, K, ...)
+        out = fn(gv, ev, mu, self._base_leaves())  # each (g_c, e_c, K, ...)
         out = {k: np.asarray(v)[:ng, :ne] for k, v in out.items()}
         if self.plan.mode != "grid":
             flat = {k: v.reshape((ng * ne,) + v.shape[3:]) for k, v in out.items()}
             return flat
         return {k: v.reshape((ng * ne * self.K,) + v.shape[3:]) for k, v in out.items()}
-
-
-def _source_digest() -> bytes:
-    """SHA-256 of nonholo's Python source (every module of the package, by relative path)."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    for f in sorted(root.rglob("*.py")):
-        h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
-    return h.digest()
