@@ -98,9 +98,17 @@ def test_two_wheel_from_scenario_file(tmp_path):
     proc = _run(*args, "--out", str(tmp_path / "again"))
     assert proc.returncode == 0, proc.stderr
     assert {p.name for p in cache.iterdir()} == compiled
+    assert "program read from the cache" in proc.stderr
     again = xr.open_dataset(tmp_path / "again" / "timeseries.nc")
     ds = xr.open_dataset(tmp_path / "out" / "timeseries.nc")
     xr.testing.assert_identical(again.drop_attrs(), ds.drop_attrs())
+    # Other values (a parameter, tolerances) are inputs of the same kept program.
+    other = [a if a != "h_z=0.3" else "h_z=0.2" for a in args] + ["--rtol", "1e-9"]
+    proc = _run(*other, "--out", str(tmp_path / "other"))
+    assert proc.returncode == 0, proc.stderr
+    assert "program read from the cache" in proc.stderr
+    assert {p.name for p in cache.iterdir()} == compiled
+    assert xr.open_dataset(tmp_path / "other" / "timeseries.nc").attrs["param_h_z"] == 0.2
     assert "phi" not in ds and "omega_4" in ds and ds.attrs["robot"] == "two_wheel"
     # --set h_z: the loads move with the accelerations (load transfer), their sum does not
     assert ds.attrs["param_h_z"] == 0.3

@@ -66,7 +66,6 @@ _NAMESPACES = ("cli", "design", "envelope", "fastest", "params", "plotting", "ro
 __all__ = sorted(_WHERE)
 
 
-
 def _version() -> str:
     import importlib.metadata
 

@@ -113,14 +113,14 @@ def simulate(
 
     with err.status("importing JAX ..."):
         _configure_jax(cache_dir, cache)
-        import equinox as eqx
         import jax.numpy as jnp
 
         import nonholo as nh
         from nonholo._errors import ConfigError
-        from nonholo._evaluation.runs import STATUS, run
-        from nonholo._files.datasets import run_dataset, slip_report, write_dataset
+        from nonholo._evaluation.runs import STATUS, summary_from_record
+        from nonholo._files.datasets import record_dataset, record_slip_report, write_dataset
         from nonholo._files.scenario_file import load_scenario
+        from nonholo._runners.programs import recorded_run
 
     kinds = _robot_kinds()
     if robot not in kinds:
@@ -159,17 +159,15 @@ def simulate(
     with err.status(
         f"compiling and solving {robot} on '{loaded.name}' ({t.shape[0]} samples + events) ..."
     ):
-        result = eqx.filter_jit(run)(model, loaded.scenario, t, settings)
-        result.summary.ok.block_until_ready()
+        record, source = recorded_run(model, loaded.scenario, t, settings)
     elapsed = time.perf_counter() - start
-    summary = result.summary
+    summary = summary_from_record(record, model)
     status = STATUS[int(summary.status)]
-    err.print(
-        f"solved in {elapsed:.1f} s (compile included): {int(summary.num_steps)} steps, {status}"
-    )
+    how = "program read from the cache" if source == "read from the cache" else "compile included"
+    err.print(f"solved in {elapsed:.1f} s ({how}): {int(summary.num_steps)} steps, {status}")
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    ds = run_dataset(result, model, loaded.name, with_events=with_events)
+    ds = record_dataset(record, model, loaded.name, with_events=with_events)
     nc = out_dir / "timeseries.nc"
     write_dataset(ds, nc)
     written = [nc]
@@ -177,7 +175,7 @@ def simulate(
         with err.status("drawing figures ..."):
             from nonholo import plotting
 
-            grid = ds if not with_events else run_dataset(result, model, loaded.name)
+            grid = ds if not with_events else record_dataset(record, model, loaded.name)
             written += plotting.run_figures(grid, model, loaded.scenario.path, out_dir)
     for p in written:
         _print_path(p)
@@ -192,7 +190,7 @@ def simulate(
         else:
             err.print(f"[bold red]the run failed ({status}): outputs are NaN[/]")
         raise typer.Exit(code=1)
-    for line in slip_report(result, model):
+    for line in record_slip_report(record, model):
         err.print(f"[bold yellow]warning:[/] {escape(line)}", highlight=False)
 
 

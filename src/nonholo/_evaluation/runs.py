@@ -17,6 +17,8 @@ the smooth sign's regularised band, and a status (`STATUS`).
 
 from __future__ import annotations
 
+import dataclasses
+
 import diffrax as dfx
 import equinox as eqx
 import jax
@@ -30,10 +32,11 @@ from .._model.loads import (
     Loads,
     loads_at,
     loads_from_solution,
+    loads_series_specs,
     reaction_inverse,
     slip_ratio,
 )
-from .._model.motion import Motion, check_times, kinematics_at, motion_at
+from .._model.motion import Motion, check_times, kinematics_at, motion_at, motion_series_specs
 from .._model.scenario import Scenario
 from .._types import Array, Bool, Float, Int
 from .sampling import (
@@ -474,33 +477,51 @@ def run(robot, scenario: Scenario, t: Float[Array, " n"], settings: SolverSettin
     return run_on_geometry(robot, scenario, geometry, t)
 
 
-def series_names(robot) -> tuple[str, ...]:
-    """The names of ``timeseries.nc`` (`Motion.series` and `Loads.series`), from the robot's
-    declarations; the number of multipliers from the shape of its load constraints (traced
+def _num_multipliers(robot) -> int:
+    """The number of the robot's multipliers, from the shape of its load constraints (traced
     abstractly, nothing compiled)."""
-    cls = type(robot)
-    out = ["v_A", "a_A", "sigma", "s_E"]
-    for c in cls.coordinate_parts:
-        if c.report:
-            out += [c.name, f"{c.name}_dot", f"{c.name}_ddot"]
-    out += [f"omega_{w.name}" for w in cls.wheels]
-    for p in cls.point_parts:
-        out += [f"x_{p.name}", f"y_{p.name}"]
-    out += ["drive_torque", "drive_motor_torque"]
-    for a in cls.actuators:
-        out += [a.series] + ([a.motor_series] if a.motor_series else [])
-    q = jax.ShapeDtypeStruct((len(cls.coordinate_parts),), float)
-    nc = jax.eval_shape(robot.load_constraints, q).shape[0]
-    out += [f"lambda_{i + 1}" for i in range(nc)]
-    for c in cls.contacts:
-        w = c.name
-        out += [
-            f"friction_long_{w}",
-            f"friction_lat_{w}",
-            f"friction_{w}",
-            f"normal_load_{w}",
-            f"friction_limit_{w}",
-            f"slip_ratio_{w}",
-        ]
-    out += ["power", "energy", "sign_regularised"]
-    return tuple(dict.fromkeys(out))
+    q = jax.ShapeDtypeStruct((len(type(robot).coordinate_parts),), float)
+    return jax.eval_shape(robot.load_constraints, q).shape[0]
+
+
+def series_info(robot) -> dict[str, tuple[str, str]]:
+    """``name -> (units, description)`` of every series of ``timeseries.nc`` (`Motion.series`
+    and `Loads.series`, in that order), from the robot's declarations: known without
+    computing a run."""
+    specs = motion_series_specs(type(robot)) + loads_series_specs(
+        type(robot), _num_multipliers(robot)
+    )
+    return {name: (units, what) for name, _, units, what in specs}
+
+
+def series_names(robot) -> tuple[str, ...]:
+    """The names of ``timeseries.nc`` (`series_info`)."""
+    return tuple(series_info(robot))
+
+
+#: The arrays of a `Summary` (its fields but the robot's class).
+SUMMARY_ARRAYS = tuple(f.name for f in dataclasses.fields(Summary)
+                       if not f.metadata.get("static", False))  # fmt: skip
+
+
+def run_record(result: Run) -> dict[str, Array]:
+    """A run as flat named arrays, every sample (the grid and both sides of every event) in
+    time order: each series of `series_info` by its name, ``t``, ``sample_kind`` (the
+    samples' `RANK_*`), ``valid`` (unused event slots are false), ``motion_ok``; and each
+    array of the summary as ``summary.<field>``. Pure: what a program kept on disk returns
+    (`nonholo simulate`), from which the host writes its files without the model
+    (`datasets.record_dataset`, `summary_from_record`)."""
+    motion, loads = result.in_time_order()
+    order = result.samples.order()
+    out = {name: value for name, (value, _, _) in {**motion.series(), **loads.series()}.items()}
+    out.update(t=motion.t, sample_kind=result.samples.rank[order],
+               valid=result.samples.valid[order], motion_ok=motion.ok)  # fmt: skip
+    for name in SUMMARY_ARRAYS:
+        out[f"summary.{name}"] = getattr(result.summary, name)
+    return out
+
+
+def summary_from_record(record, robot) -> Summary:
+    """The `Summary` of a `run_record` (of a run of ``robot``), with the record's arrays."""
+    return Summary(**{name: record[f"summary.{name}"] for name in SUMMARY_ARRAYS},
+                   robot_type=type(robot))  # fmt: skip

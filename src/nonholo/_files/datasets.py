@@ -5,11 +5,12 @@ from __future__ import annotations
 
 from pathlib import Path as FsPath
 
-import equinox as eqx
 import jax
 import numpy as np
 import xarray as xr
 
+from .._evaluation.runs import run_record, series_info, summary_from_record
+from .._evaluation.sampling import RANK_GRID
 from .._model.motion import Motion
 from .conventions import global_attrs
 
@@ -31,24 +32,25 @@ def _title(robot, scenario_name: str) -> str:
 def motion_dataset(motion: Motion, robot, scenario_name: str, loads=None) -> xr.Dataset:
     """A `Motion` (and its `Loads`, if given) as a dataset on dimension ``t`` (s); units and
     descriptions in each variable's attrs, the CF globals (`conventions.global_attrs`)."""
-    t = np.asarray(motion.t)
-    data = {}
     series = dict(motion.series())
     if loads is not None:
         series.update(loads.series())
-    for name, (values, units, long_name) in series.items():
-        data[name] = xr.Variable("t", np.asarray(values), series_attrs(name, units, long_name))
+    values = {name: v for name, (v, _, _) in series.items()}
+    info = {name: (units, what) for name, (_, units, what) in series.items()}
+    return _dataset(np.asarray(motion.t), values, info, robot, scenario_name,
+                    bool(motion.ok), int(np.asarray(motion.num_steps)))  # fmt: skip
+
+
+def _dataset(t, values: dict, info: dict, robot, scenario_name: str, ok: bool,
+             steps: int) -> xr.Dataset:  # fmt: skip
+    data = {name: xr.Variable("t", np.asarray(values[name]), series_attrs(name, *info[name]))
+            for name in info}  # fmt: skip
     ds = xr.Dataset(data, coords={"t": xr.Variable("t", t, {"units": "s", "long_name": "time"})})
     params = {f"param_{k}": v if isinstance(v, str) else float(np.asarray(v))
               for k, v in _parameters(robot).items()}  # fmt: skip
     ds.attrs.update(global_attrs(_title(robot, scenario_name), "motion_dataset"))
-    ds.attrs.update(
-        robot=robot.kind,
-        scenario=scenario_name,
-        ok=int(bool(motion.ok)),
-        solver_steps=int(np.asarray(motion.num_steps)),
-        **params,
-    )
+    ds.attrs.update(robot=robot.kind, scenario=scenario_name, ok=int(ok), solver_steps=steps,
+                    **params)  # fmt: skip
     return ds
 
 
@@ -73,24 +75,27 @@ def run_dataset(run, robot, scenario_name: str, with_events: bool = False) -> xr
     ``with_events`` the grid and both one-sided values of every event merged in time order
     (variable ``sample_kind``: 0 left limit, 1 grid, 2 right limit). The run's summary
     (peaks, energy, status) goes into the attributes."""
+    return record_dataset(jax.device_get(run_record(run)), robot, scenario_name, with_events)
+
+
+def record_dataset(record: dict, robot, scenario_name: str,
+                   with_events: bool = False) -> xr.Dataset:  # fmt: skip
+    """`run_dataset` from a run's `nonholo._evaluation.runs.run_record` (host arrays), without
+    the model: what ``nonholo simulate`` writes from the program it keeps on disk."""
+    record = {k: np.asarray(v) for k, v in record.items()}
+    kind = record["sample_kind"]
+    keep = record["valid"] & (True if with_events else kind == RANK_GRID)
+    info = series_info(robot)
+    values = {name: record[name][keep] for name in info}
+    summary = summary_from_record(record, robot)
+    ds = _dataset(record["t"][keep], values, info, robot, scenario_name,
+                  bool(record["motion_ok"]), int(summary.num_steps))  # fmt: skip
     if with_events:
-        motion, loads = run.in_time_order()
-        keep = np.asarray(run.samples.valid)[np.asarray(run.samples.order())]
-        cut = lambda tree: jax.tree.map(
-            lambda x: np.asarray(x)[keep] if eqx.is_array(x) and x.ndim >= 1
-            and x.shape[0] == keep.shape[0] else x, tree)  # fmt: skip
-        motion, loads = cut(motion), cut(loads)
-        kind = np.asarray(run.samples.rank)[np.asarray(run.samples.order())][keep]
-    else:
-        motion, loads = run.grid()
-        kind = None
-    ds = motion_dataset(motion, robot, scenario_name, loads)
-    if kind is not None:
-        ds["sample_kind"] = xr.Variable("t", kind.astype(np.int8), {
+        ds["sample_kind"] = xr.Variable("t", kind[keep].astype(np.int8), {
             "units": "1", "long_name": "sample kind", "flag_values": [0, 1, 2],
             "flag_meanings": "left_limit grid right_limit"})  # fmt: skip
     ds.attrs.update(global_attrs(_title(robot, scenario_name), "run_dataset"))
-    ds.attrs.update(summary_attrs(run.summary, robot))
+    ds.attrs.update(summary_attrs(summary, robot))
     return ds
 
 
@@ -120,16 +125,21 @@ def slip_report(run, robot) -> list[str]:
     """One line per wheel that lifts off (its normal load reaches zero: from when, the
     smallest load, and where) or, on the ground, exceeds its friction limit (from when: the
     first sample, grid or event, with slip ratio >= 1; its peak, and where)."""
-    s = run.summary
+    return record_slip_report(jax.device_get(run_record(run)), robot)
+
+
+def record_slip_report(record: dict, robot) -> list[str]:
+    """`slip_report` from a run's `nonholo._evaluation.runs.run_record` (host arrays)."""
+    s = summary_from_record(record, robot)
     lines = []
-    ratio = np.asarray(run.loads.slip_ratio)
-    normal = np.asarray(run.loads.normal_load)
     static = np.asarray(robot.normal_loads())
-    t = np.asarray(run.samples.t)
-    valid = np.asarray(run.samples.valid)
+    t = np.asarray(record["t"])
+    valid = np.asarray(record["valid"])
     for j, w in enumerate(robot.wheel_contacts):
+        normal = np.asarray(record[f"normal_load_{w}"])
+        ratio = np.asarray(record[f"slip_ratio_{w}"])
         if bool(s.lifted[j]):
-            off = valid & (normal[:, j] <= 0.0)
+            off = valid & (normal <= 0.0)
             first = float(t[off].min()) if off.any() else float(s.min_load_time[j])
             low = float(s.min_load_ratio[j]) * float(static[j])
             lines.append(
@@ -142,7 +152,7 @@ def slip_report(run, robot) -> list[str]:
         peak = float(s.peak_slip_ratio[j])
         if not peak >= 1.0:
             continue
-        over = valid & (ratio[:, j] >= 1.0)
+        over = valid & (ratio >= 1.0)
         first = float(t[over].min()) if over.any() else float(s.peak_slip_time[j])
         lines.append(
             f"wheel {w} exceeds its friction limit mu N from t = {first:.3f} s (peak slip ratio "

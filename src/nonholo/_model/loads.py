@@ -93,36 +93,10 @@ class Loads(eqx.Module):
         return self.robot_type.wheel_contacts
 
     def series(self) -> dict[str, tuple[Array, str, str]]:
-        """Named output series ``name -> (values, units, description)`` for ``timeseries.nc``."""
-        out = {
-            "drive_torque": (self.drive, "N m", "drive moment of the robot"),
-            "drive_motor_torque": (self.drive_motor, "N m", "drive moment at the motor side"),
-        }
-        for i, a in enumerate(self.robot_type.actuators):
-            out[a.series] = (self.u[:, i], "N m", f"{a.description} at the wheel or joint")
-            if a.motor_series is not None:
-                out[a.motor_series] = (self.u_motor[:, i], "N m", f"{a.description} at the motor")
-        for i in range(self.lam.shape[1]):
-            out[f"lambda_{i + 1}"] = (self.lam[:, i], "N", f"Lagrange multiplier {i + 1}")
-        for j, c in enumerate(self.robot_type.contacts):
-            w, what = c.name, c.description
-            out[f"friction_long_{w}"] = (self.friction[:, j, 0], "N",
-                                         f"circumferential friction on {what}")  # fmt: skip
-            out[f"friction_lat_{w}"] = (self.friction[:, j, 1], "N",
-                                        f"transverse friction on {what}")  # fmt: skip
-            out[f"friction_{w}"] = (self.friction_resultant[:, j], "N",
-                                    f"resultant friction on {what}")  # fmt: skip
-            out[f"normal_load_{w}"] = (self.normal_load[:, j], "N", f"normal load on {what}")
-            out[f"friction_limit_{w}"] = (self.friction_limit[:, j], "N",
-                                          f"no-slip limit mu N of {what}")  # fmt: skip
-            out[f"slip_ratio_{w}"] = (self.slip_ratio[:, j], "1",
-                                      f"|friction| / (mu N) of {what}; slips at 1")  # fmt: skip
-        out["power"] = (self.power, "W", "mechanical power of the actuators")
-        out["energy"] = (self.energy, "J", "actuator energy since t = 0")
-        out["sign_regularised"] = (self.regularised.astype(jnp.int8), "1",
-                                   "1 where a resisted rate is within 3 smooth-sign widths of "
-                                   "zero (moments there depend on the regularisation)")  # fmt: skip
-        return out
+        """Named output series ``name -> (values, units, description)`` for ``timeseries.nc``
+        (`loads_series_specs`)."""
+        specs = loads_series_specs(self.robot_type, self.lam.shape[1])
+        return {name: (value(self), units, what) for name, value, units, what in specs}
 
     @property
     def friction_resultant(self) -> Array:
@@ -133,6 +107,49 @@ class Loads(eqx.Module):
         """|friction| / (mu N) per wheel contact; slip starts at 1; +inf where N <= 0 (the
         wheel has lifted: `slip_ratio`)."""
         return slip_ratio(self.friction, self.friction_limit)
+
+
+def loads_series_specs(robot_type, num_multipliers: int) -> list[tuple]:
+    """``(name, value of a Loads, units, description)`` of each series of `Loads.series`, in
+    order, from the robot's declarations and its number of multipliers: the names and
+    attributes are known without computing a run."""
+    specs = [
+        ("drive_torque", lambda L: L.drive, "N m", "drive moment of the robot"),
+        ("drive_motor_torque", lambda L: L.drive_motor, "N m", "drive moment at the motor side"),
+    ]
+    for i, a in enumerate(robot_type.actuators):
+        specs.append((a.series, lambda L, i=i: L.u[:, i], "N m",
+                      f"{a.description} at the wheel or joint"))  # fmt: skip
+        if a.motor_series is not None:
+            specs.append((a.motor_series, lambda L, i=i: L.u_motor[:, i], "N m",
+                          f"{a.description} at the motor"))  # fmt: skip
+    for i in range(num_multipliers):
+        specs.append((f"lambda_{i + 1}", lambda L, i=i: L.lam[:, i], "N",
+                      f"Lagrange multiplier {i + 1}"))  # fmt: skip
+    for j, c in enumerate(robot_type.contacts):
+        w, what = c.name, c.description
+        specs += [
+            (f"friction_long_{w}", lambda L, j=j: L.friction[:, j, 0], "N",
+             f"circumferential friction on {what}"),
+            (f"friction_lat_{w}", lambda L, j=j: L.friction[:, j, 1], "N",
+             f"transverse friction on {what}"),
+            (f"friction_{w}", lambda L, j=j: L.friction_resultant[:, j], "N",
+             f"resultant friction on {what}"),
+            (f"normal_load_{w}", lambda L, j=j: L.normal_load[:, j], "N",
+             f"normal load on {what}"),
+            (f"friction_limit_{w}", lambda L, j=j: L.friction_limit[:, j], "N",
+             f"no-slip limit mu N of {what}"),
+            (f"slip_ratio_{w}", lambda L, j=j: L.slip_ratio[:, j], "1",
+             f"|friction| / (mu N) of {what}; slips at 1"),
+        ]  # fmt: skip
+    specs += [
+        ("power", lambda L: L.power, "W", "mechanical power of the actuators"),
+        ("energy", lambda L: L.energy, "J", "actuator energy since t = 0"),
+        ("sign_regularised", lambda L: L.regularised.astype(jnp.int8), "1",
+         "1 where a resisted rate is within 3 smooth-sign widths of zero (moments there "
+         "depend on the regularisation)"),
+    ]  # fmt: skip
+    return specs
 
 
 def loads_at(robot, q, qd, qdd):

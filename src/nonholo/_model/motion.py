@@ -102,28 +102,40 @@ class Motion(eqx.Module):
 
     def series(self) -> dict[str, tuple[Array, str, str]]:
         """Named output series: ``name -> (values, units, description)``, the variables of
-        ``timeseries.nc``, built from the robot's declarations (its reported coordinates
-        with their rates and accelerations, its wheels and its points)."""
-        out = {
-            "v_A": (self.v_A, "m/s", "speed of point A"),
-            "a_A": (self.a_A, "m/s^2", "acceleration of point A"),
-            "sigma": (self.sigma, "m", "distance travelled by A"),
-            "s_E": (self.s_E, "m", "path parameter (arc length) of the sensor point E"),
-        }
-        for c in self.robot_type.coordinate_parts:
-            if not c.report:
-                continue
-            out[c.name] = (self.coord(c.name), c.units, c.description)
-            out[f"{c.name}_dot"] = (self.rate(c.name), f"{c.units}/s", f"rate of {c.description}")
-            out[f"{c.name}_ddot"] = (self.accel(c.name), f"{c.units}/s^2",
-                                     f"acceleration of {c.description}")  # fmt: skip
-        for i, w in enumerate(self.robot_type.wheels):
-            what = f"angular speed of {w.description}"
-            out[f"omega_{w.name}"] = (self.omega[..., i], "rad/s", what)
-        for j, p in enumerate(self.robot_type.point_parts):
-            out[f"x_{p.name}"] = (self.points[..., j, 0], "m", f"x of {p.description}")
-            out[f"y_{p.name}"] = (self.points[..., j, 1], "m", f"y of {p.description}")
-        return out
+        ``timeseries.nc``, built from the robot's declarations (`motion_series_specs`)."""
+        specs = motion_series_specs(self.robot_type)
+        return {name: (value(self), units, what) for name, value, units, what in specs}
+
+
+def motion_series_specs(robot_type) -> list[tuple]:
+    """``(name, value of a Motion, units, description)`` of each series of `Motion.series`,
+    in order, from the robot's declarations (its reported coordinates with their rates and
+    accelerations, its wheels and its points): the names and attributes are known without
+    computing a run."""
+    specs = [
+        ("v_A", lambda m: m.v_A, "m/s", "speed of point A"),
+        ("a_A", lambda m: m.a_A, "m/s^2", "acceleration of point A"),
+        ("sigma", lambda m: m.sigma, "m", "distance travelled by A"),
+        ("s_E", lambda m: m.s_E, "m", "path parameter (arc length) of the sensor point E"),
+    ]
+    for c in robot_type.coordinate_parts:
+        if not c.report:
+            continue
+        n, what = c.name, c.description
+        specs += [
+            (n, lambda m, n=n: m.coord(n), c.units, what),
+            (f"{n}_dot", lambda m, n=n: m.rate(n), f"{c.units}/s", f"rate of {what}"),
+            (f"{n}_ddot", lambda m, n=n: m.accel(n), f"{c.units}/s^2", f"acceleration of {what}"),
+        ]
+    for i, w in enumerate(robot_type.wheels):
+        specs.append((f"omega_{w.name}", lambda m, i=i: m.omega[..., i], "rad/s",
+                      f"angular speed of {w.description}"))  # fmt: skip
+    for j, p in enumerate(robot_type.point_parts):
+        specs += [
+            (f"x_{p.name}", lambda m, j=j: m.points[..., j, 0], "m", f"x of {p.description}"),
+            (f"y_{p.name}", lambda m, j=j: m.points[..., j, 1], "m", f"y of {p.description}"),
+        ]
+    return specs
 
 
 def kinematics_at(robot: AbstractRobot, scenario: Scenario, y, v, a, piece=None):
