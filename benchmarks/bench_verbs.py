@@ -1,0 +1,100 @@
+#!/usr/bin/env python
+"""Cold and warm wall time of every ``nonholo`` verb, each in a fresh process, beside a
+reference U: a fresh ``python`` that imports JAX and diffrax, compiles and runs one Dopri8
+solve of a 6-state ODE saved at 801 times (the machine's own speed at compiling a small
+diffrax program, so that figures from machines in different states can be compared).
+
+For each verb: cold (an empty cache folder, ``NONHOLO_CACHE_DIR``: traces, compiles, keeps
+its programs), then warm (the same command again: programs read from the cache). Wall time
+of the whole process: imports, compile, compute, files and figures.
+
+    python benchmarks/bench_verbs.py [--verbs sweep,simulate,sensitivities,help] [--envelope]
+
+The envelope verb (``sweeps/envelope.toml``, minutes cold) runs with ``--envelope``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+REFERENCE = """
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp, diffrax as dfx
+def f(t, y, args):
+    return jnp.stack([y[1], -y[0], y[3], -0.5 * y[2], jnp.sin(y[0]), jnp.cos(y[2])])
+ts = jnp.linspace(0.0, 10.0, 801)
+sol = dfx.diffeqsolve(dfx.ODETerm(f), dfx.Dopri8(), 0.0, 10.0, None, jnp.ones(6),
+                      saveat=dfx.SaveAt(ts=ts), stepsize_controller=dfx.PIDController(
+                          rtol=1e-8, atol=1e-8), max_steps=4096)
+sol.ys.block_until_ready()
+"""
+
+#: Each verb's command (``{out}``: a fresh output folder).
+VERBS = {
+    "sweep": ["sweep", "sweeps/radius_speed_friction.toml", "--out", "{out}", "--no-progress"],
+    "simulate": ["simulate", "--robot", "three_wheel", "--scenario", "paper", "--out", "{out}"],
+    "sensitivities": [
+        "sensitivities",
+        "sweeps/paper.toml",
+        "--metric",
+        "energy",
+        "--param",
+        "robot.m1",
+        "--param",
+        "robot.r",
+    ],  # fmt: skip
+    "envelope": ["envelope", "sweeps/envelope.toml", "--out", "{out}"],
+    "help": ["--help"],
+}
+
+
+def _wall(argv: list[str], env: dict) -> float:
+    start = time.perf_counter()
+    proc = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(argv)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
+    return wall
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--verbs", default="sweep,simulate,sensitivities,help")
+    ap.add_argument("--envelope", action="store_true", help="also the envelope verb")
+    args = ap.parse_args()
+    verbs = [v for v in args.verbs.split(",") if v]
+    if args.envelope and "envelope" not in verbs:
+        verbs.append("envelope")
+    unknown = [v for v in verbs if v not in VERBS]
+    if unknown:
+        raise SystemExit(f"--verbs: unknown {unknown}; accepted: {', '.join(VERBS)}")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}")
+    env = dict(os.environ)
+    u = _wall([sys.executable, "-c", REFERENCE], env)
+    print(f"reference U (import jax + diffrax, compile and run one Dopri8 solve): {u:.1f} s")
+    nonholo = str(Path(sys.executable).with_name("nonholo"))
+    with tempfile.TemporaryDirectory(prefix="nonholo-bench-verbs-") as tmp:
+        for verb in verbs:
+            env = dict(os.environ, NONHOLO_CACHE_DIR=str(Path(tmp) / f"cache-{verb}"))
+            times = []
+            for run in ("cold", "warm"):
+                out = str(Path(tmp) / f"{verb}-{run}")
+                argv = [nonholo] + [a.format(out=out) for a in VERBS[verb]]
+                times.append(_wall(argv, env))
+            cold, warm = times
+            print(f"{verb:14s} cold {cold:6.1f} s ({cold / u:4.1f} U)   warm {warm:6.1f} s "
+                  f"({warm / u:4.1f} U)   nonholo {' '.join(VERBS[verb])}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
