@@ -176,7 +176,8 @@ def simulate(
             from nonholo import plotting
 
             grid = ds if not with_events else record_dataset(record, model, loaded.name)
-            written += plotting.run_figures(grid, model, loaded.scenario.path, out_dir)
+            written += plotting.run_figures(grid, model, loaded.scenario.path, out_dir,
+                                            guide=record["guide_path"])  # fmt: skip
     for p in written:
         _print_path(p)
     if not bool(summary.ok):

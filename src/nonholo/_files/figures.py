@@ -35,16 +35,19 @@ def _file_name(robot, figure: str) -> str:
     return f"{figure}.png" if number is None else f"fig{number}_{figure}.png"
 
 
-def path_figure(ds, path=None, robot=None):
+def path_figure(ds, path=None, robot=None, guide=None):
     """The guide path and the traces of the robot's points (every ``x_<p>``/``y_<p>`` pair
     of the dataset; ``robot``, if given, names them); for the shipped robots the paper's
-    figure of `PAPER_FIGURES`."""
+    figure of `PAPER_FIGURES`. The guide path is drawn through ``guide`` ((n, 2) points, m)
+    where given, else through 800 points of ``path``."""
     fig, ax = plt.subplots(figsize=(7, 6), layout="constrained")
-    if path is not None:
+    if guide is None and path is not None:
         import jax
 
         s = np.linspace(0.0, float(path.length), 800)
-        xy = np.asarray(jax.vmap(path.position)(s))
+        guide = jax.vmap(path.position)(s)
+    if guide is not None:
+        xy = np.asarray(guide)
         ax.plot(xy[:, 0], xy[:, 1], color="0.75", lw=6, label="guide path", zorder=0)
     names = [v[2:] for v in ds.data_vars if v.startswith("x_") and f"y_{v[2:]}" in ds]
     described = {p.name: p.description for p in getattr(robot, "point_parts", ())}
@@ -93,17 +96,18 @@ def save(fig, path) -> None:
     plt.close(fig)
 
 
-def run_figures(ds, robot, path, out_dir) -> list:
+def run_figures(ds, robot, path, out_dir, guide=None) -> list:
     """Write a run's figures into ``out_dir``: the path figure, the kinematics figure and
     (if the dataset has loads) the loads figure, named after the paper's figure that each
     reproduces for the robot's kind (`PAPER_FIGURES`: ``fig5_path.png``,
     ``fig6_kinematics.png`` or ``fig7_kinematics.png``, ``fig8_loads.png``), else
-    ``path.png``, ``kinematics.png``, ``loads.png``. Returns the paths."""
+    ``path.png``, ``kinematics.png``, ``loads.png``. Returns the paths. ``guide``: the guide
+    path's points, as `path_figure` takes them."""
     from pathlib import Path as FsPath
 
     out_dir = FsPath(out_dir)
     written = [out_dir / _file_name(robot, "path")]
-    save(path_figure(ds, path, robot), written[-1])
+    save(path_figure(ds, path, robot, guide), written[-1])
     written.append(out_dir / _file_name(robot, "kinematics"))
     save(kinematics_figure(ds, robot), written[-1])
     if "drive_motor_torque" in ds:

@@ -95,12 +95,17 @@ def cached_program(fn: Callable, args: tuple, key: str) -> tuple[Callable, str]:
     return jax.jit(exported.call), source
 
 
+#: Points of the guide path that `recorded_run` returns for the path figure.
+GUIDE_POINTS = 800
+
+
 def recorded_run(robot, scenario, t, settings) -> tuple[dict, str]:
     """`nonholo.run` of ``robot`` on ``scenario`` at the instants ``t`` with ``settings``, as
-    its `run_record` (host arrays), from a program kept on disk (`cached_program`), and where
-    the program came from. The robot's, scenario's and settings' arrays and ``t`` are the
-    program's inputs: a run that differs from a kept one in values alone (``--set``, another
-    scenario file of the same segment kinds and knot count, other tolerances) reads it."""
+    its `run_record` (host arrays) with the guide path's points (``guide_path``, (n, 2), m),
+    from a program kept on disk (`cached_program`), and where the program came from. The
+    robot's, scenario's and settings' arrays and ``t`` are the program's inputs: a run that
+    differs from a kept one in values alone (``--set``, another scenario file of the same
+    segment kinds and knot count, other tolerances) reads it."""
     import numpy as np
 
     from .._evaluation.runs import run, run_record
@@ -110,9 +115,21 @@ def recorded_run(robot, scenario, t, settings) -> tuple[dict, str]:
 
     def program(leaves, t):
         r, sc, st = eqx.combine(jax.tree.unflatten(treedef, leaves), static)
-        return run_record(run(r, sc, t, st))
+        out = run_record(run(r, sc, t, st))
+        # The guide path for the path figure, GUIDE_POINTS points along it (x, y in m).
+        s = jax.numpy.linspace(0.0, sc.path.length, GUIDE_POINTS)
+        out["guide_path"] = jax.vmap(sc.path.position)(s)
+        return out
 
     t = jax.numpy.asarray(t)
     key = program_key("run record", structure_key((robot, scenario, settings)), structure_key(t))
-    fn, source = cached_program(program, (leaves, t), key)
+    cache = jax.config.jax_compilation_cache_dir
+    if (key, cache) not in _RECORDED:  # a second run of this structure in this process
+        _RECORDED[key, cache] = cached_program(program, (leaves, t), key)
+    fn, source = _RECORDED[key, cache]
     return {k: np.asarray(v) for k, v in jax.device_get(fn(leaves, t)).items()}, source
+
+
+#: The run programs this process has built or read, by key and cache folder (the key holds
+#: everything the trace depends on).
+_RECORDED: dict[tuple, tuple[Callable, str]] = {}

@@ -3,27 +3,30 @@
 After the chunks, the runs at ``series_runs`` evenly spread indices (run order: C order of
 the grid, or the ``run`` dimension) are computed alone, as `nonholo simulate` computes a
 run (`nonholo.run` on the sweep's instants for that run: as many as the base run's
-duration over ``dt``, spread over the run's own duration), and the named series of their
-grid samples go to ``OUT/series.nc`` (netCDF-4): dimensions ``series_run`` and ``sample``;
-``t`` (s) per run and sample; per run its index in the sweep (``run_index``), its axis
-values (coordinates named by the axes' labels) and its ``status``. The variables carry the
-units and descriptions of ``timeseries.nc``; the file the CF globals (`conventions`).
+duration over ``dt``, spread over the run's own duration, by the program that
+`programs.recorded_run` keeps: one for every series run and the next invocation), and the
+named series of their grid samples go to ``OUT/series.nc`` (netCDF-4): dimensions
+``series_run`` and ``sample``; ``t`` (s) per run and sample; per run its index in the sweep
+(``run_index``), its axis values (coordinates named by the axes' labels) and its
+``status``. The variables carry the units and descriptions of ``timeseries.nc``; the file
+the CF globals (`conventions`).
 """
 
 from __future__ import annotations
 
 from pathlib import Path as FsPath
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from .._evaluation.runs import STATUS, run
+from .._evaluation.runs import STATUS, series_info
+from .._evaluation.sampling import RANK_GRID
 from .._files.conventions import global_attrs
 from .._files.datasets import series_attrs
 from .._model.params import apply
 from .compute import run_duration
+from .programs import recorded_run
 
 SERIES_FILE = "series.nc"
 
@@ -34,9 +37,6 @@ def series_indices(num_runs: int, count: int) -> np.ndarray:
     if count <= 0:
         return np.zeros(0, dtype=np.int64)
     return np.unique(np.round(np.linspace(0, num_runs - 1, count)).astype(np.int64))
-
-
-_run = eqx.filter_jit(run)
 
 
 def series_dataset(plan, num_samples: int) -> xr.Dataset:
@@ -50,16 +50,14 @@ def series_dataset(plan, num_samples: int) -> xr.Dataset:
         robot, scenario = apply(plan.robot, plan.scenario,
                                 {p: jnp.asarray(v[r]) for p, v in values.items()})  # fmt: skip
         t = jnp.linspace(0.0, run_duration(plan, robot, scenario), num_samples)
-        result = _run(robot, scenario, t, plan.settings)
-        motion, loads = result.grid()
-        series = dict(motion.series())
-        series.update(loads.series())
+        record, _ = recorded_run(robot, scenario, t, plan.settings)
+        grid = record["valid"] & (record["sample_kind"] == RANK_GRID)
+        info = series_info(robot)
         for name in plan.series:
-            v, units, long_name = series[name]
-            data[name].append(np.asarray(v))
-            meta[name] = (units, long_name)
-        times.append(np.asarray(motion.t))
-        status.append(int(result.summary.status))
+            data[name].append(record[name][grid])
+            meta[name] = info[name]
+        times.append(record["t"][grid])
+        status.append(int(record["summary.status"]))
     dims = ("series_run", "sample")
     ds = xr.Dataset(
         {name: xr.Variable(dims, np.stack(v), series_attrs(name, *meta[name]))
