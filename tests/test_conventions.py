@@ -274,10 +274,8 @@ def test_write_dataset_netcdf_of_a_motion_follows_cf(tmp_path):
 
 
 def test_series_netcdf_follows_cf(tmp_path, monkeypatch):
-    """``OUT/series.nc`` as `write_series` writes it, its runs made up (`_motion`, `_loads`
-    in place of the solver: the attributes do not depend on the values)."""
-    import types
-
+    """``OUT/series.nc`` as `write_series` writes it, its runs made up (a record in place of
+    the solver's: the attributes do not depend on the values)."""
     import nonholo as nh
     from nonholo._runners import series
 
@@ -288,14 +286,21 @@ def test_series_netcdf_follows_cf(tmp_path, monkeypatch):
         robot=robot, duration=1.0, series=("v_A", "drive_torque", "sign_regularised"),
         series_runs=3,
     )  # fmt: skip
-    summary = types.SimpleNamespace(status=np.int8(0))
-    fake = types.SimpleNamespace(grid=lambda: (_motion(robot), _loads(robot)), summary=summary)
+    from nonholo._evaluation.sampling import RANK_GRID
+
+    # A run's record (`run_record`) as the kept program returns it: the grid samples and one
+    # event slot that is not used.
+    record = {"t": np.array([0.0, 0.3, 0.6, 1.0, 1.0]), "valid": np.array([1, 1, 1, 1, 0], bool),
+              "sample_kind": np.array([RANK_GRID] * 4 + [3]), "summary.status": np.int8(0),
+              "v_A": np.zeros(5), "drive_torque": np.ones(5),
+              "sign_regularised": np.array([0, 1, 0, 0, 1], np.int8)}  # fmt: skip
     monkeypatch.setattr(series, "apply", lambda robot, scenario, values: (robot, scenario))
-    monkeypatch.setattr(series, "_run", lambda *args: fake)
+    monkeypatch.setattr(series, "recorded_run", lambda *args: (record, "traced"))
     path = series.write_series(plan, 4, tmp_path)
     with xr.open_dataset(path, engine="h5netcdf") as got:
         assert_cf(got, "series.nc")
         assert got.sizes == {"series_run": 3, "sample": 4}
+        assert list(got.sign_regularised.values[0]) == [0, 1, 0, 0]
         assert set(got.coords) == {"run_index", "t", "R1", "mu"}
         assert got.R1.attrs["units"] == "m" and got.status.attrs["units"] == "1"
         assert _history(got.attrs) == [(NONHOLO, "sweep")]
