@@ -354,7 +354,11 @@ def test_series_of_evenly_spread_runs_equal_their_solo_runs(grid_results):
         motion, loads = run_jit(robot, sc, t, plan.settings).grid()
         np.testing.assert_array_equal(ds.t.values[j], np.asarray(motion.t))
         np.testing.assert_array_equal(ds.v_A.values[j], np.asarray(motion.v_A))
-        np.testing.assert_array_equal(ds.drive_torque.values[j], np.asarray(loads.drive))
+        # The series come from the kept run program, which takes the path as a padded table
+        # (8 rows for these 5 segments): the same formulas, summed and fused in another order,
+        # 4e-16 relative apart (measured).
+        assert_close(ds.drive_torque.values[j], np.asarray(loads.drive), rtol=1e-14,
+                     atol=1e-12, name="drive moment series", unit="N m")  # fmt: skip
         peak = np.max(np.abs(ds.drive_torque.values[j]))
         assert peak <= res["peak_drive_torque"][r] * (1 + 1e-12)
         assert np.max(ds.slip_ratio_4.values[j]) <= res["peak_slip_ratio_4"][r] * (1 + 1e-12)
@@ -364,8 +368,8 @@ def test_the_traced_program_is_kept_in_the_cache_and_read_back(grid_results):
     """With JAX's persistent cache on (as in this test session), the traced chunk function is
     exported next to it; a second evaluator of the same sweep reads it without tracing and
     gives the same numbers, one whose base robot, scenario and tolerances differ in value
-    reads it too, the key is the same in another process, and a file that does not load is
-    traced and written again."""
+    reads it too, and so does one with another path and another geometry axis; the key is the
+    same in another process, and a file that does not load is traced and written again."""
     import json
     import subprocess
     import sys
@@ -414,10 +418,34 @@ def test_the_traced_program_is_kept_in_the_cache_and_read_back(grid_results):
             solo = np.asarray(getattr(s, field))
             solo = solo[k] if k is not None else solo
             assert_close(res[name][i], solo, rtol=1e-6, name=f"run {r}: {name}", unit="SI")
-    # A config of another structure (here, one segment more) is another program, for now.
+    # A path of another structure (one segment more) and another geometry axis: the path
+    # comes in as a table of rows (as many for paths of up to eight segments), the geometry
+    # axes are applied before the program, so it is the same program again.
     longer = _grid(0.2)
     longer["scenario"] = _paper_inline(S3=4.0, extra=4.0)
-    assert Evaluator(sweep_from_dict(longer)).program_key() != key
+    longer["axes"][0] = {"param": "path.segments.3.radius", "label": "R2", "values": [2.5, 4.0]}
+    other = Evaluator(sweep_from_dict(longer))
+    assert other.program_key() == key
+    res = other.evaluate(0)
+    assert other.program_source == "read from the cache" and entries() == before
+    plan = other.plan
+    values = plan.run_values()
+    r = other.chunk_runs(0)[-1]
+    robot, sc = apply(plan.robot, plan.scenario, {p: jnp.asarray(v[r]) for p, v in values.items()})
+    t = jnp.linspace(0.0, sc.profile.duration, other.num_samples)
+    s = run_jit(robot, sc, t, plan.settings).summary
+    for name, (field, k) in SUMMARY.items():
+        solo = np.asarray(getattr(s, field))
+        solo = solo[k] if k is not None else solo
+        # This run's steering moment peaks where the steering rate turns through zero, inside
+        # the smooth sign's narrow band (a near-kink): the sweep's search without the polish
+        # stops 2.3e-6 below the solo run's peak there (measured; every other figure agrees
+        # to 1e-14). A sampling matter, not the program's: the code before the path table
+        # gave the same value.
+        rtol = 1e-5 if name == "peak_steer_torque" else 1e-6
+        assert_close(res[name][-1], solo, rtol=rtol, name=f"run {r}: {name}", unit="SI")
+    # Another sample count (dt) is another program, for now.
+    assert Evaluator(sweep_from_dict(_grid(0.1))).program_key() != key
     code = ("import json, sys; from nonholo._runners.compute import Evaluator; "
             "from nonholo._files.sweep_file import sweep_from_dict; "
             "print(Evaluator(sweep_from_dict(json.loads(sys.argv[1]))).program_key())")  # fmt: skip

@@ -241,7 +241,7 @@ def solve_path_geometry(
     feasible = ~singular
     result = dfx.RESULTS.where(_ok(sol.result), dfx.RESULTS.successful, sol.result)
     # Joins: sigma at each segment end that E passed before the stop (a step ends on each).
-    reached = ends < s_stop
+    reached = (ends < s_stop) & path.segment_valid  # (a table's padding is never reached)
     sigma_j = jax.vmap(lambda b: sol.interpolation.evaluate(b)[0])(jnp.where(reached, ends, 0.0))
     return Geometry(
         joins=jnp.where(reached, sigma_j, sigma_end + 1.0), sigma_end=sigma_end,

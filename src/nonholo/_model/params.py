@@ -101,7 +101,7 @@ def _targets(robot: AbstractRobot, scenario: Scenario):
     for name, (attr, k) in _leaves(robot).items():
         out[f"robot.{name}"] = (attr_of(lambda rs: rs[0], attr), k)
     path = scenario.path
-    for i, seg in enumerate(path.segments):
+    for i, seg in enumerate(getattr(path, "segments", ())):  # a `PathTable` has rows instead
         get_seg = lambda rs, i=i: rs[1].path.segments[i]
         for name, (attr, k) in _leaves(seg).items():
             out[f"path.segments.{i}.{name}"] = (attr_of(get_seg, attr), k)

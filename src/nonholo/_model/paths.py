@@ -35,11 +35,12 @@ import abc
 from typing import Literal
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .._checks import as_float, check_positive, check_value, concrete
-from .._types import Array, Bool, Scalar, ScalarLike, Vector2
+from .._types import Array, Bool, Float, Int, Scalar, ScalarLike, Vector2
 
 BoolLike = bool | Bool[Array, ""]
 
@@ -72,6 +73,22 @@ def _chord(theta0, kappa, u):
     return u * jnp.sinc(half / jnp.pi) * _e(theta0 + half)
 
 
+#: Segment kinds of a `PathTable` row: constant curvature (a line or an arc, whose position
+#: is in closed form), a clothoid, a Bloss transition (positions by quadrature).
+CONSTANT, CLOTHOID, BLOSS = 0, 1, 2
+
+
+def _clothoid_heading(kappa0, kappa1, length, u):
+    """Heading change of a clothoid from ``kappa0`` to ``kappa1`` over ``length``, at ``u``."""
+    return kappa0 * u + 0.5 * (kappa1 - kappa0) * u**2 / length
+
+
+def _bloss_heading(kappa0, kappa1, length, u):
+    """Heading change of a Bloss transition (`Bloss`) at ``u``."""
+    x = u / length
+    return kappa0 * u + (kappa1 - kappa0) * length * x**3 * (1.0 - 0.5 * x)
+
+
 class AbstractSegment(eqx.Module):
     """A piece of guide path with local arc length ``u`` in ``[0, length]``."""
 
@@ -88,6 +105,10 @@ class AbstractSegment(eqx.Module):
     @abc.abstractmethod
     def displacement(self, theta0, u) -> Vector2:
         """Position at ``u`` relative to the segment start, given the start heading (m)."""
+
+    @abc.abstractmethod
+    def row(self) -> tuple:
+        """The segment as a row of a `PathTable`: ``(kind, length, kappa0, kappa1)``."""
 
 
 class Line(AbstractSegment):
@@ -109,6 +130,10 @@ class Line(AbstractSegment):
 
     def displacement(self, theta0, u):
         return _chord(theta0, 0.0, u)
+
+    def row(self):
+        zero = jnp.zeros_like(self.length)
+        return CONSTANT, self.length, zero, zero
 
 
 class Arc(AbstractSegment):
@@ -150,6 +175,9 @@ class Arc(AbstractSegment):
     def displacement(self, theta0, u):
         return _chord(theta0, self.kappa, u)
 
+    def row(self):
+        return CONSTANT, self.length, self.kappa, self.kappa
+
 
 class AbstractTransition(AbstractSegment):
     """A transition whose curvature runs from ``kappa0`` to ``kappa1`` (1/m) over ``length``
@@ -187,7 +215,10 @@ class Clothoid(AbstractTransition):
         return self.kappa0 + (self.kappa1 - self.kappa0) * u / self.length
 
     def heading_change(self, u):
-        return self.kappa0 * u + 0.5 * (self.kappa1 - self.kappa0) * u**2 / self.length
+        return _clothoid_heading(self.kappa0, self.kappa1, self.length, u)
+
+    def row(self):
+        return CLOTHOID, self.length, self.kappa0, self.kappa1
 
 
 class Bloss(AbstractTransition):
@@ -206,18 +237,194 @@ class Bloss(AbstractTransition):
         return self.kappa0 + (self.kappa1 - self.kappa0) * x**2 * (3.0 - 2.0 * x)
 
     def heading_change(self, u):
-        x = u / self.length
-        return self.kappa0 * u + (self.kappa1 - self.kappa0) * self.length * x**3 * (1.0 - 0.5 * x)
+        return _bloss_heading(self.kappa0, self.kappa1, self.length, u)
+
+    def row(self):
+        return BLOSS, self.length, self.kappa0, self.kappa1
 
 
 def _quadrature_displacement(seg: AbstractSegment, theta0, u):
     """Composite Gauss-Legendre quadrature of e(theta(w)) over [0, u] (m)."""
+    return _quadrature(seg.heading_change, theta0, u)
+
+
+def _quadrature(heading_change, theta0, u):
+    """Composite Gauss-Legendre quadrature of e(theta0 + heading_change(w)) over [0, u]."""
     edges = jnp.linspace(0.0, 1.0, _GL_PANELS + 1)
     lo, hi = edges[:-1, None], edges[1:, None]
     tau = lo + (hi - lo) * (0.5 * (jnp.asarray(_GL_NODES) + 1.0))  # (panels, nodes)
     w = (hi - lo) * 0.5 * jnp.asarray(_GL_WEIGHTS)
-    theta = theta0 + seg.heading_change(u * tau)
+    theta = theta0 + heading_change(u * tau)
     return u * jnp.sum(w[..., None] * _e(theta), axis=(0, 1))
+
+
+class PathTable(eqx.Module):
+    """A guide path as data: one row per segment (`CONSTANT`, `CLOTHOID` or `BLOSS` in
+    `kind`, with its `lengths` (m) and the curvatures `kappa0`, `kappa1` at its ends (1/m)),
+    and the start pose. Rows from `count` on are padding: lines of zero length after the end,
+    which no query selects. The sequence of segment kinds and their number are data here,
+    not structure: paths of up to as many rows run the same compiled program (`Path.table`).
+
+    Queries as `Path`'s (`heading`, `curvature`, `position`, `piece_heading`, `piece_index`,
+    `locate`, `boundaries`, `length`); `Path` answers through its own table. The extension past
+    the end is piece ``num_segments`` (the number of rows)."""
+
+    kind: Int[Array, " n"]
+    lengths: Float[Array, " n"]
+    kappa0: Float[Array, " n"]
+    kappa1: Float[Array, " n"]
+    count: Int[Array, ""]
+    x0: Array
+    y0: Array
+    heading0: Array
+
+    @property
+    def num_segments(self) -> int:
+        """The number of rows, padding included (static)."""
+        return self.kind.shape[0]
+
+    @property
+    def num_pieces(self) -> int:
+        """Number of smooth pieces: the rows and the straight extension past the end."""
+        return self.num_segments + 1
+
+    @property
+    def segment_valid(self) -> Bool[Array, " n"]:
+        """Which rows are segments of the path (the rest is padding)."""
+        return jnp.arange(self.num_segments) < self.count
+
+    # -- per-row formulas (vectorised over the rows) ------------------------------------------
+    def _safe_lengths(self):
+        return jnp.where(self.lengths > 0, self.lengths, 1.0)  # padding: no division by 0
+
+    def _heading_change(self, u):
+        """Heading change of each row from its start to its local arc length ``u`` (n,)."""
+        k0, k1, L = self.kappa0, self.kappa1, self._safe_lengths()
+        return jnp.where(
+            self.kind == CONSTANT, k0 * u,
+            jnp.where(self.kind == CLOTHOID, _clothoid_heading(k0, k1, L, u),
+                      _bloss_heading(k0, k1, L, u)),
+        )  # fmt: skip
+
+    def _curvature(self, u):
+        k0, k1, L = self.kappa0, self.kappa1, self._safe_lengths()
+        x = u / L
+        return jnp.where(
+            self.kind == CONSTANT, k0 + jnp.zeros_like(u),
+            jnp.where(self.kind == CLOTHOID, k0 + (k1 - k0) * u / L,
+                      k0 + (k1 - k0) * x**2 * (3.0 - 2.0 * x)),
+        )  # fmt: skip
+
+    def _displacement(self, theta0, u):
+        """Position of each row's point at local arc length ``u`` (n,) relative to the row's
+        start, given the rows' start headings ``theta0`` (n,): closed form for constant
+        curvature, quadrature of the heading for a transition (m), (n, 2)."""
+
+        def one(kind, L, k0, k1, theta0, u):
+            Ls = jnp.where(L > 0, L, 1.0)
+            h = lambda w: jnp.where(kind == CLOTHOID, _clothoid_heading(k0, k1, Ls, w),
+                                    _bloss_heading(k0, k1, Ls, w))  # fmt: skip
+            return jnp.where(kind == CONSTANT, _chord(theta0, k0, u), _quadrature(h, theta0, u))
+
+        return jax.vmap(one)(self.kind, self.lengths, self.kappa0, self.kappa1, theta0, u)
+
+    # -- cumulative quantities -------------------------------------------------------------
+    def _starts(self):
+        starts = jnp.concatenate([jnp.zeros(1), jnp.cumsum(self.lengths)[:-1]])
+        return starts, self.lengths
+
+    def _start_headings(self):
+        """Headings at the start of each row and at the end of the path (rad): the rows'
+        heading changes added in order."""
+        turns = self._heading_change(self.lengths)
+        theta = self.heading0
+        thetas = []
+        for i in range(self.num_segments):
+            thetas.append(theta)
+            theta = theta + turns[i]
+        return jnp.stack(thetas), theta
+
+    def _start_poses(self):
+        thetas, theta_end = self._start_headings()
+        steps = self._displacement(thetas, self.lengths)
+        p = jnp.stack([self.x0, self.y0])
+        points = []
+        for i in range(self.num_segments):
+            points.append(p)
+            p = p + steps[i]
+        return thetas, jnp.stack(points), theta_end, p
+
+    @property
+    def boundaries(self) -> Array:
+        """Arc lengths of the segment joins, including 0 and the total length (m); padding
+        rows repeat the total length."""
+        starts, lengths = self._starts()
+        return jnp.concatenate([starts, (starts[-1] + lengths[-1])[None]])
+
+    @property
+    def length(self) -> Scalar:
+        """Total arc length (m)."""
+        return self.boundaries[-1]
+
+    def _region(self, s, left):
+        left = jnp.asarray(left, dtype=bool)
+        b = self.boundaries
+        return jnp.sum(jnp.where(left, s > b, s >= b))
+
+    def piece_index(self, s: ScalarLike, left: BoolLike = False) -> Array:
+        """As `Path.piece_index`; the extension past the end is piece ``num_segments``."""
+        s = _scalar("PathTable.piece_index", s)
+        left = jnp.asarray(left, dtype=bool)
+        joins = self.boundaries[1:]
+        return jnp.sum(jnp.where(left, s > joins, s >= joins))
+
+    def locate(self, s: ScalarLike, left: BoolLike = False) -> tuple[Array, Scalar]:
+        """As `Path.locate`."""
+        s = _scalar("PathTable.locate", s)
+        idx = self.piece_index(s, left)
+        return idx, s - self.boundaries[idx]
+
+    def heading(self, s: ScalarLike, left: BoolLike = False) -> Scalar:
+        """Heading of the path at arc length ``s`` (rad)."""
+        s = _scalar("Path.heading", s)
+        thetas, theta_end = self._start_headings()
+        starts, _ = self._starts()
+        values = jnp.concatenate([(self.heading0 + jnp.zeros_like(s))[None],
+                                  thetas + self._heading_change(s - starts),
+                                  (theta_end + jnp.zeros_like(s))[None]])  # fmt: skip
+        return values[self._region(s, left)]
+
+    def piece_heading(self, i, s) -> Scalar:
+        """As `Path.piece_heading`: row ``i``'s formula, or the extension for ``i`` =
+        ``num_segments``."""
+        s = as_float(s)
+        thetas, theta_end = self._start_headings()
+        starts, _ = self._starts()
+        values = jnp.concatenate([thetas + self._heading_change(s - starts),
+                                  (theta_end + jnp.zeros_like(s))[None]])  # fmt: skip
+        return values[i]
+
+    def curvature(self, s: ScalarLike, left: BoolLike = False) -> Scalar:
+        """Curvature at arc length ``s`` (1/m); zero on the straight extensions."""
+        s = _scalar("Path.curvature", s)
+        starts, _ = self._starts()
+        zero = jnp.zeros_like(s)[None]
+        values = jnp.concatenate([zero, self._curvature(s - starts), zero])
+        return values[self._region(s, left)]
+
+    def position(self, s: ScalarLike, left: BoolLike = False) -> Vector2:
+        """Position ``(x, y)`` of the path point at arc length ``s`` (m)."""
+        s = _scalar("Path.position", s)
+        thetas, points, theta_end, p_end = self._start_poses()
+        starts, _ = self._starts()
+        p0 = jnp.stack([self.x0, self.y0])
+        n = self.num_segments
+        values = jnp.concatenate([
+            (p0 + s * _e(self.heading0))[None],
+            points + self._displacement(thetas, jnp.full(n, s) - starts),
+            (p_end + (s - self.boundaries[-1]) * _e(theta_end))[None],
+        ])  # fmt: skip
+        return values[self._region(s, left)]
 
 
 class Path(eqx.Module):
@@ -230,6 +437,8 @@ class Path(eqx.Module):
 
     Queries take one arc length ``s`` (m) of the path and an optional ``left`` (which side of
     a join, module docstring): `heading`, `curvature`, `position`, `piece_index`, `locate`.
+    Each is answered by the path's `table` (one row per segment), the form in which a
+    compiled program takes a path of any segment kinds.
     """
 
     segments: tuple[AbstractSegment, ...]
@@ -259,29 +468,22 @@ class Path(eqx.Module):
         check_value("Path", "y0", self.y0)
         check_value("Path", "heading0", self.heading0)
 
-    # -- cumulative quantities (recomputed on the fly: a handful of segments) --------------
-    def _starts(self):
-        lengths = jnp.stack([seg.length for seg in self.segments])
-        starts = jnp.concatenate([jnp.zeros(1), jnp.cumsum(lengths)[:-1]])
-        return starts, lengths
-
-    def _start_headings(self):
-        """Headings at the start of each segment and at the end of the path (rad)."""
-        theta = self.heading0
-        thetas = []
-        for seg in self.segments:
-            thetas.append(theta)
-            theta = theta + seg.heading_change(seg.length)
-        return jnp.stack(thetas), theta
-
-    def _start_poses(self):
-        thetas, theta_end = self._start_headings()
-        p = jnp.stack([self.x0, self.y0])
-        points = []
-        for i, seg in enumerate(self.segments):
-            points.append(p)
-            p = p + seg.displacement(thetas[i], seg.length)
-        return thetas, jnp.stack(points), theta_end, p
+    def table(self, rows: int | None = None) -> PathTable:
+        """The path as a `PathTable`, padded to ``rows`` rows (default: one per segment).
+        Differentiable: each row is computed from its segment's parameters."""
+        n = len(self.segments)
+        rows = n if rows is None else rows
+        if rows < n:
+            raise ValueError(f"Path.table: rows must be >= the {n} segments, got {rows}")
+        kinds, lengths, k0s, k1s = zip(*(seg.row() for seg in self.segments), strict=True)
+        zero = jnp.zeros(rows - n)
+        lengths = jnp.concatenate([jnp.stack([as_float(x) for x in lengths]), zero])
+        k0s = jnp.concatenate([jnp.stack([as_float(x) for x in k0s]), zero])
+        k1s = jnp.concatenate([jnp.stack([as_float(x) for x in k1s]), zero])
+        kind = jnp.asarray(list(kinds) + [CONSTANT] * (rows - n))
+        return PathTable(kind=kind, lengths=lengths, kappa0=k0s, kappa1=k1s,
+                         count=jnp.asarray(n), x0=self.x0, y0=self.y0,
+                         heading0=self.heading0)  # fmt: skip
 
     @property
     def length(self) -> Scalar:
@@ -291,15 +493,12 @@ class Path(eqx.Module):
     @property
     def boundaries(self) -> Array:
         """Arc lengths of the segment joins, including 0 and the total length (m)."""
-        starts, lengths = self._starts()
-        return jnp.concatenate([starts, (starts[-1] + lengths[-1])[None]])
+        return self.table().boundaries
 
-    def _region(self, s, left):
-        """Which formula applies at ``s``: 0 the extension before the start, ``i + 1`` segment
-        ``i``, ``n + 1`` the extension past the end (``n`` segments)."""
-        left = jnp.asarray(left, dtype=bool)
-        b = self.boundaries
-        return jnp.sum(jnp.where(left, s > b, s >= b))
+    @property
+    def segment_valid(self) -> Bool[Array, " n"]:
+        """Which segments are the path's (all of them: a `Path` has no padding)."""
+        return jnp.ones(len(self.segments), dtype=bool)
 
     def piece_index(self, s: ScalarLike, left: BoolLike = False) -> Array:
         """Index of the smooth piece at arc length ``s``, in ``0..len(segments)``: segment
@@ -308,9 +507,7 @@ class Path(eqx.Module):
         there, or with ``left=True`` the one that ends there. The numbering of
         `piece_heading` and of `nonholo`."""
         s = _scalar("Path.piece_index", s)
-        left = jnp.asarray(left, dtype=bool)
-        joins = self.boundaries[1:]
-        return jnp.sum(jnp.where(left, s > joins, s >= joins))
+        return self.table().piece_index(s, left)
 
     def locate(self, s: ScalarLike, left: BoolLike = False) -> tuple[Array, Scalar]:
         """``(idx, u)``: the piece index ``idx = piece_index(s, left)`` and the arc length
@@ -318,20 +515,11 @@ class Path(eqx.Module):
         the start (piece 0), ``u = 0`` on a join by default and ``u`` = the segment's length
         there with ``left=True``; for ``idx = len(segments)``, ``u = s - length``."""
         s = _scalar("Path.locate", s)
-        idx = self.piece_index(s, left)
-        return idx, s - self.boundaries[idx]
+        return self.table().locate(s, left)
 
     def heading(self, s: ScalarLike, left: BoolLike = False) -> Scalar:
         """Heading of the path at arc length ``s`` (rad)."""
-        s = _scalar("Path.heading", s)
-        thetas, theta_end = self._start_headings()
-        starts, _ = self._starts()
-        values = (
-            [self.heading0 + jnp.zeros_like(s)]
-            + [thetas[i] + seg.heading_change(s - starts[i]) for i, seg in enumerate(self.segments)]
-            + [theta_end + jnp.zeros_like(s)]
-        )
-        return jnp.stack(values)[self._region(s, left)]
+        return self.table().heading(s, left)
 
     @property
     def num_pieces(self) -> int:
@@ -343,41 +531,15 @@ class Path(eqx.Module):
         analytically past the piece's ends: segment ``i`` for ``i < len(segments)``, else the
         straight extension. Within its piece it equals `heading`; it is smooth in ``s``, which
         is what a Runge-Kutta step that overshoots a join needs (`nonholo`)."""
-        s = as_float(s)
-        thetas, theta_end = self._start_headings()
-        starts, _ = self._starts()
-        values = [
-            thetas[j] + seg.heading_change(s - starts[j]) for j, seg in enumerate(self.segments)
-        ] + [theta_end + jnp.zeros_like(s)]
-        return jnp.stack(values)[i]
+        return self.table().piece_heading(i, s)
 
     def curvature(self, s: ScalarLike, left: BoolLike = False) -> Scalar:
         """Curvature at arc length ``s`` (1/m); zero on the straight extensions."""
-        s = _scalar("Path.curvature", s)
-        starts, _ = self._starts()
-        zero = jnp.zeros_like(s)
-        values = (
-            [zero]
-            + [seg.curvature(s - starts[i]) + zero for i, seg in enumerate(self.segments)]
-            + [zero]
-        )
-        return jnp.stack(values)[self._region(s, left)]
+        return self.table().curvature(s, left)
 
     def position(self, s: ScalarLike, left: BoolLike = False) -> Vector2:
         """Position ``(x, y)`` of the path point at arc length ``s`` (m)."""
-        s = _scalar("Path.position", s)
-        thetas, points, theta_end, p_end = self._start_poses()
-        starts, _ = self._starts()
-        p0 = jnp.stack([self.x0, self.y0])
-        values = (
-            [p0 + s * _e(self.heading0)]
-            + [
-                points[i] + seg.displacement(thetas[i], s - starts[i])
-                for i, seg in enumerate(self.segments)
-            ]
-            + [p_end + (s - self.boundaries[-1]) * _e(theta_end)]
-        )
-        return jnp.stack(values)[self._region(s, left)]
+        return self.table().position(s, left)
 
 
 def paper_path(

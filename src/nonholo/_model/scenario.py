@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import equinox as eqx
 
-from .paths import Path, paper_path
+from .paths import Path, PathTable, paper_path
 from .profiles import AbstractProfile, paper_profile
 
 
 class Scenario(eqx.Module):
     """Guide path of the sensor point E and speed profile of the axle midpoint A."""
 
-    path: Path
+    path: Path | PathTable
     profile: AbstractProfile
 
     def __check_init__(self):
-        if not isinstance(self.path, Path):
+        if not isinstance(self.path, Path | PathTable):
             raise ValueError(f"Scenario.path must be a Path, got {type(self.path).__name__}")
         if not isinstance(self.profile, AbstractProfile):
             raise ValueError(

@@ -48,7 +48,8 @@ from .._evaluation.metrics import summary_metrics
 from .._evaluation.runs import run_on_geometry, run_scaled, speed_family
 from .._model.geometry import solve_path_geometry
 from .._model.params import SPEED_SCALE, apply
-from .programs import cached_program, program_key, structure_key
+from .._model.scenario import Scenario
+from .programs import cached_program, path_rows, program_key, structure_key
 
 KINDS = ("geometry", "profile", "dynamics", "limit")
 
@@ -241,6 +242,8 @@ class Evaluator:
         # direct solve per sample is cheaper.)
         self.uses_family = plan.duration is None and profile_axes <= {SPEED_SCALE} and self.E > 1
         self.num_samples = self._num_samples()
+        #: Rows of the path table the program takes (`path_rows`).
+        self.path_rows = path_rows(len(plan.scenario.path.segments))
         #: The device's `Budget` and the chunk's `Footprint`, from which `layout` takes the
         #: widths: ``g_c`` geometries solved together in a chunk, evaluated ``g_e`` at a time,
         #: each with ``e_c`` variants.
@@ -253,7 +256,8 @@ class Evaluator:
         self.num_geometries = self.G
         self._mu0 = float(np.asarray(robot.mu))
         self._fn = None  # the traced chunk function (evaluated in groups)
-        self._leaves = None  # the base robot's, scenario's and settings' arrays
+        self._leaves = None  # the base profile's and settings' arrays
+        self._geometry_arrays = None  # every geometry's robot and path table (`_geometries`)
         self._fn_sharded = None  # the traced chunk function for sharded calls
         self._program = None  # the unsharded one, from the exported-program cache if on
         #: Where the unsharded chunk function came from: "traced", "traced, exported to the
@@ -331,28 +335,54 @@ class Evaluator:
 
     # -- the compiled chunk function -----------------------------------------------------------
     def _base_structure(self):
-        """The base robot, scenario and solver settings split into their array leaves (the
+        """The base profile and solver settings split into their array leaves (the
         program's last input, `base_leaves`) and the rest: the tree's structure and its
-        static fields (segment kinds, solver type, step budget), which the program is built
-        for."""
+        static fields (the profile's kind, the solver type, the step budget), which the
+        program is built for."""
         plan = self.plan
-        arrays, static = eqx.partition((plan.robot, plan.scenario, plan.settings), eqx.is_array)
+        arrays, static = eqx.partition((plan.scenario.profile, plan.settings), eqx.is_array)
         leaves, treedef = jax.tree.flatten(arrays)
         if plan.duration is not None:  # the config's fixed duration (s), an input too
             leaves = [*leaves, jnp.asarray(plan.duration, dtype=float)]
         return leaves, treedef, static
 
+    def _canonical(self, robot, scenario):
+        """A geometry as the program takes it: the robot and the path as a table of
+        `path_rows` rows (`nonholo.Path.table`), whatever the path's segment kinds."""
+        return robot, scenario.path.table(self.path_rows)
+
+    def _geometry_structure(self):
+        """The structure and static fields of a geometry's `_canonical` form."""
+        arrays, static = eqx.partition(self._canonical(self.plan.robot, self.plan.scenario),
+                                       eqx.is_array)  # fmt: skip
+        return jax.tree.structure(arrays), static
+
+    def _geometries(self, gv: np.ndarray) -> list:
+        """The chunk's geometries (their geometry-axis values ``gv``, (g_c, n)) as the
+        program's first input: the array leaves of each one's `_canonical` form, stacked.
+        The axis values are set on the host (`nonholo.params.apply`, batched), so the
+        program depends neither on the geometry axes nor on the path's segment kinds."""
+        plan, names = self.plan, [a.param for a in self._geo_axes]
+
+        def one(values):
+            robot, scenario = apply(plan.robot, plan.scenario,
+                                    dict(zip(names, values, strict=True)))  # fmt: skip
+            return jax.tree.leaves(eqx.filter(self._canonical(robot, scenario), eqx.is_array))
+
+        return jax.vmap(one)(jnp.asarray(gv, dtype=float))
+
     def _build(self, grouped: bool = True):
-        """The chunk function (gv, ev, mu, base_leaves) -> result arrays (g_c, e_c, K, ...):
-        the chunk's geometries solved together, then evaluated ``g_e`` at a time where
-        ``grouped`` (a sharded chunk is evaluated all at once: its batch is split over the
-        devices). The base robot, scenario and settings come in as their array leaves
-        (`_base_structure`), not as constants: a config that changes their values alone
-        (another preset override, other lengths or radii, other tolerances) runs the same
-        program."""
+        """The chunk function (geometries, ev, mu, base_leaves) -> result arrays (g_c, e_c,
+        K, ...): the chunk's geometries (`_geometries`) solved together, then evaluated
+        ``g_e`` at a time where ``grouped`` (a sharded chunk is evaluated all at once: its
+        batch is split over the devices). The geometries come in as the arrays of their
+        robots and path tables, the base profile and settings as their arrays
+        (`_base_structure`), not as constants: a config that changes values alone (another
+        preset override, another path of as many table rows, other tolerances, other
+        geometry axes) runs the same program."""
         plan = self.plan
         _, base_treedef, base_static = self._base_structure()
-        geo_names = [a.param for a in self._geo_axes]
+        geo_treedef, geo_static = self._geometry_structure()
         var_names = [a.param for a in self._var_axes]
         n = self.num_samples
         broadcast_mu = plan.mode == "grid"
@@ -360,21 +390,20 @@ class Evaluator:
         group = self.g_e
         fixed_duration = plan.duration is not None
 
-        def fn(gv, ev, mu, base_leaves):
+        def fn(geos, ev, mu, base_leaves):
             duration = base_leaves[-1] if fixed_duration else None
             leaves = base_leaves[:-1] if fixed_duration else base_leaves
-            robot0, scenario0, settings = eqx.combine(
-                jax.tree.unflatten(base_treedef, leaves), base_static
-            )
+            profile0, settings = eqx.combine(jax.tree.unflatten(base_treedef, leaves), base_static)
 
-            def base(gv):
-                return apply(robot0, scenario0, dict(zip(geo_names, gv, strict=True)))
+            def base(geo):
+                robot_g, table = eqx.combine(jax.tree.unflatten(geo_treedef, geo), geo_static)
+                return robot_g, Scenario(table, profile0)
 
             def run_end(scenario):
                 return duration if duration is not None else scenario.profile.duration
 
-            def solve(gv, ev_block):
-                robot_g, sc_g = base(gv)
+            def solve(geo, ev_block):
+                robot_g, sc_g = base(geo)
 
                 def end_distance(ev):
                     _, sc_e = apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
@@ -383,8 +412,8 @@ class Evaluator:
                 sigma_end = jnp.max(jax.vmap(end_distance)(ev_block))
                 return solve_path_geometry(robot_g, sc_g.path, sigma_end, settings)
 
-            def one_geometry(gv, ev_block, geometry, mu):
-                robot_g, sc_g = base(gv)
+            def one_geometry(geo, ev_block, geometry, mu):
+                robot_g, sc_g = base(geo)
                 if family:
                     t_base = jnp.linspace(0.0, sc_g.profile.duration, n)
                     fam = speed_family(robot_g, sc_g, geometry, t_base)
@@ -406,12 +435,12 @@ class Evaluator:
                 return jax.vmap(evaluate)(ev_block)
 
             evaluate_all = jax.vmap(one_geometry, in_axes=(0, 0, 0, None))
-            geometries = jax.vmap(solve)(gv, ev)
-            g = gv.shape[0]
+            geometries = jax.vmap(solve)(geos, ev)
+            g = ev.shape[0]
             if not grouped or group >= g or g % group:
-                return evaluate_all(gv, ev, geometries, mu)
+                return evaluate_all(geos, ev, geometries, mu)
             # One group after another: each group's working set stays small.
-            arrays, static = eqx.partition((gv, ev, geometries), eqx.is_array)
+            arrays, static = eqx.partition((geos, ev, geometries), eqx.is_array)
             split = jax.tree.map(lambda x: x.reshape((g // group, group) + x.shape[1:]), arrays)
 
             def one_group(xs):
@@ -427,11 +456,18 @@ class Evaluator:
         g, e = self._chunk_indices(i)
         gp = np.concatenate([g, np.full(self.g_c - len(g), g[-1])])
         ep = np.concatenate([e, np.full(self.e_c - len(e), e[-1])])
-        gv = self._geo_values(gp)
         G2 = np.repeat(gp[:, None], self.e_c, 1)
         E2 = np.repeat(ep[None, :], self.g_c, 0)
         ev = self._var_values(G2, E2)
-        return jnp.asarray(gv), jnp.asarray(ev), jnp.asarray(self._mu_values()), len(g), len(e)
+        geos = [jnp.asarray(x[gp]) for x in self._all_geometries()]
+        return geos, jnp.asarray(ev), jnp.asarray(self._mu_values()), len(g), len(e)
+
+    def _all_geometries(self) -> list[np.ndarray]:
+        """`_geometries` of every geometry of the sweep, once (host arrays, (G, ...))."""
+        if self._geometry_arrays is None:
+            every = self._geometries(self._geo_values(np.arange(self.G)))
+            self._geometry_arrays = [np.asarray(x) for x in every]
+        return self._geometry_arrays
 
     def _base_leaves(self) -> list:
         if self._leaves is None:
@@ -441,19 +477,19 @@ class Evaluator:
     # -- the exported-program cache -----------------------------------------------------------
     def program_key(self) -> str:
         """The key of the traced chunk function (`programs.program_key`): besides nonholo's
-        source and the libraries, the base robot, scenario and solver settings by structure
-        (`programs.structure_key`: the shapes of their arrays and their static fields; the
-        arrays' values are inputs of the program), the swept parameters' names and kinds,
-        the sampling and the chunk shapes. Axis values are inputs of the function, not part
-        of it."""
+        source and the libraries, the robot, the path table (`path_rows` rows), the profile and
+        the solver settings by structure (`programs.structure_key`: the shapes of their arrays
+        and their static fields; the arrays' values are inputs of the program), the profile,
+        dynamics and friction axes' names, the sampling and the chunk shapes. Axis values,
+        and which geometry axes are swept, are inputs of the program, not part of it."""
         plan = self.plan
         static = (plan.mode, plan.duration is None, self.num_samples, self.uses_family,
-                  [a.param for a in self._geo_axes], [a.param for a in self._var_axes],
-                  [a.param for a in self._mu_axes], self.g_c, self.g_e, self.e_c,
-                  self.K)  # fmt: skip
+                  [a.param for a in self._var_axes], [a.param for a in self._mu_axes],
+                  self.g_c, self.g_e, self.e_c, self.K)  # fmt: skip
+        geometry = self._canonical(plan.robot, plan.scenario)
         return program_key(
             "sweep chunk",
-            structure_key((plan.robot, plan.scenario, plan.settings)),
+            structure_key((geometry, plan.scenario.profile, plan.settings)),
             repr(static),
         )
 
@@ -490,10 +526,10 @@ class Evaluator:
             fn = self._fn_sharded
             # The run axis is split evenly over the devices: pad it to a multiple of their
             # number with copies of the last geometry (dropped below, as the chunk's padding).
-            extra = -gv.shape[0] % sharding.num_devices
+            extra = -ev.shape[0] % sharding.num_devices
             if extra:
                 pad = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)])
-                gv, ev = pad(gv), pad(ev)
+                gv, ev = jax.tree.map(pad, gv), pad(ev)
             gv, ev = jax.device_put(gv, sharding), jax.device_put(ev, sharding)
         out = fn(gv, ev, mu, self._base_leaves())  # each (g_c, e_c, K, ...)
         out = {k: np.asarray(v)[:ng, :ne] for k, v in out.items()}

@@ -25,6 +25,18 @@ from jax import export
 _LIBRARIES = ("jax", "jaxlib", "diffrax", "equinox", "lineax", "optimistix", "numpy")
 
 
+#: The path table's row counts: a program takes the smallest that holds its path's segments
+#: (padded with zero-length lines, `nonholo.Path.table`), so paths of other segment kinds and
+#: numbers of segments run the same program.
+PATH_ROWS = (8, 16, 32, 64)
+
+
+def path_rows(num_segments: int) -> int:
+    """The rows of the table for a path of ``num_segments`` segments (`PATH_ROWS`; beyond
+    the last, one per segment)."""
+    return next((r for r in PATH_ROWS if num_segments <= r), num_segments)
+
+
 def source_digest() -> bytes:
     """SHA-256 of nonholo's Python source (every module of the package, by relative path)."""
     root = Path(__file__).resolve().parents[1]
@@ -103,13 +115,18 @@ def recorded_run(robot, scenario, t, settings) -> tuple[dict, str]:
     """`nonholo.run` of ``robot`` on ``scenario`` at the instants ``t`` with ``settings``, as
     its `run_record` (host arrays) with the guide path's points (``guide_path``, (n, 2), m),
     from a program kept on disk (`cached_program`), and where the program came from. The
-    robot's, scenario's and settings' arrays and ``t`` are the program's inputs: a run that
-    differs from a kept one in values alone (``--set``, another scenario file of the same
-    segment kinds and knot count, other tolerances) reads it."""
+    robot's, scenario's and settings' arrays and ``t`` are the program's inputs, the path as
+    its table (`path_rows` rows): a run that differs from a kept one in values alone
+    (``--set``, other tolerances, another scenario file with a path of up to as many table
+    rows and a profile of the same kind and knot count) reads it."""
     import numpy as np
 
     from .._evaluation.runs import run, run_record
+    from .._model.scenario import Scenario
 
+    path = scenario.path
+    if hasattr(path, "table"):  # a structured path: as its table (`path_rows` rows)
+        scenario = Scenario(path.table(path_rows(len(path.segments))), scenario.profile)
     arrays, static = eqx.partition((robot, scenario, settings), eqx.is_array)
     leaves, treedef = jax.tree.flatten(arrays)
 
