@@ -105,10 +105,12 @@ def profile_chunks(evaluator, num_chunks: int, top: int = 12) -> str:
 
     gv, ev, mu, _, _ = evaluator._inputs(0)
     start = time.perf_counter()
-    compiled = evaluator._build().lower(gv, ev, mu).compile()
+    base = evaluator._base_leaves()
+    compiled = evaluator._build().lower(gv, ev, mu, base).compile()
     compile_s = time.perf_counter() - start
     stacks = _frames(compiled.compiled.as_text())
-    chunks = [evaluator._inputs(i)[:3] for i in range(min(num_chunks, evaluator.num_chunks))]
+    chunks = [(*evaluator._inputs(i)[:3], base)
+              for i in range(min(num_chunks, evaluator.num_chunks))]  # fmt: skip
     for args in chunks:
         jax.block_until_ready(compiled(*args))
     with tempfile.TemporaryDirectory() as tmp:
