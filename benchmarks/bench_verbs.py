@@ -6,7 +6,9 @@ diffrax program, so that figures from machines in different states can be compar
 
 For each verb: cold (an empty cache folder, ``NONHOLO_CACHE_DIR``: traces, compiles, keeps
 its programs), then warm (the same command again: programs read from the cache). Wall time
-of the whole process: imports, compile, compute, files and figures.
+of the whole process: imports, compile, compute, files and figures. After the sweep verb,
+``sweeps/clothoid_path.toml`` (another path, another geometry axis) in the same cache, with
+the number of files it added to the cache.
 
     python benchmarks/bench_verbs.py [--verbs sweep,simulate,sensitivities,help] [--envelope]
 
@@ -58,6 +60,11 @@ VERBS = {
 }
 
 
+#: Run after the sweep verb, in its cache: a config of another structure (a path of seven
+#: segments with clothoids, another geometry axis) that runs the same program.
+OTHER = ["sweep", "sweeps/clothoid_path.toml", "--out", "{out}", "--no-progress"]
+
+
 def _wall(argv: list[str], env: dict) -> float:
     start = time.perf_counter()
     proc = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True)
@@ -94,6 +101,15 @@ def main() -> None:
             cold, warm = times
             print(f"{verb:14s} cold {cold:6.1f} s ({cold / u:4.1f} U)   warm {warm:6.1f} s "
                   f"({warm / u:4.1f} U)   nonholo {' '.join(VERBS[verb])}")  # fmt: skip
+            if verb == "sweep":  # another config, after the quick start, in the same cache
+                cache = Path(env["NONHOLO_CACHE_DIR"])
+                before = set(cache.rglob("*"))
+                out = str(Path(tmp) / "sweep-other")
+                argv = [nonholo] + [a.format(out=out) for a in OTHER]
+                other = _wall(argv, env)
+                new = len(set(cache.rglob("*")) - before)
+                print(f"{'  then':14s} {other:6.1f} s ({other / u:4.1f} U), {new} new cache "
+                      f"entries   nonholo {' '.join(OTHER)}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -274,6 +274,7 @@ def test_the_shipped_sweeps_widths_on_a_cpu():
     sweeps = Path(__file__).resolve().parents[1] / "sweeps"
     expected = {  # (g_c, g_e, e_c), chunks
         "radius_speed_friction": ((5, 5, 20), 5),
+        "clothoid_path": ((5, 5, 20), 5),
         "two_wheel_design": ((142, 2, 1), 29),
         "paper": ((1, 1, 1), 1),
         "million": ((1, 1, 100), 100),
@@ -283,6 +284,21 @@ def test_the_shipped_sweeps_widths_on_a_cpu():
         ev = Evaluator(load_sweep(sweeps / f"{name}.toml"), CPU)
         assert ((ev.g_c, ev.g_e, ev.e_c), ev.num_chunks) == (widths, chunks), name
         assert ev.estimated_bytes <= ARENA_HEAP_MAX, name
+
+
+def test_the_clothoid_path_runs_the_quick_starts_program():
+    """sweeps/clothoid_path.toml (seven segments with clothoids, the middle arc's radius as
+    its geometry axis) has the quick start's program key (no compile): what sweeps/README.md
+    and the file itself promise."""
+    from pathlib import Path
+
+    from nonholo._files.sweep_file import load_sweep
+
+    sweeps = Path(__file__).resolve().parents[1] / "sweeps"
+    quick = Evaluator(load_sweep(sweeps / "radius_speed_friction.toml"), CPU)
+    clothoid = Evaluator(load_sweep(sweeps / "clothoid_path.toml"), CPU)
+    assert len(clothoid.plan.scenario.path.segments) == 7 != 5
+    assert clothoid.program_key() == quick.program_key()
 
 
 @pytest.mark.slow  # a sweep of its own (~2 min); tests/test_status.py checks single runs

@@ -369,7 +369,9 @@ class Evaluator:
                                     dict(zip(names, values, strict=True)))  # fmt: skip
             return jax.tree.leaves(eqx.filter(self._canonical(robot, scenario), eqx.is_array))
 
-        return jax.vmap(one)(jnp.asarray(gv, dtype=float))
+        # Compiled: a small program (0.1 s) that the persistent cache does not keep, where the
+        # same batched ops run eagerly would compile one by one (0.4 s).
+        return jax.jit(jax.vmap(one))(jnp.asarray(gv, dtype=float))
 
     def _build(self, grouped: bool = True):
         """The chunk function (geometries, ev, mu, base_leaves) -> result arrays (g_c, e_c,
