@@ -109,6 +109,17 @@ def test_two_wheel_from_scenario_file(tmp_path):
     assert "program read from the cache" in proc.stderr
     assert {p.name for p in cache.iterdir()} == compiled
     assert xr.open_dataset(tmp_path / "other" / "timeseries.nc").attrs["param_h_z"] == 0.2
+    # So is another path (one segment more, another kind: a table of as many rows).
+    longer = tmp_path / "longer.toml"
+    longer.write_text(scenario.read_text().replace(
+        '{kind = "line", length = 3.0}]',
+        '{kind = "line", length = 3.0}, {kind = "clothoid", length = 1.0, kappa0 = 0.0, '
+        'kappa1 = 0.2}]'))  # fmt: skip
+    proc = _run(*[str(longer) if a == str(scenario) else a for a in args],
+                "--out", str(tmp_path / "longer"))  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "program read from the cache" in proc.stderr
+    assert {p.name for p in cache.iterdir()} == compiled
     assert "phi" not in ds and "omega_4" in ds and ds.attrs["robot"] == "two_wheel"
     # --set h_z: the loads move with the accelerations (load transfer), their sum does not
     assert ds.attrs["param_h_z"] == 0.3
