@@ -380,6 +380,40 @@ def test_series_of_evenly_spread_runs_equal_their_solo_runs(grid_results):
         assert np.max(ds.slip_ratio_4.values[j]) <= res["peak_slip_ratio_4"][r] * (1 + 1e-12)
 
 
+def _compiles(call):
+    """``call()`` and the programs it compiled after a persistent-cache miss that took as
+    long as the cache keeps (this session's threshold, conftest: 1 s), by name. A cache hit
+    records no miss, however long reading it takes; the small programs that miss and
+    compile in a fraction of the threshold (not kept) are not counted. Counted in this
+    process, which runs one test at a time (the cache folder is shared with the other
+    worker, so its entries are not a measure)."""
+    import os
+
+    import jax
+
+    threshold = float(os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1"))
+    missed, compiled = [], []
+
+    def on_event(event, **kw):
+        if event == "/jax/compilation_cache/cache_misses":
+            missed.append(True)
+
+    def on_duration(event, duration, **kw):
+        if event == "/jax/core/compile/backend_compile_duration" and missed:
+            missed.clear()
+            if duration >= threshold:
+                compiled.append(kw.get("fun_name", "?"))
+
+    jax.monitoring.register_event_listener(on_event)
+    jax.monitoring.register_event_duration_secs_listener(on_duration)
+    try:
+        out = call()
+    finally:
+        jax.monitoring.unregister_event_listener(on_event)
+        jax.monitoring.unregister_event_duration_listener(on_duration)
+    return out, compiled
+
+
 def test_the_traced_program_is_kept_in_the_cache_and_read_back(grid_results):
     """With JAX's persistent cache on (as in this test session), the traced chunk function is
     exported next to it; a second evaluator of the same sweep reads it without tracing and
@@ -416,11 +450,9 @@ def test_the_traced_program_is_kept_in_the_cache_and_read_back(grid_results):
     changed["solver"] = {"rtol": 1e-10, "atol": 1e-9}
     other = Evaluator(sweep_from_dict(changed))
     assert other.program_key() == key
-    entries = lambda: sorted(p.name for p in Path(jax.config.jax_compilation_cache_dir).iterdir())
-    before = entries()
-    res = other.evaluate(0)
+    res, compiled = _compiles(lambda: other.evaluate(0))
     assert other.program_source == "read from the cache"
-    assert entries() == before  # no new program compiled (a persistent-cache hit)
+    assert compiled == []  # no program compiled: the chunk program is a persistent-cache hit
     assert not np.allclose(res["energy"], first["energy"], rtol=1e-6, atol=0.0)
     plan = other.plan
     values = plan.run_values()
@@ -442,8 +474,8 @@ def test_the_traced_program_is_kept_in_the_cache_and_read_back(grid_results):
     longer["axes"][0] = {"param": "path.segments.3.radius", "label": "R2", "values": [2.5, 4.0]}
     other = Evaluator(sweep_from_dict(longer))
     assert other.program_key() == key
-    res = other.evaluate(0)
-    assert other.program_source == "read from the cache" and entries() == before
+    res, compiled = _compiles(lambda: other.evaluate(0))
+    assert other.program_source == "read from the cache" and compiled == []
     plan = other.plan
     values = plan.run_values()
     r = other.chunk_runs(0)[-1]
