@@ -12,7 +12,9 @@ the number of files it added to the cache.
 
     python benchmarks/bench_verbs.py [--verbs sweep,simulate,sensitivities,help] [--envelope]
 
-The envelope verb (``sweeps/envelope.toml``, minutes cold) runs with ``--envelope``.
+The envelope verb (``sweeps/envelope.toml``, minutes cold) runs with ``--envelope``, and after
+it, in its cache, a 50 x 50 (R1, mu) envelope with dv*/dmu and dv*/dR1, cold (another
+program: 64 points per call) and warm, with the compute seconds the command reports.
 """
 
 from __future__ import annotations
@@ -65,13 +67,13 @@ VERBS = {
 OTHER = ["sweep", "sweeps/clothoid_path.toml", "--out", "{out}", "--no-progress"]
 
 
-def _wall(argv: list[str], env: dict) -> float:
+def _wall(argv: list[str], env: dict, output: bool = False):
     start = time.perf_counter()
     proc = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - start
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(argv)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
-    return wall
+    return (wall, proc.stderr) if output else wall
 
 
 def main() -> None:
@@ -101,6 +103,18 @@ def main() -> None:
             cold, warm = times
             print(f"{verb:14s} cold {cold:6.1f} s ({cold / u:4.1f} U)   warm {warm:6.1f} s "
                   f"({warm / u:4.1f} U)   nonholo {' '.join(VERBS[verb])}")  # fmt: skip
+            if verb == "envelope":  # a 50 x 50 (R1, mu) envelope with both derivatives
+                config = Path(tmp) / "envelope_50x50.toml"
+                text = (ROOT / "sweeps" / "envelope.toml").read_text()
+                config.write_text(text.replace("num = 12", "num = 50").replace("num = 8", "num = 50"))
+                for run in ("cold", "warm"):
+                    out = str(Path(tmp) / f"envelope-50-{run}")
+                    argv = [nonholo, "envelope", str(config), "--out", out, "--no-figures"]
+                    wall, stderr = _wall(argv, env, output=True)
+                    compute = next((line.split()[1] for line in stderr.splitlines()
+                                    if line.startswith("compute")), "?")  # fmt: skip
+                    print(f"{'  50 x 50':14s} {run} {wall:6.1f} s ({wall / u:4.1f} U), compute "
+                          f"{compute} s   nonholo envelope (R1, mu: 50 x 50, dv*/dmu, dv*/dR1)")
             if verb == "sweep":  # another config, after the quick start, in the same cache
                 cache = Path(env["NONHOLO_CACHE_DIR"])
                 before = set(cache.rglob("*"))

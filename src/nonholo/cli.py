@@ -414,8 +414,9 @@ def envelope(
 
     with Progress(console=err, transient=True) as bar:
         task = bar.add_task("envelopes", total=plan.num_runs)
+        info: dict = {}
         results, compile_s, compute_s = envmod.compute_envelopes(
-            plan, opts, progress=lambda k: bar.advance(task, k)
+            plan, opts, progress=lambda k: bar.advance(task, k), info=info
         )
     out_dir.mkdir(parents=True, exist_ok=True)
     kept = []
@@ -441,6 +442,10 @@ def envelope(
     for k, name in enumerate(ENVELOPE_STATUS):
         if np.any(status == k):
             rows.append((name, str(int(np.sum(status == k)))))
+    rows += [("geometries", f"{info['geometries']} (solved once each)"),
+             ("values program", info["values_program"])]  # fmt: skip
+    if "derivative_program" in info:
+        rows.append(("derivatives program", info["derivative_program"]))
     rows += [("compile", f"{compile_s:.1f} s"), ("compute", f"{compute_s:.2f} s")]
     err.print(_rows_table(rows))
     if plan.num_runs <= 12:  # a few points: each one's result

@@ -137,25 +137,91 @@ def sampled_margin(run: Run) -> Array:
 CAUSES = ("slip", "tip")
 
 
-def _search(margin, lower, upper, rtol, max_iterations=MAX_ITERATIONS):
-    """Scan + safeguarded Newton on ``margin(c)`` (gradients stopped: values only)."""
+#: Growth of the steps of the ladder below the closed form's root (`_bracket`): the first
+#: step is the search's ``rtol``, each next one this many times as long.
+LADDER_GROWTH = 8.0
+#: The bracket phase's outcome where a root is to be searched in it (`_bracket`).
+_SEARCH = -2
+
+
+def _bracket(margin, lower, upper, rtol, start):
+    """A bracket of the first zero of ``margin`` in [lower, upper]: ``(lo, hi, m_lo, m_hi,
+    pre)``, where ``pre`` is `_SEARCH` (a root lies in [lo, hi]: ``m_lo >= 0 > m_hi``) or the
+    outcome without a search: NO_SLIP, SLIPS_AT_LOWER, or `_FAILED` at ``hi`` (a run failed
+    there before any unsafe speed).
+
+    Without ``start``: the scan, ``margin`` on `SCAN_POINTS` speeds spaced geometrically over
+    the range, all at once; the first unsafe (or failed) one ends it.
+
+    With ``start = (v, status)``, the closed form's envelope on the samples
+    (`closed_form_envelope`): where it found a root (or none up to ``upper``), the refined
+    margin, which only adds peaks between the samples, crosses zero at or just below it. A
+    ladder walks down from there, the first step ``rtol`` of the speed and each next one
+    `LADDER_GROWTH` times as long, to the first safe speed (or ``lower``): a few evaluations
+    where the scan takes `SCAN_POINTS`. Where the closed form does not apply (not affine, a
+    failed run, slipping at ``lower``) the same loop walks the scan's speeds upwards, one at a
+    time, with the scan's outcome."""
     cs = jnp.geomspace(lower, upper, SCAN_POINTS)
-    ms = jax.vmap(margin)(cs)
-    bad = ~(ms >= 0)  # unsafe, or a failed run (NaN): the first of either ends the scan
-    first = jnp.argmax(bad)
-    any_bad = jnp.any(bad)
-    failed = any_bad & jnp.isnan(ms[first])
-    lo = cs[jnp.maximum(first - 1, 0)]
-    hi = cs[first]
-    m_lo = ms[jnp.maximum(first - 1, 0)]
-    m_hi = ms[first]
+    last = SCAN_POINTS - 1
+    if start is None:
+        ms = jax.vmap(margin)(cs)
+        bad = ~(ms >= 0)  # unsafe, or a failed run (NaN): the first of either ends the scan
+        first = jnp.argmax(bad)
+        k_prev = jnp.maximum(first - 1, 0)
+        pre = jnp.where(~jnp.any(bad), NO_SLIP, jnp.where(jnp.isnan(ms[first]), _FAILED,
+                        jnp.where(first == 0, SLIPS_AT_LOWER, _SEARCH)))  # fmt: skip
+        return cs[k_prev], cs[first], ms[k_prev], ms[first], pre
+    v_cf, status_cf = start
+    top = jnp.where(status_cf == FOUND, v_cf, upper)
+    down = ((status_cf == FOUND) | (status_cf == NO_SLIP)) & jnp.isfinite(top)
+    top = jnp.where(down, top, upper)
+
+    def speed(k):
+        width = rtol * LADDER_GROWTH ** (jnp.maximum(k, 1) - 1.0)
+        below = jnp.where(k == 0, top, jnp.maximum(top * (1.0 - width), lower))
+        return jnp.where(down, below, cs[jnp.minimum(k, last)])
+
+    def done(k, c, m):
+        stop = jnp.where(down, (m >= 0) | jnp.isnan(m) | (c <= lower), ~(m >= 0) | (k >= last))
+        return (k >= 0) & stop
+
+    def body(carry):  # one evaluation of the margin per step (one copy in the program)
+        k, _, _, c, m = carry
+        c2 = speed(k + 1)
+        return k + 1, c, m, c2, margin(c2)
+
+    nan = jnp.full_like(top, jnp.nan)
+    k, c_prev, m_prev, c, m = jax.lax.while_loop(
+        lambda carry: ~done(carry[0], carry[3], carry[4]), body, (-1, nan, nan, nan, nan)
+    )
+    safe, failed = m >= 0, jnp.isnan(m)
+    # walking down: the last speed is safe (below the previous, unsafe one) or at lower
+    at_c = (k == 0) | failed  # safe at the start, or a failure: the bracket is that speed
+    hi_d, m_hi_d = jnp.where(at_c, c, c_prev), jnp.where(at_c, m, m_prev)
+    pre_d = jnp.where(failed, _FAILED, jnp.where(
+        safe, jnp.where((k == 0) & (status_cf == NO_SLIP), NO_SLIP, _SEARCH), SLIPS_AT_LOWER))
+    # walking up (the scan's speeds): the last speed is the first unsafe one, or the top
+    pre_u = jnp.where(safe, NO_SLIP, jnp.where(failed, _FAILED,
+                      jnp.where(k == 0, SLIPS_AT_LOWER, _SEARCH)))  # fmt: skip
+    lo = jnp.where(down | (k == 0), c, c_prev)  # (no previous speed at the first)
+    hi = jnp.where(down, hi_d, c)
+    m_lo = jnp.where(down | (k == 0), m, m_prev)
+    m_hi = jnp.where(down, m_hi_d, m)
+    return lo, hi, m_lo, m_hi, jnp.where(down, pre_d, pre_u)
+
+
+def _search(margin, lower, upper, rtol, max_iterations=MAX_ITERATIONS, start=None):
+    """The bracket (`_bracket`), then safeguarded Newton on ``margin(c)`` inside it
+    (gradients stopped: values only)."""
+    lo, hi, m_lo, m_hi, pre = _bracket(margin, lower, upper, rtol, start)
+    searching = pre == _SEARCH
 
     def value_and_slope(c):
         return jax.jvp(margin, (c,), (jnp.ones_like(c),))
 
     def cond(carry):
         lo, hi, x, m_x, it = carry
-        return (hi - lo > rtol * hi) & (it < max_iterations) & (m_x != 0)
+        return searching & (hi - lo > rtol * hi) & (it < max_iterations) & (m_x != 0)
 
     def body(carry):
         lo, hi, x, m_x, it = carry
@@ -176,13 +242,9 @@ def _search(margin, lower, upper, rtol, max_iterations=MAX_ITERATIONS):
     x0 = jnp.clip(jnp.nan_to_num(x0, nan=0.5 * (lo + hi)), lo, hi)
     lo, hi, x, m_x, it = jax.lax.while_loop(cond, body, (lo, hi, x0, jnp.ones_like(lo), 0))
     converged = (hi - lo <= rtol * hi) | (m_x == 0)
-    status = jnp.where(
-        ~any_bad, NO_SLIP,
-        jnp.where(failed, _FAILED, jnp.where(first == 0, SLIPS_AT_LOWER,
-                                             jnp.where(converged, FOUND, NOT_CONVERGED))),
-    )  # fmt: skip
-    c_star = jnp.where(status == NO_SLIP, upper, jnp.where(m_x == 0, x, lo))
-    c_star = jnp.where(status == _FAILED, cs[first], c_star)  # where the failure is
+    status = jnp.where(searching, jnp.where(converged, FOUND, NOT_CONVERGED), pre)
+    c_star = jnp.where(status == NO_SLIP, upper, jnp.where(searching & (m_x == 0), x, lo))
+    c_star = jnp.where(status == _FAILED, hi, c_star)  # where the failure is
     return c_star, status, it
 
 
@@ -205,10 +267,19 @@ def speed_envelope(robot, scenario: Scenario, settings: SolverSettings, t, lower
 
 
 def envelope_on_family(robot, scenario, geometry, family: SpeedFamily, lower, upper, rtol,
-                       *, margin_of=limit_margin,
-                       max_iterations: int = MAX_ITERATIONS) -> Envelope:  # fmt: skip
+                       *, margin_of=limit_margin, max_iterations: int = MAX_ITERATIONS,
+                       start=None, differentiable: bool = True) -> Envelope:  # fmt: skip
     """`speed_envelope` on an already solved geometry and its `SpeedFamily`; ``robot`` may
-    differ from the family's in dynamic parameters and friction."""
+    differ from the family's in dynamic parameters and friction.
+
+    ``start``: ``(v_star, status)`` of `closed_form_envelope` for this robot and family (of
+    the default margin, `limit_margin`, whose sampled form the closed form solves): the
+    search then brackets the root by a short ladder below the closed form's instead of the
+    scan (`_bracket`); where the closed form does not apply, the scan's speeds are walked
+    one at a time. `closed_form_start` gives it.
+
+    ``differentiable=False``: v_star without its implicit derivative (no slope at the root is
+    formed: a smaller program for callers that differentiate otherwise, `nonholo envelope`)."""
     lower = jnp.asarray(lower, float)
     upper = jnp.asarray(upper, float)
     frozen = jax.lax.stop_gradient((robot, scenario, geometry, family))
@@ -217,13 +288,14 @@ def envelope_on_family(robot, scenario, geometry, family: SpeedFamily, lower, up
         r, sc, g, f = frozen
         return margin_of(run_scaled(r, sc, g, f, c))
 
-    c_star, status, iterations = _search(margin_frozen, lower, upper, rtol, max_iterations)
+    c_star, status, iterations = _search(margin_frozen, lower, upper, rtol, max_iterations,
+                                         start)
     c_star = jax.lax.stop_gradient(c_star)
     run = run_scaled(robot, scenario, geometry, family, c_star)
     m = margin_of(run)
-    # implicit differentiation: zero in value, -dm/dtheta / (dm/dc) in derivative
-    slope = jax.jvp(margin_frozen, (c_star,), (jnp.ones_like(c_star),))[1]
-    slope = jax.lax.stop_gradient(jnp.where(slope < 0, slope, -jnp.inf))
+    if differentiable:  # implicit differentiation: zero in value, -dm/dtheta / (dm/dc)
+        slope = jax.jvp(margin_frozen, (c_star,), (jnp.ones_like(c_star),))[1]
+        slope = jax.lax.stop_gradient(jnp.where(slope < 0, slope, -jnp.inf))
     # A failed run is reported as its failure (at the scan's failing speed, or at c*).
     failure = jnp.full((), FOUND)
     for code, env_code in _RUN_FAILURE.items():
@@ -231,7 +303,9 @@ def envelope_on_family(robot, scenario, geometry, family: SpeedFamily, lower, up
     status = jnp.where(run.summary.status != evaluate.OK, failure, status)
     status = jnp.where(status == _FAILED, NON_FINITE, status)  # a NaN margin of an ok run
     root = status == FOUND
-    v = c_star - jnp.where(root, (m - jax.lax.stop_gradient(m)) / slope, 0.0)
+    v = c_star
+    if differentiable:
+        v = c_star - jnp.where(root, (m - jax.lax.stop_gradient(m)) / slope, 0.0)
     no_value = (status == SLIPS_AT_LOWER) | (status == INFEASIBLE) | (status == SOLVER_FAILED)
     v = jnp.where(no_value | (status == NON_FINITE), jnp.nan, v)
     v = derivative_only_where(v, root)
@@ -250,6 +324,16 @@ def sensitivity_metric(robot, scenario: Scenario, t, settings: SolverSettings,
         return speed_envelope(robot, scenario, settings, t).v_star
     family = speed_family(robot, scenario, geometry, t)
     return envelope_on_family(robot, scenario, geometry, family, 0.05, 5.0, 1e-8).v_star
+
+
+def closed_form_start(robot, family: SpeedFamily, lower, upper):
+    """The ``start`` of `envelope_on_family` (``(v_star, status)`` of `closed_form_envelope`
+    on ``family`` for ``robot``, its own mu), or None where the robot's cones are not affine
+    in its parameters (`AbstractRobot.friction_cones_problem`): then the search scans."""
+    if robot.friction_cones_problem() is not None:
+        return None
+    cf = closed_form_envelope(affine_loads(robot, family), robot.mu, lower, upper)
+    return jax.lax.stop_gradient((cf.v_star, cf.status))
 
 
 # -- the closed form along the time-scaled family --------------------------------------------

@@ -8,14 +8,14 @@ The config is a sweep config (robot, scenario, sampling, solver, axes) plus an
     lower = 0.05                      # search range of the speed scale
     upper = 5.0
     rtol = 1e-8                       # relative width of the final bracket
-    max_iterations = 60               # Newton / bisection steps after the scan
+    max_iterations = 60               # Newton / bisection steps after the bracket
     derivatives = ["robot.mu", "path.segments.1.radius"]   # d v_star / d(parameter)
 
-Every grid point (run) gets its envelope (`nonholo.envelope.speed_envelope`: one geometry
-solve, a scan and a safeguarded Newton search), one point per compiled call; the
-derivatives by reverse-mode autodiff through the root (implicit differentiation). Output:
-``DIR/envelope.zarr``, an xarray Dataset with one dimension per axis (grid mode) or a
-``run`` dimension (zip, lhs).
+Each distinct geometry of the grid is solved once and all of its points are searched on it
+together (`compute_envelopes`, `Layout`), from the closed form's envelope on the samples; the
+derivatives by implicit differentiation at the root, in forward mode through the geometry
+solve. Output: ``DIR/envelope.zarr``, an xarray Dataset with one dimension per axis (grid
+mode) or a ``run`` dimension (zip, lhs).
 """
 
 from __future__ import annotations
@@ -23,22 +23,21 @@ from __future__ import annotations
 import math
 import time
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._analyses.envelope import ENVELOPE_STATUS, FOUND, MAX_ITERATIONS, speed_envelope
+from .._analyses.envelope import ENVELOPE_STATUS, FOUND, MAX_ITERATIONS
 from .._errors import ConfigError
 from .._evaluation.runs import COMPONENTS
-from .._model.params import SPEED_SCALE, apply, current_value, units, validate_names
+from .._model.params import SPEED_SCALE, apply, classify, current_value, units, validate_names
 
 ENVELOPE_DEFAULTS = {"speed": SPEED_SCALE, "lower": 0.05, "upper": 5.0, "rtol": 1e-8,
                      "max_iterations": MAX_ITERATIONS, "derivatives": [], "fastest": False,
                      "fastest_points": 2001, "fastest_margin": 1e-3}  # fmt: skip
 #: Most grid points of a config with ``fastest = true`` (one profile search each).
 FASTEST_MAX_RUNS = 64
-#: Grid points per progress step (each point is its own compiled call).
-CHUNK = 8
 
 
 def envelope_options(plan) -> dict:
@@ -110,103 +109,248 @@ def parameter_columns(plan, names) -> np.ndarray:
     return np.stack(cols, -1) if cols else np.zeros((plan.num_runs, 0))  # fmt: skip
 
 
-def compute_envelopes(plan, opts, *, progress=None):
+#: Most points (runs of one geometry) evaluated in one call: a call's batch of searches.
+POINTS_PER_CALL = 64
+
+
+class Layout:
+    """How `compute_envelopes` factors a config's runs. Each run's parameters split three
+    ways (`nonholo.params.classify`):
+
+    - outer: the geometry and profile parameters (axes, and differentiated parameters that
+      are not axes). Runs of the same outer values share one geometry solve and one
+      `SpeedFamily`; these are set on the host (`nonholo.params.apply`), and the programs
+      take the robot, the path's table and the profile as arrays;
+    - inner: the dynamic parameters (axes and differentiated ones), set in the program, one
+      row per point;
+    - mu: each point's friction coefficient (an axis's, else the base robot's).
+
+    A group's points are evaluated `points` at a time, a power of two up to
+    `POINTS_PER_CALL` (the last block padded with copies of its last point)."""
+
+    def __init__(self, plan, opts):
+        robot = plan.robot
+        values = plan.run_values() if plan.axes else {}
+        R = plan.num_runs
+        ders = list(opts["derivatives"])
+        axis_names = [a.param for a in plan.axes]
+        names = axis_names + [d for d in ders if d not in axis_names]
+        kind = {n: classify(n, robot) for n in names}
+        self.outer = [n for n in names if kind[n] in ("geometry", "profile")]
+        self.inner = [n for n in names if kind[n] == "dynamics"]
+        self.derivatives = ders
+        cols = parameter_columns(plan, names)  # (R, len(names))
+        col = {n: cols[:, i] for i, n in enumerate(names)}
+        outer = np.stack([col[n] for n in self.outer], -1) if self.outer else np.zeros((R, 0))
+        self.inner_values = (np.stack([col[n] for n in self.inner], -1) if self.inner
+                             else np.zeros((R, 0)))  # fmt: skip
+        self.mu = col["robot.mu"] if "robot.mu" in col else np.full(R, float(robot.mu))
+        # runs of equal outer values share a geometry (grid or not)
+        self.outer_values, self.group = np.unique(outer, axis=0, return_inverse=True)
+        self.group = self.group.reshape(-1)
+        self.members = [np.flatnonzero(self.group == g) for g in range(len(self.outer_values))]
+        # a power of two (at most POINTS_PER_CALL): configs of similar sizes share programs
+        most = max(len(m) for m in self.members)
+        self.points = min(POINTS_PER_CALL, 1 << (most - 1).bit_length())
+        self.blocks = [(g, m[i : i + self.points]) for g, m in enumerate(self.members)
+                       for i in range(0, len(m), self.points)]  # fmt: skip
+        self.num_runs = R
+
+
+def _float_leaves(leaves):
+    return [i for i, x in enumerate(leaves) if jnp.issubdtype(x.dtype, jnp.inexact)]
+
+
+def compute_envelopes(plan, opts, *, progress=None, info: dict | None = None):
     """Envelopes of every run of ``plan``: a dict of numpy arrays over runs (C order of
-    ``plan.shape``) and the compile and compute seconds."""
+    ``plan.shape``) and the compile and compute seconds. ``info``, if given, receives the
+    number of distinct geometries, the points per call and where each program came from
+    (`programs.cached_program`).
+
+    Each distinct geometry (`Layout`) is solved once, with its `SpeedFamily`; all of its runs
+    (dynamic parameters, friction) are searched at once on top of it, each from the closed
+    form's envelope on the samples (`nonholo.envelope.closed_form_envelope`), refined between
+    samples by a few evaluations (`envelope_on_family`'s ``start``). The derivative columns
+    are the implicit derivatives of the found roots, d v*/d theta = -(dm/d theta) / (dm/dc),
+    by forward mode through the geometry solve, all columns of a block in one program. Both
+    programs take every value as an input and are kept in the persistent cache
+    (`programs.cached_program`)."""
+    import diffrax as dfx
+
+    from .._analyses.envelope import closed_form_start, envelope_on_family, limit_margin
+    from .._evaluation.runs import run_scaled, speed_family
+    from .._model.geometry import solve_path_geometry
+    from .._model.scenario import Scenario
+    from .programs import cached_program, path_rows, program_key, structure_key
+
+    lay = Layout(plan, opts)
     robot0, scenario0, settings = plan.robot, plan.scenario, plan.settings
-    values = plan.run_values() if plan.axes else {}
-    names = list(values)
-    R = plan.num_runs
-    cols = np.stack([values[k] for k in names], -1) if names else np.zeros((R, 0))
-    ders = list(opts["derivatives"])
     base = float(plan.duration if plan.duration is not None else scenario0.profile.duration)
     n = max(2, int(round(base / plan.dt)) + 1)
+    rows = path_rows(len(scenario0.path.segments))
+    ders = lay.derivatives
+    P = lay.points
 
-    def evaluated(col, dvals):
-        """The robot and scenario of one point: its axes' values, then the differentiated
-        parameters' (the same numbers, as the gradient's inputs)."""
-        robot, sc = apply(robot0, scenario0, dict(zip(names, col, strict=True)))
-        if ders:
-            robot, sc = apply(robot, sc, dict(zip(ders, dvals, strict=True)))
-        return robot, sc
+    def canonical(values):
+        """A geometry's robot, path table and profile as array leaves (host side)."""
+        robot, sc = apply(robot0, scenario0, dict(zip(lay.outer, values, strict=True)))
+        tree = (robot, sc.path.table(rows), sc.profile)
+        return jax.tree.leaves(eqx.filter(tree, eqx.is_array))
 
-    def point(col, dvals):
-        robot, sc = evaluated(col, dvals)
-        t = jnp.linspace(0.0, sc.profile.duration, n)
-        env = speed_envelope(
-            robot,
-            sc,
-            settings,
-            t,
-            opts["lower"],
-            opts["upper"],
-            opts["rtol"],
-            max_iterations=opts["max_iterations"],
+    arrays0, outer_static = eqx.partition(
+        (robot0, scenario0.path.table(rows), scenario0.profile), eqx.is_array)  # fmt: skip
+    outer_def = jax.tree.structure(arrays0)
+    set_arrays, set_static = eqx.partition(settings, eqx.is_array)
+    set_leaves, set_def = jax.tree.flatten(set_arrays)
+    limits = [jnp.asarray(opts["lower"], float), jnp.asarray(opts["upper"], float),
+              jnp.asarray(opts["rtol"], float), jnp.asarray(opts["max_iterations"])]  # fmt: skip
+
+    def geometry_of(outer_leaves, settings_leaves, forward_mode=False):
+        robot_g, table, profile = eqx.combine(jax.tree.unflatten(outer_def, outer_leaves),
+                                              outer_static)  # fmt: skip
+        st = eqx.combine(jax.tree.unflatten(set_def, settings_leaves), set_static)
+        if forward_mode:  # forward-mode autodiff through the solve (`SolverSettings`)
+            st = eqx.tree_at(lambda s: s.adjoint, st, dfx.ForwardMode())
+        sc = Scenario(table, profile)
+        sigma_end = sc.profile.distance(sc.profile.duration) * (1.0 + 1e-12)
+        geometry = solve_path_geometry(robot_g, sc.path, sigma_end, st)
+        family = speed_family(robot_g, sc, geometry, jnp.linspace(0.0, sc.profile.duration, n))
+        return robot_g, sc, geometry, family
+
+    def at_point(robot_g, sc, ev, mu):
+        robot, _ = apply(robot_g, sc, dict(zip(lay.inner, ev, strict=True)))
+        return apply(robot, sc, {"robot.mu": mu})[0]
+
+    def values_program(outer_leaves, ev, mu, settings_leaves, limits):
+        lower, upper, rtol, max_it = limits
+        robot_g, sc, geometry, family = geometry_of(outer_leaves, settings_leaves)
+        v_peak = jnp.max(sc.profile.knots()[1])
+
+        def point(ev, mu):
+            robot = at_point(robot_g, sc, ev, mu)
+            start = closed_form_start(robot, family, lower, upper)
+            env = envelope_on_family(robot, sc, geometry, family, lower, upper, rtol,
+                                     max_iterations=max_it, start=start,
+                                     differentiable=False)  # fmt: skip
+            s = env.run.summary
+            b = jnp.argmax(s.peak_slip_ratio)
+            return {
+                "v_star": env.v_star,
+                # the peak of the profile this point evaluates, played v_star times as fast
+                "v_A_peak": env.v_star * v_peak,
+                "status": env.status.astype(jnp.int8),
+                "binding_wheel": b.astype(jnp.int8),
+                "binding_component": s.peak_slip_component[b].astype(jnp.int8),
+                "binding_s_E": s.peak_slip_s_E[b],
+                "binding_time": s.peak_slip_time[b],
+                "iterations": env.iterations.astype(jnp.int32),
+                "binding_cause": env.binding_cause,
+                "tip_margin": s.tip_margin,
+            }
+
+        return jax.vmap(point)(ev, mu)
+
+    def derivative_program(outer_leaves, ev, mu, settings_leaves, c_star, tangents):
+        """The implicit derivative of each point's root in each direction of ``tangents``
+        (the outer leaves' float parts, the inner rows, mu; each (p, ...))."""
+        fl = _float_leaves(outer_leaves)
+
+        def margins(float_leaves, ev, mu, c):
+            leaves = list(outer_leaves)
+            for i, x in zip(fl, float_leaves, strict=True):
+                leaves[i] = x
+            robot_g, sc, geometry, family = geometry_of(leaves, settings_leaves, True)
+
+            def point(ev, mu, c):
+                robot = at_point(robot_g, sc, ev, mu)
+                return limit_margin(run_scaled(robot, sc, geometry, family, c))
+
+            return jax.vmap(point)(ev, mu, c)
+
+        primal = ([outer_leaves[i] for i in fl], ev, mu, c_star)
+        # the slope dm/dc first, then each direction: one derivative of the margins (and
+        # one geometry solve with its tangent) in the program, run p + 1 times
+        t_fl, t_ev, t_mu = tangents
+        zero = lambda x: jnp.zeros((1,) + x.shape, x.dtype)
+        directions = (
+            [jnp.concatenate([zero(x), t]) for x, t in zip(primal[0], t_fl, strict=True)],
+            jnp.concatenate([zero(ev), t_ev]),
+            jnp.concatenate([zero(mu), t_mu]),
+            jnp.concatenate([jnp.ones((1,) + c_star.shape), jnp.zeros((len(t_mu),) + c_star.shape)]),
         )
-        return env
+        dm = jax.lax.map(lambda t: jax.jvp(margins, primal, t)[1], directions)
+        slope = jnp.where(dm[0] < 0, dm[0], -jnp.inf)
+        return -dm[1:] / slope
 
-    def outputs(col, dvals):
-        env = point(col, dvals)
-        s = env.run.summary
-        b = jnp.argmax(s.peak_slip_ratio)
-        # the peak of the profile this point evaluates (its profile.* axes set), played
-        # v_star times as fast: v_c = c v
-        v_peak = jnp.max(evaluated(col, dvals)[1].profile.knots()[1])
-        out = {
-            "v_star": env.v_star,
-            "v_A_peak": env.v_star * v_peak,
-            "status": env.status.astype(jnp.int8),
-            "binding_wheel": b.astype(jnp.int8),
-            "binding_component": s.peak_slip_component[b].astype(jnp.int8),
-            "binding_s_E": s.peak_slip_s_E[b],
-            "binding_time": s.peak_slip_time[b],
-            "iterations": env.iterations.astype(jnp.int32),
-            "binding_cause": env.binding_cause,
-            "tip_margin": s.tip_margin,
-        }
-        return out
+    # the geometries' leaves, and their tangents in each outer derivative direction (host)
+    G = len(lay.outer_values)
+    gv = jnp.asarray(lay.outer_values, dtype=float)
+    outer_leaves = [np.asarray(x) for x in jax.jit(jax.vmap(canonical))(gv)]
+    fl = _float_leaves(outer_leaves)
+    p = len(ders)
+    t_outer = [np.zeros((G, p) + outer_leaves[i].shape[1:]) for i in fl]
+    for j, d in enumerate(ders):
+        if d in lay.outer:
+            e = jnp.zeros(len(lay.outer)).at[lay.outer.index(d)].set(1.0)
+            tan = jax.jit(jax.vmap(lambda v, e=e: jax.jvp(canonical, (v,), (e,))[1]))(gv)
+            for k, i in enumerate(fl):
+                t_outer[k][:, j] = np.asarray(tan[i])
 
-    # One point per compiled call, values and derivatives compiled apart: programs with
-    # several vmapped searches (batched while loops), or the search and the reverse pass
-    # through it in one program, wedged XLA:CPU on a 2-core machine (every thread idle, for
-    # good). A point costs ~16 ms (bench_envelope.py); the compile is shared by all points.
-    values_fn = jax.jit(outputs)
-    grad_fn = jax.jit(jax.grad(lambda col, d: point(col, d).v_star, argnums=1))
+    def block_inputs(g, idx):
+        pad = np.concatenate([idx, np.full(P - len(idx), idx[-1])])
+        leaves = [jnp.asarray(x[g]) for x in outer_leaves]
+        return leaves, jnp.asarray(lay.inner_values[pad]), jnp.asarray(lay.mu[pad]), pad
 
-    def fn(cols, d):
-        outs = []
-        for col, dv in zip(cols, d, strict=True):
-            out = values_fn(col, dv)
-            if ders:
-                grad = grad_fn(col, dv)
-                for k, name in enumerate(ders):
-                    out[f"d_v_star_d_{_label(name)}"] = grad[k]
-            outs.append({k: np.asarray(v) for k, v in out.items()})
-        return {k: np.stack([o[k] for o in outs]) for k in outs[0]}
+    def tangents_of(g):
+        t_ev = np.zeros((p, P, len(lay.inner)))
+        t_mu = np.zeros((p, P))
+        for j, d in enumerate(ders):
+            if d in lay.inner:
+                t_ev[j, :, lay.inner.index(d)] = 1.0
+            if d == "robot.mu":
+                t_mu[j] = 1.0
+        return [jnp.asarray(t[g]) for t in t_outer], jnp.asarray(t_ev), jnp.asarray(t_mu)
 
-    # each run's own value of every differentiated parameter (an axis's, else the base's)
-    dcols = parameter_columns(plan, ders)
-    size = min(CHUNK, R)
-    chunks = math.ceil(R / size)
-    results: dict[str, list] = {}
+    leaves0, ev0, mu0, _ = block_inputs(*lay.blocks[0])
+    structure = structure_key((robot0, scenario0.path.table(rows), scenario0.profile, settings))
+    static = repr((lay.inner, n, P))
+    values_fn, source = cached_program(values_program, (leaves0, ev0, mu0, set_leaves, limits),
+                                       program_key("envelope values", structure, static))  # fmt: skip
+    if info is not None:
+        info.update(geometries=G, points_per_call=P, values_program=source)
+    derivative_fn = None
+    if ders:
+        c0 = jnp.ones(P)
+        derivative_fn, source = cached_program(
+            derivative_program, (leaves0, ev0, mu0, set_leaves, c0, tangents_of(0)),
+            program_key("envelope derivatives", structure, static, f"p={p}"),
+        )
+        if info is not None:
+            info["derivative_program"] = source
+
+    results: dict[str, np.ndarray] = {}
     compile_s = None
     start = time.perf_counter()
-    for i in range(chunks):
-        idx = np.arange(i * size, min((i + 1) * size, R))
+    for g, idx in lay.blocks:
         t0 = time.perf_counter()
-        got = fn(jnp.asarray(cols[idx]), jnp.asarray(dcols[idx]))
+        leaves, ev, mu, _ = block_inputs(g, idx)
+        out = {k: np.asarray(v) for k, v in values_fn(leaves, ev, mu, set_leaves, limits).items()}
+        if derivative_fn is not None:
+            root = out["status"] == FOUND
+            c_star = jnp.asarray(np.where(root, out["v_star"], 1.0))
+            dv = np.asarray(derivative_fn(leaves, ev, mu, set_leaves, c_star, tangents_of(g)))
+            for j, name in enumerate(ders):  # a found root's derivative only (NaN else)
+                out[f"d_v_star_d_{_label(name)}"] = np.where(root, dv[j], np.nan)
         if compile_s is None:
             compile_s = time.perf_counter() - t0
-        for k, v in got.items():
-            results.setdefault(k, []).append(v)
+        for k, v in out.items():
+            if k not in results:
+                results[k] = np.zeros((lay.num_runs,) + v.shape[1:], v.dtype)
+            results[k][idx] = v[: len(idx)]
         if progress is not None:
             progress(len(idx))
     total = time.perf_counter() - start
-    out = {k: np.concatenate(v) for k, v in results.items()}
-    for name in ders:  # a derivative of a found root only (`nonholo.envelope`: NaN else)
-        key = f"d_v_star_d_{_label(name)}"
-        out[key] = np.where(out["status"] == FOUND, out[key], np.nan)
-    return out, compile_s, total - compile_s
+    return results, compile_s, total - compile_s
 
 
 def point_label(plan, r: int) -> str:

@@ -340,7 +340,10 @@ class TwoWheelRobot(AbstractRobot):
     def friction_cones_problem(self) -> str | None:
         if self.axle_share != "optimistic_bound":
             return None
-        h_z = np.asarray(self.h_z)
+        h_z = concrete(self.h_z)
+        if h_z is None:  # under a trace: h_z may be > 0
+            return ("the two-wheeled robot's optimistic_bound split is a friction cone only "
+                    "with h_z = 0, which a traced h_z cannot promise")  # fmt: skip
         if h_z.ndim == 0 and float(h_z) == 0.0:
             return None
         return (
