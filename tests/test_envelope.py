@@ -143,7 +143,7 @@ def test_every_status_through_the_cli(tmp_path, with_derivative):
     C80 (infeasible), a floor too slippery for any speed (slips_at_lower: wheel 4's rolling
     resistance alone exceeds mu N), the paper's floor (found), a grippy one that never slips
     up to 5x (no_slip_up_to_upper), a tall C80 whose unloading wheel slips before it lifts
-    (found, cause slip); one Newton step allowed: the next test."""
+    (found, cause slip). Not converged: test_search_from_the_closed_form_on_known_margins."""
     axes = (
         '[sweep]\nmode = "zip"\n'
         '[[axes]]\nparam = "path.segments.1.radius"\nlabel = "R1"\n'
@@ -175,6 +175,58 @@ def test_every_status_through_the_cli(tmp_path, with_derivative):
         assert "d_v_star_d_robot_mu" not in ds
 
 
-@pytest.mark.slow  # a test of its own, so that the two workers run the two CLI runs at once
-def test_one_newton_step_is_not_converged_through_the_cli(tmp_path):
-    assert _status_run(tmp_path, "b", "", 1, "")[1] == ["not_converged"]
+# -- the search from the closed form, on margins known in closed form ---------------------------
+def _margins(c, root, nan_above):
+    """1 - (c / root)^2: zero at ``root``; NaN above ``nan_above`` (a run that fails there)."""
+    m = 1.0 - (c / root) ** 2
+    return jnp.where(c > nan_above, jnp.nan, m)
+
+
+def test_search_from_the_closed_form_on_known_margins():
+    """`_search` from a closed-form start against the scan (`start=None`) on margins with a
+    known root, all cases in one vmapped call (as `nonholo envelope` batches its points):
+    a start on the root, one above it (the ladder walks down), no slip up to upper with and
+    without a root below it, a start that does not apply (the scan's speeds, walked up),
+    slipping at lower, a failure before any unsafe speed, and one Newton step allowed."""
+    from nonholo._analyses.envelope import (
+        FOUND,
+        NO_SLIP,
+        NOT_AFFINE,
+        NOT_CONVERGED,
+        SLIPS_AT_LOWER,
+        _search,
+    )
+
+    lower, upper, rtol = 0.05, 5.0, 1e-10
+    F = jnp.inf
+    #            root   nan above  start v   start status    max iterations
+    cases = [(1.3, F, 1.3, FOUND, 60), (1.3, F, 1.3 * (1 + 3e-4), FOUND, 60),
+             (9.0, F, 5.0, NO_SLIP, 60), (4.0, F, 5.0, NO_SLIP, 60),
+             (2.2, F, jnp.nan, NOT_AFFINE, 60), (0.01, F, jnp.nan, SLIPS_AT_LOWER, 60),
+             (2.2, 1.0, jnp.nan, NOT_AFFINE, 60), (2.2, F, jnp.nan, NOT_AFFINE, 1),
+             (1.3, F, 1.3 * (1 + 0.2), FOUND, 1)]  # fmt: skip
+    root, nan_above, v, st, its = (jnp.asarray(x) for x in zip(*cases, strict=True))
+
+    def one(root, nan_above, v, st, its, with_start):
+        margin = lambda c: _margins(c, root, nan_above)
+        start = (v, st) if with_start else None
+        return _search(margin, lower, upper, rtol, its, start)
+
+    c_new, s_new, it_new = jax.jit(jax.vmap(lambda *a: one(*a, True)))(root, nan_above, v, st, its)
+    c_old, s_old, _ = jax.jit(jax.vmap(lambda *a: one(*a, False)))(root, nan_above, v, st, its)
+    c_new, s_new, it_new, c_old, s_old = map(np.asarray, (c_new, s_new, it_new, c_old, s_old))
+    expected = [FOUND, FOUND, NO_SLIP, FOUND, FOUND, SLIPS_AT_LOWER, -1, NOT_CONVERGED,
+                NOT_CONVERGED]  # fmt: skip
+    np.testing.assert_array_equal(s_new, expected)
+    np.testing.assert_array_equal(s_old[:8], expected[:8])  # the scan from lower
+    found = s_new == FOUND
+    r = np.asarray(root)
+    # a found root within rtol of the true one, on its safe side; so is the scan's
+    assert np.all((c_new[found] <= r[found]) & (c_new[found] >= r[found] * (1 - 2 * rtol)))
+    assert np.all(np.abs(c_old[found] - c_new[found]) <= 2 * rtol * r[found])
+    assert c_new[2] == upper
+    assert c_new[6] > 1.0  # the failure is reported where it is (above 1.0)
+    # not converged: the bracket's safe end, below the root
+    assert np.all(c_new[7:] < r[7:]) and np.all(it_new[7:] == 1)
+    # from the closed form's root no Newton step is needed; from above it, a few
+    assert it_new[0] == 0 and it_new[1] <= 6, it_new  # measured 0 and 4

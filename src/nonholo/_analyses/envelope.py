@@ -137,113 +137,161 @@ def sampled_margin(run: Run) -> Array:
 CAUSES = ("slip", "tip")
 
 
-#: Growth of the steps of the ladder below the closed form's root (`_bracket`): the first
+#: Growth of the steps of the ladder below the closed form's root (`_search_from`): the first
 #: step is the search's ``rtol``, each next one this many times as long.
 LADDER_GROWTH = 8.0
-#: The bracket phase's outcome where a root is to be searched in it (`_bracket`).
+#: An internal outcome: a root is bracketed (the Newton steps decide found / not converged).
 _SEARCH = -2
+#: Phases of `_search_from`'s loop.
+_LADDER, _SCAN, _NEWTON, _DONE = range(4)
 
 
-def _bracket(margin, lower, upper, rtol, start):
-    """A bracket of the first zero of ``margin`` in [lower, upper]: ``(lo, hi, m_lo, m_hi,
-    pre)``, where ``pre`` is `_SEARCH` (a root lies in [lo, hi]: ``m_lo >= 0 > m_hi``) or the
-    outcome without a search: NO_SLIP, SLIPS_AT_LOWER, or `_FAILED` at ``hi`` (a run failed
-    there before any unsafe speed).
+def _newton_step(x, m, slope, lo, hi):
+    """The safeguarded Newton step from ``x`` (margin ``m``, slope ``slope``) inside the
+    bracket [lo, hi] updated by the sign of ``m``: (lo, hi, next x)."""
+    safe = m >= 0
+    lo2 = jnp.where(safe, x, lo)
+    hi2 = jnp.where(safe, hi, x)
+    newton = x - m / slope
+    ok = jnp.isfinite(newton) & (newton > lo2) & (newton < hi2) & (slope < 0)
+    # keep Newton from creeping: within a hair of the bracket's ends, step across it
+    width = hi2 - lo2
+    newton = jnp.clip(newton, lo2 + 1e-3 * width, hi2 - 1e-3 * width)
+    return lo2, hi2, jnp.where(ok, newton, 0.5 * (lo2 + hi2))
 
-    Without ``start``: the scan, ``margin`` on `SCAN_POINTS` speeds spaced geometrically over
-    the range, all at once; the first unsafe (or failed) one ends it.
 
-    With ``start = (v, status)``, the closed form's envelope on the samples
-    (`closed_form_envelope`): where it found a root (or none up to ``upper``), the refined
-    margin, which only adds peaks between the samples, crosses zero at or just below it. A
-    ladder walks down from there, the first step ``rtol`` of the speed and each next one
-    `LADDER_GROWTH` times as long, to the first safe speed (or ``lower``): a few evaluations
-    where the scan takes `SCAN_POINTS`. Where the closed form does not apply (not affine, a
-    failed run, slipping at ``lower``) the same loop walks the scan's speeds upwards, one at a
-    time, with the scan's outcome."""
-    cs = jnp.geomspace(lower, upper, SCAN_POINTS)
-    last = SCAN_POINTS - 1
-    if start is None:
-        ms = jax.vmap(margin)(cs)
-        bad = ~(ms >= 0)  # unsafe, or a failed run (NaN): the first of either ends the scan
-        first = jnp.argmax(bad)
-        k_prev = jnp.maximum(first - 1, 0)
-        pre = jnp.where(~jnp.any(bad), NO_SLIP, jnp.where(jnp.isnan(ms[first]), _FAILED,
-                        jnp.where(first == 0, SLIPS_AT_LOWER, _SEARCH)))  # fmt: skip
-        return cs[k_prev], cs[first], ms[k_prev], ms[first], pre
-    v_cf, status_cf = start
-    top = jnp.where(status_cf == FOUND, v_cf, upper)
-    down = ((status_cf == FOUND) | (status_cf == NO_SLIP)) & jnp.isfinite(top)
-    top = jnp.where(down, top, upper)
-
-    def speed(k):
-        width = rtol * LADDER_GROWTH ** (jnp.maximum(k, 1) - 1.0)
-        below = jnp.where(k == 0, top, jnp.maximum(top * (1.0 - width), lower))
-        return jnp.where(down, below, cs[jnp.minimum(k, last)])
-
-    def done(k, c, m):
-        stop = jnp.where(down, (m >= 0) | jnp.isnan(m) | (c <= lower), ~(m >= 0) | (k >= last))
-        return (k >= 0) & stop
-
-    def body(carry):  # one evaluation of the margin per step (one copy in the program)
-        k, _, _, c, m = carry
-        c2 = speed(k + 1)
-        return k + 1, c, m, c2, margin(c2)
-
-    nan = jnp.full_like(top, jnp.nan)
-    k, c_prev, m_prev, c, m = jax.lax.while_loop(
-        lambda carry: ~done(carry[0], carry[3], carry[4]), body, (-1, nan, nan, nan, nan)
-    )
-    safe, failed = m >= 0, jnp.isnan(m)
-    # walking down: the last speed is safe (below the previous, unsafe one) or at lower
-    at_c = (k == 0) | failed  # safe at the start, or a failure: the bracket is that speed
-    hi_d, m_hi_d = jnp.where(at_c, c, c_prev), jnp.where(at_c, m, m_prev)
-    pre_d = jnp.where(failed, _FAILED, jnp.where(
-        safe, jnp.where((k == 0) & (status_cf == NO_SLIP), NO_SLIP, _SEARCH), SLIPS_AT_LOWER))
-    # walking up (the scan's speeds): the last speed is the first unsafe one, or the top
-    pre_u = jnp.where(safe, NO_SLIP, jnp.where(failed, _FAILED,
-                      jnp.where(k == 0, SLIPS_AT_LOWER, _SEARCH)))  # fmt: skip
-    lo = jnp.where(down | (k == 0), c, c_prev)  # (no previous speed at the first)
-    hi = jnp.where(down, hi_d, c)
-    m_lo = jnp.where(down | (k == 0), m, m_prev)
-    m_hi = jnp.where(down, m_hi_d, m)
-    return lo, hi, m_lo, m_hi, jnp.where(down, pre_d, pre_u)
+def _secant(lo, hi, m_lo, m_hi):
+    """The secant point of a bracket (its midpoint where the secant is undefined)."""
+    x0 = jnp.where(m_lo > m_hi, lo + m_lo * (hi - lo) / (m_lo - m_hi), 0.5 * (lo + hi))
+    return jnp.clip(jnp.nan_to_num(x0, nan=0.5 * (lo + hi)), lo, hi)
 
 
 def _search(margin, lower, upper, rtol, max_iterations=MAX_ITERATIONS, start=None):
-    """The bracket (`_bracket`), then safeguarded Newton on ``margin(c)`` inside it
-    (gradients stopped: values only)."""
-    lo, hi, m_lo, m_hi, pre = _bracket(margin, lower, upper, rtol, start)
-    searching = pre == _SEARCH
+    """The first zero of ``margin`` in [lower, upper] (gradients stopped: values only):
+    ``(c_star, status, iterations)``.
 
-    def value_and_slope(c):
-        return jax.jvp(margin, (c,), (jnp.ones_like(c),))
+    Without ``start``: a scan of ``margin`` on `SCAN_POINTS` speeds spaced geometrically over
+    the range, all at once (the first unsafe or failed one ends it), then safeguarded Newton
+    steps inside the bracket it finds. With ``start``: `_search_from`."""
+    if start is not None:
+        return _search_from(margin, lower, upper, rtol, max_iterations, start)
+    cs = jnp.geomspace(lower, upper, SCAN_POINTS)
+    ms = jax.vmap(margin)(cs)
+    bad = ~(ms >= 0)  # unsafe, or a failed run (NaN): the first of either ends the scan
+    first = jnp.argmax(bad)
+    k_prev = jnp.maximum(first - 1, 0)
+    pre = jnp.where(~jnp.any(bad), NO_SLIP, jnp.where(jnp.isnan(ms[first]), _FAILED,
+                    jnp.where(first == 0, SLIPS_AT_LOWER, _SEARCH)))  # fmt: skip
+    lo, hi, m_lo, m_hi = cs[k_prev], cs[first], ms[k_prev], ms[first]
+    searching = pre == _SEARCH
 
     def cond(carry):
         lo, hi, x, m_x, it = carry
         return searching & (hi - lo > rtol * hi) & (it < max_iterations) & (m_x != 0)
 
     def body(carry):
-        lo, hi, x, m_x, it = carry
-        m_x, slope = value_and_slope(x)
-        safe = m_x >= 0
-        lo2 = jnp.where(safe, x, lo)
-        hi2 = jnp.where(safe, hi, x)
-        newton = x - m_x / slope
-        ok = jnp.isfinite(newton) & (newton > lo2) & (newton < hi2) & (slope < 0)
-        # keep Newton from creeping: within a hair of the bracket's ends, step across it
-        width = hi2 - lo2
-        newton = jnp.clip(newton, lo2 + 1e-3 * width, hi2 - 1e-3 * width)
-        x2 = jnp.where(ok, newton, 0.5 * (lo2 + hi2))
+        lo, hi, x, _, it = carry
+        m_x, slope = jax.jvp(margin, (x,), (jnp.ones_like(x),))
+        lo2, hi2, x2 = _newton_step(x, m_x, slope, lo, hi)
         return lo2, hi2, x2, jnp.where(jnp.isfinite(m_x), m_x, -1.0), it + 1
 
-    # start at the secant point of the bracket
-    x0 = jnp.where(m_lo > m_hi, lo + m_lo * (hi - lo) / (m_lo - m_hi), 0.5 * (lo + hi))
-    x0 = jnp.clip(jnp.nan_to_num(x0, nan=0.5 * (lo + hi)), lo, hi)
+    x0 = _secant(lo, hi, m_lo, m_hi)
     lo, hi, x, m_x, it = jax.lax.while_loop(cond, body, (lo, hi, x0, jnp.ones_like(lo), 0))
     converged = (hi - lo <= rtol * hi) | (m_x == 0)
     status = jnp.where(searching, jnp.where(converged, FOUND, NOT_CONVERGED), pre)
-    c_star = jnp.where(status == NO_SLIP, upper, jnp.where(searching & (m_x == 0), x, lo))
+    c_star = jnp.where(status == NO_SLIP, upper, lo)  # the bracket's safe end
+    c_star = jnp.where(status == _FAILED, hi, c_star)  # where the failure is
+    return c_star, status, it
+
+
+def _search_from(margin, lower, upper, rtol, max_iterations, start):
+    """`_search` from ``start = (v, status)``, the closed form's envelope on the samples
+    (`closed_form_envelope`), in one loop of one margin evaluation (value and slope) per step.
+
+    Where the closed form found a root, or none up to ``upper``: the refined margin, which
+    only adds peaks between the samples, crosses zero at or just below it. A ladder walks down
+    from there, the first step ``rtol`` of the speed and each next one `LADDER_GROWTH` times
+    as long, to the first safe speed (or ``lower``); that speed and the last unsafe one
+    bracket the root, which Newton steps close as in `_search`. A few evaluations where the
+    scan takes `SCAN_POINTS`. Where the closed form does not apply (not affine, a failed run,
+    slipping at ``lower``) the loop walks the scan's speeds upwards, one at a time, with the
+    scan's outcome. Under `jax.vmap` every point takes as many steps as the slowest of its
+    batch, so a step is one evaluation whatever the phase."""
+    cs = jnp.geomspace(lower, upper, SCAN_POINTS)
+    last = SCAN_POINTS - 1
+    max_iterations = jnp.asarray(max_iterations).astype(jnp.int32)
+    v_cf, status_cf = start
+    top = jnp.where(status_cf == FOUND, v_cf, upper)
+    down = ((status_cf == FOUND) | (status_cf == NO_SLIP)) & jnp.isfinite(top)
+    top = jnp.where(down, top, upper)
+    nan = jnp.full_like(top, jnp.nan)
+
+    def ladder(k):  # the k-th speed below the top, k >= 1
+        steps = jnp.asarray(k).astype(top.dtype) - 1.0
+        return jnp.maximum(top * (1.0 - rtol * LADDER_GROWTH**steps), lower)
+
+    def body(carry):
+        phase, k, x, lo, hi, m_lo, m_hi, m_x, it, outcome = carry
+        m, slope = jax.jvp(margin, (x,), (jnp.ones_like(x),))
+        safe, failed = m >= 0, jnp.isnan(m)
+        # -- the ladder down: x is its k-th speed -------------------------------------------
+        l_found = safe & (k == 0)  # the top itself is safe: the root (or no slip) is there
+        l_next = ~safe & ~failed & (x > lower)
+        l_phase = jnp.where(failed | l_found | (~safe & (x <= lower)), _DONE,
+                            jnp.where(l_next, _LADDER, _NEWTON))  # fmt: skip
+        l_outcome = jnp.where(failed, _FAILED, jnp.where(
+            l_found & (status_cf == NO_SLIP), NO_SLIP, jnp.where(safe, _SEARCH, SLIPS_AT_LOWER)))
+        l_lo, l_m_lo = jnp.where(safe, x, lo), jnp.where(safe, m, m_lo)
+        l_hi = jnp.where(safe & (k > 0), hi, x)  # the last unsafe speed above it
+        l_m_hi = jnp.where(safe & (k > 0), m_hi, m)
+        l_x = jnp.where(l_next, ladder(k + 1), _secant(l_lo, l_hi, l_m_lo, l_m_hi))
+        # -- the scan up: x is its k-th speed ------------------------------------------------
+        s_next = safe & (k < last)
+        s_phase = jnp.where(s_next, _SCAN, jnp.where(safe | failed | (k == 0), _DONE, _NEWTON))
+        s_outcome = jnp.where(safe, NO_SLIP, jnp.where(failed, _FAILED,
+                              jnp.where(k == 0, SLIPS_AT_LOWER, _SEARCH)))  # fmt: skip
+        s_lo, s_m_lo = jnp.where(safe | (k == 0), x, lo), jnp.where(safe | (k == 0), m, m_lo)
+        s_hi, s_m_hi = jnp.where(safe, hi, x), jnp.where(safe, m_hi, m)
+        s_x = jnp.where(s_next, cs[jnp.minimum(k + 1, last)],
+                        _secant(s_lo, s_hi, s_m_lo, s_m_hi))  # fmt: skip
+        # -- Newton inside the bracket --------------------------------------------------------
+        n_lo, n_hi, n_x = _newton_step(x, m, slope, lo, hi)
+        n_m = jnp.where(jnp.isfinite(m), m, -1.0)
+        n_done = (n_hi - n_lo <= rtol * n_hi) | (n_m == 0) | (it + 1 >= max_iterations)
+        # -- the phase's own update -----------------------------------------------------------
+        pick = lambda a, b, c: jnp.where(phase == _LADDER, a, jnp.where(phase == _SCAN, b, c))
+        lo2, hi2 = pick(l_lo, s_lo, n_lo), pick(l_hi, s_hi, n_hi)
+        bracketed = pick(l_phase, s_phase, _NEWTON) == _NEWTON
+        # a bracket already within rtol needs no Newton step
+        tight = bracketed & (phase != _NEWTON) & (hi2 - lo2 <= rtol * hi2)
+        phase2 = pick(l_phase, s_phase, jnp.where(n_done, _DONE, _NEWTON))
+        phase2 = jnp.where(tight, _DONE, phase2)
+        i32 = lambda a: jnp.asarray(a).astype(jnp.int32)
+        return (
+            i32(phase2),
+            i32(jnp.where(phase == _NEWTON, k, k + 1)),
+            pick(l_x, s_x, n_x),
+            lo2,
+            hi2,
+            pick(l_m_lo, s_m_lo, jnp.where(m >= 0, m, m_lo)),
+            pick(l_m_hi, s_m_hi, jnp.where(m >= 0, m_hi, m)),
+            pick(m_x, m_x, n_m),
+            i32(jnp.where(phase == _NEWTON, it + 1, it)),
+            i32(pick(l_outcome, s_outcome, _SEARCH)),
+        )
+
+    int32 = lambda a: jnp.asarray(a, dtype=jnp.int32)
+    phase0 = int32(jnp.where(down, _LADDER, _SCAN))
+    x0 = jnp.where(down, top, cs[0])
+    carry = (phase0, int32(0), x0, nan, nan, nan, nan, jnp.ones_like(top), int32(0),
+             int32(_SEARCH))  # fmt: skip
+    _, _, _, lo, hi, _, _, m_x, it, outcome = jax.lax.while_loop(
+        lambda c: c[0] != _DONE, body, carry
+    )
+    searching = outcome == _SEARCH
+    converged = (hi - lo <= rtol * hi) | (m_x == 0)
+    status = jnp.where(searching, jnp.where(converged, FOUND, NOT_CONVERGED), outcome)
+    c_star = jnp.where(status == NO_SLIP, upper, lo)  # the bracket's safe end
     c_star = jnp.where(status == _FAILED, hi, c_star)  # where the failure is
     return c_star, status, it
 
@@ -275,7 +323,7 @@ def envelope_on_family(robot, scenario, geometry, family: SpeedFamily, lower, up
     ``start``: ``(v_star, status)`` of `closed_form_envelope` for this robot and family (of
     the default margin, `limit_margin`, whose sampled form the closed form solves): the
     search then brackets the root by a short ladder below the closed form's instead of the
-    scan (`_bracket`); where the closed form does not apply, the scan's speeds are walked
+    scan (`_search_from`); where the closed form does not apply, the scan's speeds are walked
     one at a time. `closed_form_start` gives it.
 
     ``differentiable=False``: v_star without its implicit derivative (no slope at the root is
