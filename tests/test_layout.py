@@ -16,7 +16,7 @@ import nonholo
 SRC = Path(nonholo.__file__).resolve().parent
 #: The rank of each layer: a module imports only from its own rank or below.
 RANKS = {
-    "_types": 0, "_checks": 0, "_errors": 0, "_malloc": 0,
+    "_types": 0, "_checks": 0, "_errors": 0, "_malloc": 0, "_programs": 0,
     "_model": 1, "_evaluation": 2, "_analyses": 3, "_files": 4, "_runners": 5,
 }  # fmt: skip
 NAMESPACES = {"robots", "params", "envelope", "fastest", "sensitivities", "design", "sweep",

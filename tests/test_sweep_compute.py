@@ -531,3 +531,39 @@ def test_the_estimated_memory_is_xlas_own_figure_within_a_third(grid_results):
     temp = compiled.memory_analysis().temp_size_in_bytes
     print(f"estimated {ev.estimated_bytes / 2**20:.1f} MiB, XLA {temp / 2**20:.1f} MiB")
     assert abs(ev.estimated_bytes / temp - 1) < 1 / 3
+
+
+def test_a_kept_programs_key_holds_the_code_of_classes_outside_nonholo(tmp_path):
+    """A program's key pins the code it holds: nonholo's by its source digest, a user's robot
+    class by its own source file (editing that file makes another key), and a class without a
+    source file (defined interactively) makes no key at all: such a program is traced each
+    time, never read back with stale code. Host side only."""
+    import importlib.util
+    import sys
+
+    import nonholo as nh
+    from nonholo._programs import UNPINNED, cached_program, program_key, structure_key
+
+    assert "@" not in structure_key(nh.robocar_c80()).split(";")[-1]  # nonholo's own: pinned
+
+    def robot_from(source: str, name: str):
+        path = tmp_path / f"{name}.py"
+        path.write_text(source)
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+        return module.Mine(x=1.0)
+
+    text = "import equinox as eqx\nclass Mine(eqx.Module):\n    x: float\n"
+    a = structure_key(robot_from(text, "user_robot_a"))
+    b = structure_key(robot_from(text + "# edited\n", "user_robot_b"))
+    assert a.split("@")[-1] != b.split("@")[-1] and len(a.split("@")[-1]) == 64
+    assert program_key("p", a) != program_key("p", b) is not None
+
+    namespace: dict = {}
+    exec(text, namespace)  # a class with no source file
+    key = structure_key(namespace["Mine"](x=1.0))
+    assert UNPINNED in key and program_key("p", key) is None
+    fn, source = cached_program(lambda x: x + 1.0, (jnp.ones(2),), None)
+    assert "not kept" in source or source == "traced"

@@ -10,6 +10,9 @@ The package is layered, each layer a private folder that imports only from the o
     _runners/     the sweep program, executors, the sweep and envelope drivers
     cli.py        the ``nonholo`` command
 
+and below them all ``_types``, ``_checks``, ``_errors``, ``_malloc`` and ``_programs`` (traced
+programs kept in the persistent cache folder).
+
 The public API is what this module lists (`__all__`) and the namespaces `nonholo.robots`,
 `nonholo.params`, `nonholo.envelope`, `nonholo.fastest`, `nonholo.sensitivities`,
 `nonholo.design`, `nonholo.sweep` and `nonholo.plotting`. Names load on first use, so that
