@@ -214,6 +214,32 @@ def _metric_jacobian(problem: _Problem, x, metrics: tuple[str, ...], mode: str):
     return value, J, status, ok
 
 
+def _kept_metric_jacobian(problem: _Problem, x, metrics: tuple[str, ...], mode: str):
+    """`_metric_jacobian` as a program kept in the persistent cache folder
+    (`programs.cached_program`): the robot's, scenario's and settings' numbers and ``x`` are
+    its inputs, so the same question of another run of the same structure (other values,
+    ``--set``) neither traces nor compiles."""
+    from .._programs import cached_program, program_key, structure_key
+
+    arrays, static = eqx.partition(problem, eqx.is_array)
+    leaves, treedef = jax.tree.flatten(arrays)
+
+    def program(leaves, x):
+        pr = eqx.combine(jax.tree.unflatten(treedef, leaves), static)
+        return _metric_jacobian(pr, x, metrics, mode)
+
+    key = program_key("sensitivities", structure_key(problem), structure_key(x),
+                      repr((problem.params, problem.n, problem.duration, metrics, mode)))  # fmt: skip
+    cache = jax.config.jax_compilation_cache_dir
+    if (key, cache) not in _KEPT:
+        _KEPT[key, cache] = cached_program(program, (leaves, x), key)[0]
+    return _KEPT[key, cache](leaves, x)
+
+
+#: The sensitivity programs this process has built or read, by key and cache folder.
+_KEPT: dict = {}
+
+
 def sensitivities(
     robot,
     scenario,
@@ -244,7 +270,7 @@ def sensitivities(
     x0 = base_values(robot, scenario, params)
     n = num_samples(duration if duration is not None else float(scenario.profile.duration), dt)
     problem = _Problem(robot, scenario, settings_for(settings, mode), params, n, duration)
-    value, J, status, ok = _metric_jacobian(problem, jnp.asarray(x0), metrics, mode)
+    value, J, status, ok = _kept_metric_jacobian(problem, jnp.asarray(x0), metrics, mode)
     value, J = np.asarray(value), np.asarray(J)
     ok = bool(ok)
     if not ok:
