@@ -272,7 +272,8 @@ def main() -> None:
     print(
         f"workload: {plan.num_runs:,} runs ({plan.mode} {plan.shape}), "
         f"{evaluator.num_geometries:,} geometries, {evaluator.num_chunks} chunks of "
-        f"{len(evaluator.chunk_runs(0)):,}, {getattr(evaluator, 'num_samples', '?')} samples"
+        f"{len(evaluator.chunk_runs(0)):,}, {getattr(evaluator, 'num_points', '?')} points per "
+        f"run (the summary rule; the series' grid: {getattr(evaluator, 'num_samples', '?')})"
     )
     if args.xla_profile:
         from xla_profile import profile_chunks

@@ -180,6 +180,7 @@ class FakeEvaluator:
         geometry = [len(ax.values) for ax in plan.axes if ax.kind == "geometry"]
         self.num_geometries = int(np.prod(geometry)) if plan.mode == "grid" else n
         self.estimated_bytes = plan.chunk * 4096
+        self.num_points = 1
 
     def chunk_runs(self, i: int) -> np.ndarray:
         return self._order[i * self._chunk : (i + 1) * self._chunk]

@@ -296,7 +296,10 @@ def test_the_unicycle_runs_through_the_summary_and_a_sweep(sweep_file, tmp_path)
         assert_close(s.rms_drive_motor_torque, s.rms_motor_torque[0], rtol=0.0,
                      name=f"{what}: RMS drive motor moment", unit="N m")  # fmt: skip
         # The sweep's results (a speed family per geometry, mu rescaled) against the solo
-        # run's. Measured: 2.0e-16 relative at most.
+        # run's. The family's points are placed for c = 1 and scaled, the solo run's for its
+        # own c (the switching layers of the smooth sign move as 1 / c^2, the points as
+        # 1 / c): the integrals agree to the summary rule's accuracy (measured 2.5e-9
+        # relative at c = 2), the peaks to rounding.
         for name, solo in (
             ("peak_slip_ratio_w", s.peak_slip_ratio[0]),
             ("energy", s.energy),
@@ -307,7 +310,8 @@ def test_the_unicycle_runs_through_the_summary_and_a_sweep(sweep_file, tmp_path)
             ("peak_power", s.peak_power),
             ("travel_time", s.travel_time),
         ):
-            assert_close(at[name].values, solo, rtol=1e-14, name=f"{what}: swept {name}",
+            rtol = 3e-8 if name in ("energy", "rms_wheel_motor_torque") else 1e-14
+            assert_close(at[name].values, solo, rtol=rtol, name=f"{what}: swept {name}",
                          unit="SI")  # fmt: skip
 
 

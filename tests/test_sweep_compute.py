@@ -278,7 +278,7 @@ def test_the_shipped_sweeps_widths_on_a_cpu():
         "two_wheel_design": ((142, 2, 1), 29),
         "paper": ((1, 1, 1), 1),
         "million": ((1, 1, 100), 100),
-        "notebook_small": ((4, 4, 4), 1),
+        "notebook_small": ((2, 2, 4), 2),
     }
     for name, (widths, chunks) in expected.items():
         ev = Evaluator(load_sweep(sweeps / f"{name}.toml"), CPU)
@@ -492,8 +492,8 @@ def test_the_traced_program_is_kept_in_the_cache_and_read_back(grid_results):
         # gave the same value.
         rtol = 1e-5 if name == "peak_steer_torque" else 1e-6
         assert_close(res[name][-1], solo, rtol=rtol, name=f"run {r}: {name}", unit="SI")
-    # Another sample count (dt) is another program, for now.
-    assert Evaluator(sweep_from_dict(_grid(0.1))).program_key() != key
+    # Another dt is the same program: summaries do not use the grid (`summary_points`).
+    assert Evaluator(sweep_from_dict(_grid(0.1))).program_key() == key
     code = ("import json, sys; from nonholo._runners.compute import Evaluator; "
             "from nonholo._files.sweep_file import sweep_from_dict; "
             "print(Evaluator(sweep_from_dict(json.loads(sys.argv[1]))).program_key())")  # fmt: skip

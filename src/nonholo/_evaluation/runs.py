@@ -42,12 +42,13 @@ from .._types import Array, Bool, Float, Int
 from .sampling import (
     RANK_LEFT,
     RANK_RIGHT,
+    Points,
     Samples,
     event_samples,
     integrate,
     quadrature_nodes,
     refine_max,
-    sample_weights,
+    summary_points,
 )
 
 #: Status codes of a run (CF flag_values 0..3 in datasets).
@@ -77,11 +78,14 @@ class Summary(eqx.Module):
     - `lifted` (nw,): the contact's load reached zero somewhere (min_load_ratio <= 0): the
       model's assumptions fail there as they do for a slipping wheel; its slip ratio is
       then +inf
-    - `regularised_fraction`: share of the moving grid samples (v_A > 0) where a resisted
-      rate lies within a few smooth-sign widths of zero (moments there depend on the width)
+    - `regularised_fraction`: share of the moving time (v_A > 0) during which a resisted rate
+      lies within a few smooth-sign widths of zero (moments there depend on the width)
     - `status` (index into `STATUS`), `ok`, `num_steps` (ODE steps of the geometry);
       `stop_s_E` (m): where E was when an infeasible run's kinematics turned singular (NaN
       otherwise)
+    - `num_layers`: the switching layers of a smoothed sign that the summary rule resolved
+      (`sampling.summary_points`), `layers_missed`: those it had no slot for (their RMS and
+      energy terms are then taken as smooth: accurate to ~1e-5 instead of ~1e-9)
     """
 
     peak_slip_ratio: Float[Array, " nw"]
@@ -107,6 +111,8 @@ class Summary(eqx.Module):
     ok: Bool[Array, ""]
     num_steps: Array
     stop_s_E: Array
+    num_layers: Array
+    layers_missed: Array
     robot_type: type = eqx.field(static=True)
 
     @property
@@ -180,66 +186,105 @@ def _metrics(robot, L: Loads) -> Array:
                             -L.normal_load / robot.normal_loads()], axis=1)  # fmt: skip
 
 
-def _sampled(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]):
-    """The run's samples (grid + events), the quadrature (interior node weights, end
-    weights, time order: `sampling.quadrature_nodes`), and the motion at samples and
-    interior nodes together (nodes lie inside pieces: right limits)."""
+def _solve_at(robot, motion: Motion):
+    """The reaction systems' solutions (u, lambda) and verdicts at every sample of ``motion``."""
+    one = lambda q, qd, qdd: loads_at(robot, q, qd, qdd)
+    u, lam, _, _, results = jax.vmap(one)(motion.q, motion.qd, motion.qdd)
+    return jnp.concatenate([u, lam], axis=1), results
+
+
+def _series(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]):
+    """The run's series: samples on the grid ``t`` plus both sides of every event, the motion
+    and the loads there, with the energy since ``t[0]`` by Gauss-Lobatto quadrature on every
+    interval between consecutive samples (`sampling.quadrature_nodes`)."""
     samples = event_samples(scenario, geometry, t)
     nodes, node_w, end_w, order = quadrature_nodes(samples)
-    sample_w = sample_weights(end_w, order)
-    nq = nodes.shape[0]
+    nq, ns = nodes.shape[0], samples.t.shape[0]
     motion_all = motion_at(
         robot, scenario, geometry, jnp.concatenate([samples.t, nodes]),
         jnp.concatenate([samples.left, jnp.zeros(nq, bool)]),
         jnp.concatenate([samples.piece, -jnp.ones(nq, int)]),
     )  # fmt: skip
-    return samples, (node_w, end_w, order, sample_w), motion_all
+    x, results = _solve_at(robot, motion_all)
+    split = lambda tree, sl: jax.tree.map(
+        lambda a: a[sl] if eqx.is_array(a) and a.ndim >= 1 and a.shape[0] == ns + nq else a, tree
+    )
+    motion = split(motion_all, slice(0, ns))
+    B = robot.actuation()
+    nu = B.shape[1]
+    power = jnp.sum(x[:, :nu] * (motion_all.qd @ B), axis=-1)
+    per_interval = integrate(power[:ns], power[ns:], node_w, end_w, order)
+    cum = jnp.concatenate([jnp.zeros(1), jnp.cumsum(per_interval)])
+    position = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0]))
+    head, tail = (lambda tree: jax.tree.map(lambda r: r[:ns], tree),
+                  lambda tree: jax.tree.map(lambda r: r[ns:], tree))  # fmt: skip
+    nodes_ok = jnp.all(tail(results) == lx.RESULTS.successful) & jnp.all(jnp.isfinite(x[ns:]))
+    L = loads_from_solution(robot, motion, x[:ns], head(results), also_ok=nodes_ok,
+                            energy=cum[position])  # fmt: skip
+    return samples, motion, L
+
+
+def _points_run(robot, scenario, geometry, t0, t1):
+    """The summary rule's points (`sampling.summary_points`), the motion there and the
+    reaction systems' solutions."""
+    points = summary_points(robot, scenario, geometry, t0, t1)
+    s = points.samples
+    motion = motion_at(robot, scenario, geometry, s.t, s.left, s.piece)
+    return points, motion, _solve_at(robot, motion)
+
+
+def summarise_on_geometry(robot, scenario: Scenario, geometry: Geometry, t0, t1, *,
+                          polish: bool = True) -> Summary:  # fmt: skip
+    """The `Summary` of the run over ``[t0, t1]`` on a solved `Geometry`, by the summary rule
+    alone (`sampling.summary_points`): what `run_on_geometry` returns as its summary,
+    without the series on a grid."""
+    points, motion, at = _points_run(robot, scenario, geometry, t0, t1)
+    return _summarise(robot, scenario, geometry, t0, t1, points, motion, at, polish).summary
 
 
 def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"], *,
                     polish: bool = True) -> Run:  # fmt: skip
     """Evaluate ``robot`` on ``scenario``'s profile over a `Geometry` already solved for its
-    path (and the robot's kinematic parameters), sampled on the grid ``t`` plus events.
+    path (and the robot's kinematic parameters): the series on the grid ``t`` plus both
+    sides of every event, and the summary over ``[t[0], t[-1]]`` by the summary rule
+    (`sampling.summary_points`), which does not depend on the grid's step.
     Pure; vmap it over profiles and dynamic parameters that share a geometry.
 
     ``polish=False``: the refined peaks without the polish that their derivatives need
     (`sampling.refine_max`): the same values to about 1e-10 (the instants within 1e-7
     of their brackets, any instant of a plateau) from a smaller program (what sweeps
     compute); differentiating such a run raises."""
-    samples, quad, motion_all = _sampled(robot, scenario, geometry, t)
-    one = lambda q, qd, qdd: loads_at(robot, q, qd, qdd)
-    u, lam, _, _, results = jax.vmap(one)(motion_all.q, motion_all.qd, motion_all.qdd)
-    ns = samples.t.shape[0]
-    head = lambda tree: jax.tree.map(lambda r: r[:ns], tree)
-    tail = lambda tree: jax.tree.map(lambda r: r[ns:], tree)
-    x = jnp.concatenate([u[:ns], lam[:ns]], axis=1)
-    return _summarise(robot, scenario, geometry, t, samples, quad, motion_all,
-                      (x, head(results)), (u[ns:], tail(results)), polish)  # fmt: skip
+    samples, motion, L = _series(robot, scenario, geometry, t)
+    summary = summarise_on_geometry(robot, scenario, geometry, t[0], t[-1], polish=polish)
+    return Run(samples=samples, motion=motion, loads=L, summary=summary)
 
 
 class SpeedFamily(eqx.Module):
     r"""What the runs of one geometry and one base profile share along the time-scaled family
-    $v_c(t) = c\,v(ct)$ (``profile.speed_scale`` = c): the samples in distance, the motion
-    at scale 1 and the inverse of every sample's reaction matrix (`nonholo.reaction_inverse`).
+    $v_c(t) = c\,v(ct)$ (``profile.speed_scale`` = c): the summary rule's points in distance
+    (`sampling.summary_points` at scale 1), the motion there at scale 1 and the inverse of
+    every point's reaction matrix (`nonholo.reaction_inverse`).
 
     Because the kinematics is driftless, the variant at scale c sits at the same distances at
     the times $t/c$, with $\dot q_c = c\,\dot q$ and $\ddot q_c = c^2 \ddot q$; the reaction
     matrix depends on q alone. So a variant costs no geometry lookup and no linear solve:
-    one matrix-vector product per sample (`run_scaled`), for any c and any dynamic parameters
+    one matrix-vector product per point (`run_scaled`), for any c and any dynamic parameters
     (masses, inertias, resistances, gear ratios, friction), with results equal to
-    `run_on_geometry` on the scaled profile (rounding apart)."""
+    `run_on_geometry`'s summary on the scaled profile to the rule's accuracy (the points
+    are placed for scale 1: the layers of a smoothed sign narrow as 1/c^2 in time while the
+    points move as 1/c, which the graded cuts absorb over scales of about 1/4 to 4)."""
 
-    t: Float[Array, " n"]
-    samples: Samples
-    node_weights: Float[Array, " m"]  # the quadrature at scale 1 (`quadrature_nodes`)
-    end_weights: Float[Array, " k"]
-    sample_weights: Float[Array, " n"]  # `sampling.sample_weights`
+    t: Float[Array, " 2"]  # the span [t0, t1] at scale 1
+    points: Points
     motion: Motion
     inverse: tuple
-    order: Int[Array, " n"]  # the samples in time order (`Samples.order`: the same at any scale)
+
+    @property
+    def samples(self) -> Samples:
+        return self.points.samples
 
     def scaled_motion(self, scale) -> Motion:
-        """The motion at samples and nodes of the variant at speed scale ``scale``."""
+        """The motion at the points of the variant at speed scale ``scale``."""
         m, inv = self.motion, 1.0 / scale
         return eqx.tree_at(
             lambda x: (x.t, x.v_A, x.a_A, x.s_E_d, x.qd, x.qdd, x.omega),
@@ -250,20 +295,24 @@ class SpeedFamily(eqx.Module):
 
 def speed_family(robot, scenario: Scenario, geometry: Geometry,
                  t: Float[Array, " n"]) -> SpeedFamily:  # fmt: skip
-    """The `SpeedFamily` of ``scenario``'s profile (scale 1) sampled on the grid ``t`` plus
-    events, on a solved `Geometry`. Only the robot's kinematic parameters matter here."""
-    samples, (node_w, end_w, order, sample_w), motion_all = _sampled(robot, scenario, geometry, t)
-    return SpeedFamily(t=t, samples=samples, node_weights=node_w, end_weights=end_w,
-                       sample_weights=sample_w,
-                       motion=motion_all, inverse=reaction_inverse(robot, motion_all.q),
-                       order=order)  # fmt: skip
+    """The `SpeedFamily` of ``scenario``'s profile (scale 1) over ``[t[0], t[-1]]`` (only the
+    span of ``t`` matters), on a solved `Geometry`. Only the robot's kinematic parameters
+    matter here."""
+    t0, t1 = t[0], t[-1]
+    points = summary_points(robot, scenario, geometry, t0, t1)
+    s = points.samples
+    motion = motion_at(robot, scenario, geometry, s.t, s.left, s.piece)
+    return SpeedFamily(t=jnp.stack([t0, t1]), points=points, motion=motion,
+                       inverse=reaction_inverse(robot, motion.q))  # fmt: skip
 
 
 def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamily,
                scale, *, polish: bool = True) -> Run:  # fmt: skip
     """The run of ``robot`` on ``scenario``'s profile played ``scale`` times as fast
-    (`nonholo.TimeScaledProfile`), sampled on the family's grid over 1/scale of its
-    time: equal to ``run_on_geometry(robot, scaled scenario, geometry, family.t / scale)``.
+    (`nonholo.TimeScaledProfile`) over 1/scale of the family's span: its summary equals
+    ``run_on_geometry(robot, scaled scenario, geometry, family.t / scale).summary`` to the
+    summary rule's accuracy; its samples, motion and loads are those of the family's points
+    (events and Gauss nodes, no grid).
     ``robot`` may differ from the family's robot in its dynamic parameters, not in its
     kinematic ones. Pure; vmap it over scales and dynamic parameters. ``polish`` as in
     `run_on_geometry`."""
@@ -272,37 +321,30 @@ def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamil
     scale = jnp.asarray(scale, float)
     inv = 1.0 / scale
     sc = eqx.tree_at(lambda x: x.profile, scenario, TimeScaledProfile(scenario.profile, scale))
-    samples = eqx.tree_at(lambda x: x.t, family.samples, family.samples.t * inv)
-    motion_all = family.scaled_motion(scale)
+    points = eqx.tree_at(lambda p: (p.samples.t, p.weights), family.points,
+                         (family.points.samples.t * inv, family.points.weights * inv))  # fmt: skip
+    motion = family.scaled_motion(scale)
     # Lagrange's left side at scale c is c^2 times its value at scale 1 (T is a quadratic
     # form in the rates: rates scale by c, accelerations by c^2) less the passive forces at
     # the scaled rates. So the inertial part of the solution is the family's at scale 1,
     # times c^2: computed once for every scale (vmap leaves it unbatched while the robot's
     # dynamic parameters are the same), and each scale adds one product with the passive
     # forces (`nonholo.dynamics_lhs` is the same sum, term for term).
-    # At the quadrature nodes only the actuator moments are needed (the integrals), so only
-    # their rows of the solution are formed there.
     m1 = family.motion
     A_inv, results = family.inverse
-    ns, nu = samples.t.shape[0], len(robot.actuator_names)
     terms = lambda q, qd, qdd: lagrangian_terms(robot.kinetic_energy, q, qd, qdd)
     x1 = jnp.einsum("nij,nj->ni", A_inv, jax.vmap(terms)(m1.q, m1.qd, m1.qdd))
-    passive = jax.vmap(robot.passive_forces)(motion_all.q, motion_all.qd)
-    x = scale**2 * x1[:ns] - jnp.einsum("nij,nj->ni", A_inv[:ns], passive[:ns])
-    u_nodes = scale**2 * x1[ns:, :nu] - jnp.einsum("nij,nj->ni", A_inv[ns:, :nu], passive[ns:])
+    passive = jax.vmap(robot.passive_forces)(motion.q, motion.qd)
+    x = scale**2 * x1 - jnp.einsum("nij,nj->ni", A_inv, passive)
+    nu = len(robot.actuator_names)
     # The normal loads are affine in the accelerations (`AbstractRobot.dynamic_normal_loads`),
     # which scale by c^2: static + c^2 (scale 1's - static), with scale 1's formed once.
     N_static = robot.normal_loads()
-    N1 = jax.vmap(robot.dynamic_normal_loads)(m1.q[:ns], m1.qd[:ns], m1.qdd[:ns])
+    N1 = jax.vmap(robot.dynamic_normal_loads)(m1.q, m1.qd, m1.qdd)
     normal = N_static + scale**2 * (N1 - N_static)
-    friction = jax.vmap(robot.friction_forces)(m1.q[:ns], scale**2 * m1.qdd[:ns], x[:, nu:],
-                                               normal)  # fmt: skip
-    head = lambda tree: jax.tree.map(lambda r: r[:ns], tree)
-    tail = lambda tree: jax.tree.map(lambda r: r[ns:], tree)
-    quad = (family.node_weights * inv, family.end_weights * inv, family.order,
-            family.sample_weights * inv)  # fmt: skip
-    return _summarise(robot, sc, geometry, family.t * inv, samples, quad, motion_all,
-                      (x, head(results)), (u_nodes, tail(results)), polish,
+    friction = jax.vmap(robot.friction_forces)(m1.q, scale**2 * m1.qdd, x[:, nu:], normal)
+    t0, t1 = family.t[0] * inv, family.t[1] * inv
+    return _summarise(robot, sc, geometry, t0, t1, points, motion, (x, results), polish,
                       wheel=(friction, normal))  # fmt: skip
 
 
@@ -323,57 +365,42 @@ def _no_derivatives_jvp(primals, tangents):
     )
 
 
-def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Samples, quad,
-               motion_all: Motion, at_samples, at_nodes, polish: bool = True,
-               wheel=None) -> Run:  # fmt: skip
+def _summarise(robot, scenario: Scenario, geometry: Geometry, t0, t1, points: Points,
+               motion: Motion, at_points, polish: bool = True, wheel=None) -> Run:  # fmt: skip
     """Integrals, refined peaks and status of a run from the solution of its reaction
-    systems: ``at_samples`` = (x = (u, lambda) per sample, the solves' verdicts) and
-    ``at_nodes`` = (u per interior quadrature node, verdicts); ``quad`` = (interior node
-    weights, end weights, time order of the samples, sample weights),
-    `sampling.quadrature_nodes` and `sampling.sample_weights`;
-    ``wheel``: (friction, normal loads) at the samples where the caller formed them.
-    The loads (friction, normal loads) are formed at the samples only; the interior nodes
-    serve the integrals, which need u alone."""
+    systems at the summary rule's points (`sampling.summary_points`): ``at_points`` = (x =
+    (u, lambda) per point, the solves' verdicts); ``wheel``: (friction, normal loads) at the
+    points where the caller formed them. Returns the `Run` of the points (its samples,
+    motion and loads are the points') with the summary."""
     profile = scenario.profile
-    ns = samples.t.shape[0]
-    nq = motion_all.t.shape[0] - ns
-    split = lambda tree, sl: jax.tree.map(
-        lambda x: x[sl] if eqx.is_array(x) and x.ndim >= 1 and x.shape[0] == ns + nq else x, tree
-    )
-    motion, motion_q = split(motion_all, slice(0, ns)), split(motion_all, slice(ns, ns + nq))
-    u_q, results_q = at_nodes
-    nodes_solved = jnp.all(results_q == lx.RESULTS.successful)
-    nodes_ok = nodes_solved & jnp.all(jnp.isfinite(u_q))
+    samples = points.samples
     nw, nu = len(robot.wheel_contacts), len(robot.actuator_names)
     ratios = robot.gear_ratios()
     valid = samples.valid
+    weights = points.weights
+    order = samples.order()
+    position = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0]))
 
-    # -- integrals: Gauss-Lobatto on every interval between consecutive samples -----------
-    node_w, end_w, order, sample_w = quad
+    # -- integrals: the Gauss nodes' weighted sums -------------------------------------------
     B = robot.actuation()
-    u_s = at_samples[0][:, :nu]  # unmasked (a failed run's summary is NaN anyway)
-    power_s = jnp.sum(u_s * (motion.qd @ B), axis=-1)
-    power_q = jnp.sum(u_q * (motion_q.qd @ B), axis=-1)
-    # Whole-run integrals as weighted sums (`sampling.sample_weights`).
-    total = lambda fs, fq: sample_w @ fs + node_w @ fq
-    energy = total(power_s, power_q)
-    duration = t[-1] - t[0]
+    x = at_points[0]
+    u_s = x[:, :nu]  # unmasked (a failed run's summary is NaN anyway)
+    power = jnp.sum(u_s * (motion.qd @ B), axis=-1)
+    energy = weights @ power
+    duration = t1 - t0
     span = jnp.where(duration > 0, duration, 1.0)
-    rms_motor = jnp.sqrt(total((u_s / ratios) ** 2, (u_q / ratios) ** 2) / span)
+    rms_motor = jnp.sqrt(weights @ ((u_s / ratios) ** 2) / span)
     drive_ratio = robot.drive_gear_ratio()
     if robot.drive_actuator is not None:  # the drive moment is that actuator's moment
         k = robot.drive_actuator
         rms_drive_motor = rms_motor[k] * (ratios[k] / drive_ratio)
     else:
-        drive = lambda u: jax.vmap(robot.drive_torque)(u) / drive_ratio
-        rms_drive_motor = jnp.sqrt(total(drive(u_s) ** 2, drive(u_q) ** 2) / span)
-    # Energy since t[0] at each sample: cumulative over the time-ordered intervals (for the
-    # loads' series; a summary alone does not form it).
-    per_interval = integrate(power_s, power_q, node_w, end_w, order)
-    cum = jnp.concatenate([jnp.zeros(1), jnp.cumsum(per_interval)])
-    position = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0]))
-    L = loads_from_solution(robot, motion, *at_samples, also_ok=nodes_ok, wheel=wheel,
-                            energy=cum[position])  # fmt: skip
+        drive = jax.vmap(robot.drive_torque)(u_s) / drive_ratio
+        rms_drive_motor = jnp.sqrt(weights @ drive**2 / span)
+    # Energy since t0 at each point, in time order (exact at the ends of the rule's intervals).
+    cum = jnp.cumsum((weights * power)[order])
+    L = loads_from_solution(robot, motion, *at_points, wheel=wheel, energy=cum[position])
+    t = jnp.stack([t0, t1])
 
     # -- peaks: largest sampled value, refined inside its smooth piece ---------------------
     g = jnp.where(valid[:, None], _metrics(robot, L), -jnp.inf)  # (n, M)
@@ -436,10 +463,12 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
     component = jnp.argmax(jnp.where(take_ref[:nw, None], fr_ref, fr_best), axis=-1)
 
     # -- status ------------------------------------------------------------------------------
-    moving = (motion.v_A > 0) & valid
-    frac = jnp.sum(L.regularised & moving) / jnp.maximum(jnp.sum(moving), 1)
+    # the share of the moving time (v_A > 0) in the smooth sign's band
+    moving = jnp.where((motion.v_A > 0) & valid, weights, 0.0)
+    in_band = jnp.sum(jnp.where(L.regularised, moving, 0.0))
+    frac = in_band / jnp.where(jnp.sum(moving) > 0, jnp.sum(moving), 1.0)
     geo_ok = geometry.result == dfx.RESULTS.successful
-    lin_ok = (L.result == lx.RESULTS.successful) & nodes_solved
+    lin_ok = L.result == lx.RESULTS.successful
     status = jnp.where(
         ~geometry.feasible, INFEASIBLE,
         jnp.where(~(geo_ok & lin_ok), SOLVER_FAILED, jnp.where(L.ok & motion.ok, OK, NON_FINITE)),
@@ -462,7 +491,7 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t, samples: Sample
         min_load_ratio=nan(min_load_ratio), min_load_time=nan(peak_t[lr]),
         lifted=lifted, tip_margin=nan(jnp.min(min_load_ratio)),
         regularised_fraction=nan(frac), status=status, ok=ok, num_steps=geometry.num_steps,
-        stop_s_E=geometry.s_E_stop,
+        stop_s_E=geometry.s_E_stop, num_layers=points.layers, layers_missed=points.layers_missed,
         robot_type=type(robot),
     )  # fmt: skip
     return Run(samples=samples, motion=motion, loads=L, summary=summary)

@@ -48,6 +48,21 @@ QUAD_NODES = 2
 REFINE_STEPS = 16
 REFINE_XTOL = 1e-7
 
+#: The summary rule (`summary_points`): Gauss-Legendre nodes per interval, the interior
+#: split points of a run uniform in distance and in time, the layer mesh around an instant
+#: where a smoothed sign switches (multiples of the layer's width), and the number of
+#: layer sides the rule resolves (a switch inside a piece has two, one at an event one).
+GAUSS_NODES = 8
+DISTANCE_SPLITS = 16
+TIME_SPLITS = 16
+LAYER_MESH = (1.0, 4.0, 12.0, 36.0)
+LAYER_SLOTS = 12
+#: A rate within this many sign widths of zero at an event's side, moving away from zero,
+#: starts a layer there (beyond it tanh is saturated to 2 exp(-24)).
+END_WIDTHS = 12.0
+#: Newton steps (safeguarded by the bracket) that place a rate's zero crossing.
+CROSSING_STEPS = 8
+
 #: Sample ranks: the order of samples that share a time (a left limit comes first).
 RANK_LEFT, RANK_GRID, RANK_RIGHT, RANK_UNUSED = 0, 1, 2, 3
 
@@ -275,3 +290,236 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS, polish: bool = True):
     )
     best = jnp.where(secant_ok, t2, x)
     return jax.lax.stop_gradient(jnp.where(hi > lo, best, lo))
+
+
+class Points(eqx.Module):
+    """Where a run's summary is evaluated (`summary_points`): `samples` (both sides of every
+    event, the run's two ends, then the Gauss nodes of every interval) and each point's
+    weight in the integrals over the run (zero for the events and ends). `layers`: the
+    switching instants found and used, and `layers_missed`: those left out (more than
+    `LAYER_SLOTS`)."""
+
+    samples: Samples
+    weights: Float[Array, " n"]
+    layers: Int[Array, ""]
+    layers_missed: Int[Array, ""]
+    layer_t: Float[Array, " k"]  # each slot's anchor (s), width (s), side (+-1), use
+    layer_width: Float[Array, " k"]
+    layer_side: Float[Array, " k"]
+    layer_used: Bool[Array, " k"]
+
+
+def _gauss_rule(k: int) -> tuple[np.ndarray, np.ndarray]:
+    x, w = np.polynomial.legendre.leggauss(k)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Points:
+    r"""The points of the summary rule over ``[t0, t1]`` (docs/models.md, "Sampling policy").
+
+    Between consecutive events every load is a smooth function of time, so the integrals are
+    taken on each smooth piece by a Gauss-Legendre rule (`GAUSS_NODES` per interval) and the
+    peaks are bracketed on the same nodes plus both sides of every event. The intervals are
+    cut at:
+
+    - the events (`event_samples`) and the run's ends;
+    - `DISTANCE_SPLITS` instants uniform in the distance travelled and `TIME_SPLITS` uniform
+      in time (a piece never spans more than a sixteenth of either);
+    - **layers**: where a rate that enters a resistance through the smooth sign
+      tanh(rate / w) (`robot.smooth_sign_coordinates`) passes through zero with slope g', the
+      sign switches within w / |g'| (milliseconds), a near-jump inside a smooth piece. Each
+      side of such an instant t_c gets the graded cuts t_c +- (w / |g'|) `LAYER_MESH`, within
+      its piece. The instants are: a sign change of the rate between consecutive scouts (the
+      events and the splits), placed by safeguarded Newton steps; and a rate within
+      `END_WIDTHS` widths of zero at one side of an event, moving away from it (a start
+      from rest, a steering rate that sets off at a join), at the zero of its tangent.
+      Layers wider than their piece over ``LAYER_MESH[-1]`` are smooth enough for the rule and
+      are left out; at most `LAYER_SLOTS` sides are used, the narrowest first
+      (`Points.layers_missed` counts the sides left out).
+
+    The cuts other than the events carry no derivative (the integral does not depend on them
+    to the rule's accuracy); the events' do. None depends on the user's time step."""
+    from .._model.motion import motion_at
+
+    profile = scenario.profile
+    t0, t1 = jnp.asarray(t0, float), jnp.asarray(t1, float)
+    ev = event_samples(scenario, geometry, jnp.stack([t0, t1]))
+    ne = ev.t.shape[0]
+    # -- scouts: events, ends and splits ----------------------------------------------------
+    frozen = jax.lax.stop_gradient((robot, scenario, geometry, t0, t1))
+    f_robot, f_sc, f_geo, f_t0, f_t1 = frozen
+    f_prof = f_sc.profile
+    s0, s1 = f_prof.distance(f_t0), f_prof.distance(f_t1)
+    frac_d = jnp.arange(1, DISTANCE_SPLITS + 1) / (DISTANCE_SPLITS + 1)
+    frac_t = jnp.arange(1, TIME_SPLITS + 1) / (TIME_SPLITS + 1)
+    t_dist = jax.vmap(f_prof.time_at_distance)(s0 + (s1 - s0) * frac_d)
+    t_dist = jnp.where(jnp.isfinite(t_dist), jnp.clip(t_dist, f_t0, f_t1), f_t1)
+    t_split = jnp.concatenate([t_dist, f_t0 + (f_t1 - f_t0) * frac_t])
+    ns = t_split.shape[0]
+    boundary = jnp.concatenate([jnp.ones(ne, bool), jnp.zeros(ns, bool)])
+    sc_t = jnp.concatenate([jax.lax.stop_gradient(ev.t), t_split])
+    # the same with the events' derivatives (a layer that starts at an event moves with it)
+    sc_tm = jnp.concatenate([jnp.where(ev.valid, ev.t, t1), t_split])
+    sc_left = jnp.concatenate([ev.left, jnp.zeros(ns, bool)])
+    sc_piece = jnp.concatenate([ev.piece, -jnp.ones(ns, int)])
+    sc_rank = jnp.concatenate([ev.rank, jnp.full(ns, RANK_GRID)])
+    sc_valid = jnp.concatenate([ev.valid, jnp.ones(ns, bool)])
+    order = jnp.lexsort((sc_rank, jnp.where(sc_valid, sc_t, jnp.inf)))
+    sc_t, sc_tm, sc_left, sc_piece, boundary, sc_valid = (
+        x[order] for x in (sc_t, sc_tm, sc_left, sc_piece, boundary, sc_valid))
+    idx = np.array([robot.coordinate_names.index(c) for c in robot.smooth_sign_coordinates],
+                   dtype=int)  # fmt: skip
+    width = f_robot.sign_width
+    reach = LAYER_MESH[-1]
+    # the events' times in order, bounding the smooth pieces
+    e_order = jnp.argsort(jnp.where(ev.valid, jax.lax.stop_gradient(ev.t), jnp.inf))
+    e_t = jnp.where(ev.valid, jax.lax.stop_gradient(ev.t), f_t1)[e_order]
+    e_tm = jnp.where(ev.valid, ev.t, t1)[e_order]  # with their derivatives
+    if idx.size:
+        m = motion_at(f_robot, f_sc, f_geo, jnp.where(sc_valid, sc_t, f_t1), sc_left, sc_piece)
+        g, gd = m.qd[:, idx], m.qdd[:, idx]  # (n, J)
+        J = idx.size
+        a, b = sc_t[:-1], sc_t[1:]
+        pair = sc_valid[:-1] & sc_valid[1:] & (b > a)
+        i_lo = jnp.clip(jnp.searchsorted(e_t, a, side="right") - 1, 0, ne - 1)
+        i_hi = jnp.clip(jnp.searchsorted(e_t, b, side="left"), 0, ne - 1)
+        lo, hi = e_t[i_lo], e_t[i_hi]
+        ga, gb = g[:-1], g[1:]
+        # Candidates, per pair of consecutive scouts and rate (flattened pair-major): a root
+        # of s g(t) - target between the pair's ends, the layer's anchor and side.
+        flat = lambda x: jnp.broadcast_to(x, ga.shape).reshape(-1)
+        coord = flat(jnp.asarray(idx)[None, :])
+        # interior: a sign change; the layer is centred on the zero
+        c_ok = flat(pair[:, None] & (ga * gb < 0))
+        # ends: at an event's side the rate within `reach` widths of zero and, at the pair's
+        # other end, a width further from it; the layer starts at the event and its width is
+        # the time the rate takes to move one sign width (w / |g'| where it grows linearly,
+        # sqrt(2 w / |g''|) where it starts with zero slope, as after a clothoid's start)
+        near_a = (jnp.abs(ga) < END_WIDTHS * width) & (jnp.abs(gb) > jnp.abs(ga) + width)
+        near_b = (jnp.abs(gb) < END_WIDTHS * width) & (jnp.abs(ga) > jnp.abs(gb) + width)
+        # (a pair whose rate changes sign has its crossing's layer instead)
+        no_cross = pair[:, None] & ~(ga * gb < 0)
+        l_ok = flat(no_cross & boundary[:-1, None] & near_a)
+        r_ok = flat(no_cross & boundary[1:, None] & near_b)
+        # the ends' duplicates (one event side, rates that switch together within a factor 2
+        # of each other's width, estimated as w / |g'|: wheels that start together) once
+        # (the smaller of w / |g'| at the event and the chord's: finite where g' = 0)
+        chord = width * (b - a)[:, None] / jnp.maximum(jnp.abs(jnp.abs(gb) - jnp.abs(ga)), width)
+        est_l = flat(jnp.minimum(width / jnp.abs(gd[:-1]), chord))
+        est_r = flat(jnp.minimum(width / jnp.abs(gd[1:]), chord))
+        e_ok = jnp.concatenate([l_ok, r_ok])
+        e_anchor = jnp.concatenate([flat(a[:, None]), flat(b[:, None])])
+        e_side = jnp.concatenate([jnp.ones_like(l_ok, float), -jnp.ones_like(r_ok, float)])
+        e_est = jnp.concatenate([est_l, est_r])
+        key_t = jnp.where(e_ok, e_anchor, jnp.inf)
+        o = jnp.lexsort((e_est, e_side, key_t))
+        dup = jnp.concatenate([jnp.zeros(1, bool), (key_t[o][1:] == key_t[o][:-1])
+                               & (e_side[o][1:] == e_side[o][:-1])
+                               & (e_est[o][1:] <= 2.0 * e_est[o][:-1])])  # fmt: skip
+        e_ok = e_ok.at[o].set(e_ok[o] & ~dup)
+        # One pool of slots, one side of one layer each: a crossing's two sides, the ends;
+        # the narrowest layers get them (a crossing's width estimated from the chord)
+        npj = ga.size
+        c_est = flat(width * (b - a)[:, None] / jnp.maximum(jnp.abs(gb - ga), 1e-300))
+        pool_ok = jnp.concatenate([c_ok, c_ok, e_ok])
+        pool_est = jnp.concatenate([c_est, c_est, e_est])
+        pick = jnp.lexsort((jnp.arange(pool_ok.shape[0]), jnp.where(pool_ok, pool_est, jnp.inf),
+                            ~pool_ok))[:LAYER_SLOTS]  # fmt: skip
+        group, fi = pick // npj, pick % npj  # 0, 1: a crossing's sides; 2, 3: left, right ends
+        ci = fi // J
+        coord_s = coord[fi]
+        g_lo, g_hi = flat(ga)[fi], flat(gb)[fi]
+        is_end = group >= 2
+        is_left = group == 2
+        g_ev = jnp.where(is_left, g_lo, g_hi)  # the event side's rate (ends)
+        g_far = jnp.where(is_left, g_hi, g_lo)
+        sgn = jnp.where(is_end, jnp.sign(g_far), jnp.sign(g_hi))
+        target = jnp.where(is_end, jnp.abs(g_ev) + width, 0.0)
+        xa, xb = a[ci], b[ci]
+        ha, hb = sgn * g_lo - target, sgn * g_hi - target
+        x0 = xa - ha * (xb - xa) / jnp.where(hb != ha, hb - ha, 1.0)
+
+        def newton(_, carry):
+            xa, xb, x, slope = carry
+            mm = motion_at(f_robot, f_sc, f_geo, x, jnp.zeros_like(x, bool), -jnp.ones_like(ci))
+            gx = jnp.take_along_axis(mm.qd, coord_s[:, None], axis=1)[:, 0]
+            sx = jnp.take_along_axis(mm.qdd, coord_s[:, None], axis=1)[:, 0]
+            hx, dh = sgn * gx - target, sgn * sx
+            below = jnp.sign(hx) == jnp.sign(ha)
+            xa, xb = jnp.where(below, x, xa), jnp.where(below, xb, x)
+            xn = x - hx / jnp.where(dh != 0, dh, 1.0)
+            inside = (dh != 0) & (xn > jnp.minimum(xa, xb)) & (xn < jnp.maximum(xa, xb))
+            return xa, xb, jnp.where(inside, xn, 0.5 * (xa + xb)), sx
+
+        _, _, root, slope = jax.lax.fori_loop(0, CROSSING_STEPS, newton,
+                                              (xa, xb, x0, 0.0 * x0))  # fmt: skip
+        anchor = jnp.where(is_end, jnp.where(is_left, a[ci], b[ci]), root)
+        wl = jnp.where(is_end, jnp.abs(root - anchor),
+                       width / jnp.where(slope != 0, jnp.abs(slope), jnp.inf))  # fmt: skip
+        span = (hi - lo)[ci]
+        okl = pool_ok[pick] & jnp.isfinite(root) & (wl > 0) & (LAYER_MESH[1] * wl < span)
+        sl = jnp.where(is_end, jnp.where(is_left, 1.0, -1.0), jnp.where(group == 0, -1.0, 1.0))
+        # the anchors and the piece's ends with the events' derivatives: a mesh at an event
+        # moves with it rigidly, and a cut clipped to an event is the event
+        # (a crossing moves with the parameters as -g_theta / g_t: the implicit function
+        # theorem, one evaluation with their derivatives, zero in value)
+        live = motion_at(robot, scenario, geometry, root, jnp.zeros_like(root, bool),
+                         -jnp.ones_like(ci))  # fmt: skip
+        g_live = jnp.take_along_axis(live.qd, coord_s[:, None], axis=1)[:, 0]
+        moved = root - (g_live - jax.lax.stop_gradient(g_live)) / jnp.where(
+            slope != 0, slope, 1.0)
+        tl = jnp.where(is_end, jnp.where(is_left, sc_tm[:-1][ci], sc_tm[1:][ci]), moved)
+        lol, hil = e_tm[i_lo][ci], e_tm[i_hi][ci]
+        used = jnp.sum(okl)
+        missed = jnp.sum(pool_ok) - jnp.sum(pool_ok[pick])
+        mesh = jnp.asarray((0.0,) + LAYER_MESH)
+        cuts = tl[:, None] + sl[:, None] * wl[:, None] * mesh[None, :]
+        cuts = jnp.clip(jnp.where(okl[:, None] & jnp.isfinite(cuts), cuts, f_t1),
+                        lol[:, None], hil[:, None])  # fmt: skip
+        cuts = jnp.where(okl[:, None], cuts, f_t1).reshape(-1)
+    else:
+        cuts = tl = wl = sl = jnp.zeros(0)
+        okl = jnp.zeros(0, bool)
+        used = missed = jnp.zeros((), int)
+    # -- breakpoints: the events keep their derivatives --------------------------------------
+    # (one per event: the two ends, then the knots' and the joins' left sides)
+    nk, nj = profile.knots()[0].shape[0], geometry.joins.shape[0]
+    one_side = np.r_[0:2 + nk, 2 + 2 * nk:2 + 2 * nk + nj]
+    t_ev = jnp.where(ev.valid, ev.t, t1)[one_side]
+    # spare layer cuts (slots left unused) refine the uniform time splits instead
+    if cuts.shape[0]:
+        spare = f_t0 + (f_t1 - f_t0) * (jnp.arange(cuts.shape[0], dtype=float) + 0.5) / cuts.shape[0]
+        cuts = jnp.where(jnp.repeat(okl, len(LAYER_MESH) + 1), cuts, spare)
+    bp = jnp.concatenate([t_ev, t_split, cuts])
+    bp = jnp.sort(jnp.clip(bp, t0, t1))
+    xi, wi = _gauss_rule(GAUSS_NODES)
+    lo_b, hi_b = bp[:-1], bp[1:]
+    h = hi_b - lo_b
+    nodes = (lo_b[:, None] + h[:, None] * jnp.asarray(xi)[None, :]).reshape(-1)
+    node_w = (h[:, None] * jnp.asarray(wi)[None, :]).reshape(-1)
+    nn = nodes.shape[0]
+    samples = Samples(
+        t=jnp.concatenate([ev.t, nodes]),
+        left=jnp.concatenate([ev.left, jnp.zeros(nn, bool)]),
+        piece=jnp.concatenate([ev.piece, -jnp.ones(nn, int)]),
+        rank=jnp.concatenate([ev.rank, jnp.full(nn, RANK_GRID)]),
+        valid=jnp.concatenate([ev.valid, jnp.ones(nn, bool)]),
+        num_grid=0,
+    )
+    weights = jnp.concatenate([jnp.zeros(ne), node_w])
+    return Points(samples=samples, weights=weights, layers=used, layers_missed=missed,
+                  layer_t=tl, layer_width=wl, layer_side=sl, layer_used=okl)
+
+
+def num_points(robot, scenario: Scenario, path_rows: int | None = None) -> int:
+    """The number of points of `summary_points` for ``robot`` on ``scenario`` (static: from
+    the profile's knots, the path's rows and the rule's constants). ``path_rows``: the rows
+    of the path table the geometry is solved on (default: the path's segments)."""
+    nk = int(np.shape(scenario.profile.knots()[0])[0])
+    path = scenario.path
+    nj = int(path_rows if path_rows is not None else (
+        path.num_segments if hasattr(path, "num_segments") else len(path.segments)))
+    ne = 2 + 2 * (nk + nj)
+    slots = LAYER_SLOTS if robot.smooth_sign_coordinates else 0
+    breakpoints = 2 + nk + nj + DISTANCE_SPLITS + TIME_SPLITS + slots * (len(LAYER_MESH) + 1)
+    return ne + GAUSS_NODES * (breakpoints - 1)

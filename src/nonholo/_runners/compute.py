@@ -45,7 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._evaluation.metrics import summary_metrics
-from .._evaluation.runs import run_on_geometry, run_scaled, speed_family
+from .._evaluation.runs import run_scaled, speed_family, summarise_on_geometry
+from .._evaluation.sampling import num_points
 from .._model.geometry import solve_path_geometry
 from .._model.params import SPEED_SCALE, apply
 from .._model.scenario import Scenario
@@ -62,7 +63,7 @@ KINDS = ("geometry", "profile", "dynamics", "limit")
 #: and zeroed again on every call. The same figure bounds a chunk on every CPU, so that a sweep
 #: is cut into the same chunks on any of them.
 ARENA_HEAP_MAX = 64 * 2**20
-#: Bytes per grid instant of a chunk's evaluation temporaries: a speed family's share per
+#: Bytes per point of the summary rule of a chunk's evaluation temporaries: a speed family's share per
 #: geometry (its motion and inverted reaction matrices) and per run, or a run evaluated on
 #: its own (`run_on_geometry`). Fitted, not derived: to XLA:CPU's
 #: `compiled.memory_analysis()` of the chunk functions of the shipped sweeps/*.toml
@@ -165,9 +166,9 @@ def layout(G: int, E: int, K: int, chunk: int, footprint: Footprint, budget: Bud
     if E == 1 and budget.grouped:
         half = B // 2
         per_run = max(1, footprint.geometry + footprint.run)
-        group = max(1, min(CPU_EVALUATION_GROUP, half // per_run))
+        group = min(CPU_EVALUATION_GROUP, half // per_run)  # 0: a run does not fit half
         most = min(G, per_chunk, half // max(1, footprint.solve))
-        if most >= 2 * group:
+        if group >= 1 and most >= 2 * group:
             return Widths(_even(G, most, group), group, 1)
     one = footprint.solve + footprint.geometry + E * footprint.run  # a geometry, all variants
     if E <= per_chunk and one <= B:
@@ -208,7 +209,9 @@ class Evaluator:
     - `num_chunks`, `chunk_runs(i)` (flat run indices, C order of ``plan.shape``),
       `evaluate(i)` (result arrays for those runs), `compile()` (seconds), `variables`
       (`result_variables`), `num_geometries` (distinct geometry solves of the whole sweep),
-      `num_samples` (grid instants per run), `estimated_bytes` (one chunk's temporaries).
+      `num_samples` (grid instants per run: the series' grid alone), `num_points` (points
+      of the summary rule per run, `sampling.summary_points`), `estimated_bytes` (one
+      chunk's temporaries).
     - ``budget``: the `Budget` the chunk widths are laid out for (default: this process's
       first JAX device, `Budget.for_device`).
     """
@@ -244,6 +247,8 @@ class Evaluator:
         self.num_samples = self._num_samples()
         #: Rows of the path table the program takes (`path_rows`).
         self.path_rows = path_rows(len(plan.scenario.path.segments))
+        #: Points of the summary rule per run (`sampling.summary_points`).
+        self.num_points = num_points(plan.robot, plan.scenario, self.path_rows)
         #: The device's `Budget` and the chunk's `Footprint`, from which `layout` takes the
         #: widths: ``g_c`` geometries solved together in a chunk, evaluated ``g_e`` at a time,
         #: each with ``e_c`` variants.
@@ -268,13 +273,14 @@ class Evaluator:
     def _footprint(self) -> Footprint:
         """The chunk's temporaries by part: each geometry's dense solution (``max_steps`` + 1
         steps of the solver's dense information, for Dopri8 its 14 stages and the step's two
-        end states, in doubles), and per grid instant the evaluation's `FITTED_*` bytes."""
+        end states, in doubles), and per point of the summary rule the evaluation's `FITTED_*`
+        bytes."""
         plan = self.plan
         solver = plan.settings.solver
         tableau = getattr(type(solver), "tableau", None)
         rows = len(tableau.c) + 1 + 2 if tableau is not None else 16  # Dopri8: 14 + 2
         solve = (plan.settings.max_steps + 1) * rows * len(plan.robot.state_names) * 8
-        n = self.num_samples
+        n = self.num_points
         if self.uses_family:
             return Footprint(solve, n * FITTED_FAMILY_GEOMETRY_BYTES, n * FITTED_FAMILY_RUN_BYTES)
         return Footprint(solve, 0, n * FITTED_RUN_BYTES)
@@ -386,7 +392,6 @@ class Evaluator:
         _, base_treedef, base_static = self._base_structure()
         geo_treedef, geo_static = self._geometry_structure()
         var_names = [a.param for a in self._var_axes]
-        n = self.num_samples
         broadcast_mu = plan.mode == "grid"
         family = self.uses_family
         group = self.g_e
@@ -417,8 +422,8 @@ class Evaluator:
             def one_geometry(geo, ev_block, geometry, mu):
                 robot_g, sc_g = base(geo)
                 if family:
-                    t_base = jnp.linspace(0.0, sc_g.profile.duration, n)
-                    fam = speed_family(robot_g, sc_g, geometry, t_base)
+                    fam = speed_family(robot_g, sc_g, geometry,
+                                       jnp.stack([0.0, sc_g.profile.duration]))  # fmt: skip
 
                 def evaluate(ev):
                     if family:  # the time-scaled family: no geometry lookup, no linear solve
@@ -428,8 +433,8 @@ class Evaluator:
                         s = run_scaled(robot_e, sc_g, geometry, fam, scale, polish=False).summary
                     else:
                         robot_e, sc_e = apply(robot_g, sc_g, dict(zip(var_names, ev, strict=True)))
-                        t = jnp.linspace(0.0, run_end(sc_e), n)
-                        s = run_on_geometry(robot_e, sc_e, geometry, t, polish=False).summary
+                        s = summarise_on_geometry(robot_e, sc_e, geometry, 0.0, run_end(sc_e),
+                                                  polish=False)  # fmt: skip
                     if not broadcast_mu:  # zip / lhs: each run's own mu is already applied
                         return jax.vmap(lambda m: _summary_outputs(robot_e, s, 1.0))(mu)
                     return jax.vmap(lambda m: _summary_outputs(robot_e, s, robot_e.mu / m))(mu)
@@ -482,10 +487,11 @@ class Evaluator:
         source and the libraries, the robot, the path table (`path_rows` rows), the profile and
         the solver settings by structure (`programs.structure_key`: the shapes of their arrays
         and their static fields; the arrays' values are inputs of the program), the profile,
-        dynamics and friction axes' names, the sampling and the chunk shapes. Axis values,
+        dynamics and friction axes' names and the chunk shapes. The config's dt is not part
+        of it: summaries do not depend on the grid (`sampling.summary_points`). Axis values,
         and which geometry axes are swept, are inputs of the program, not part of it."""
         plan = self.plan
-        static = (plan.mode, plan.duration is None, self.num_samples, self.uses_family,
+        static = (plan.mode, plan.duration is None, self.uses_family,
                   [a.param for a in self._var_axes], [a.param for a in self._mu_axes],
                   self.g_c, self.g_e, self.e_c, self.K)  # fmt: skip
         geometry = self._canonical(plan.robot, plan.scenario)

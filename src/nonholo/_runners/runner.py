@@ -80,6 +80,8 @@ def describe(plan, evaluator) -> list[tuple[str, str]]:
         ("runs", f"{int(plan.num_runs):,}"),
         ("geometries", f"{int(evaluator.num_geometries):,} distinct (one ODE solve each)"),
         ("chunks", f"{int(evaluator.num_chunks):,} of {runs_per_chunk:,} runs"),
+        ("points", f"{int(evaluator.num_points):,} per run (the summary rule; dt sets the "
+                   f"series only)"),
         (
             "memory",
             f"~{human_bytes(evaluator.estimated_bytes)} per chunk (XLA temporaries, estimated)",
