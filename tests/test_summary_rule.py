@@ -154,12 +154,15 @@ CASES = {
     "two_wheel-clothoid-trapezoid": (nh.pioneer_2dx, clothoid_trapezoid, None),
 }
 DEFAULT = ("three_wheel-paper",)
+#: In CI's slow run; the others are run by hand (-m heavy): each compiles a program of its own.
+SLOW = ("two_wheel-clothoid-trapezoid",)
 
 run_jit = eqx.filter_jit(run)
 
 
 @pytest.mark.parametrize(
-    "case", [c if c in DEFAULT else pytest.param(c, marks=pytest.mark.slow) for c in CASES]
+    "case", [c if c in DEFAULT else pytest.param(
+        c, marks=pytest.mark.slow if c in SLOW else pytest.mark.heavy) for c in CASES]
 )
 def test_integrals_meet_an_adaptive_reference(case):
     make_robot, make_scenario, T = CASES[case]
