@@ -39,8 +39,9 @@ def clothoid_late_start():
 
 
 def clothoid_trapezoid():
-    from nonholo._files.scenario_file import load_scenario
     from pathlib import Path
+
+    from nonholo._files.scenario_file import load_scenario
 
     root = Path(__file__).resolve().parents[1]
     return load_scenario(root / "sweeps" / "scenarios" / "clothoid_s_curve.toml").scenario
@@ -59,7 +60,10 @@ WG = np.array([0.129484966168869693270611432679082, 0.27970539148927666790146777
                0.381830050505118944950369775488975, 0.417959183673469387755102040816327])
 X = np.concatenate([-XK[:-1], XK[::-1]])
 W_K = np.concatenate([WK[:-1], WK[::-1]])
-W_G = np.zeros(15); W_G[1::2] = np.concatenate([WG[:-1], WG[::-1]])
+W_G = np.zeros(15)
+W_G[1::2] = np.concatenate([WG[:-1], WG[::-1]])
+
+
 def adaptive(f, a, b, tol=1e-13, max_rounds=60):
     """Integral over each [a_i, b_i] (arrays) of the vector function f (batched: t (n,) ->
     (n, m)), by Gauss-Kronrod 7-15 with global bisection until every interval's error
@@ -126,20 +130,21 @@ def _reference(robot, scenario, T):
     # one-sided limits), refined by a bounded scalar search around the best instant
     M = metrics(jnp.zeros(1), jnp.zeros(1, bool)).shape[1]
     best = [(-np.inf, 0.0, 0.0)] * M
-    for a, b in zip(ends[:-1], ends[1:]):
+    for a, b in zip(ends[:-1], ends[1:], strict=True):
         tt = np.linspace(a, b, max(3, int((b - a) / 1e-4) + 1))
         left = np.zeros(tt.size, bool)
         left[-1] = True  # the piece's end: the limit from the left
         v = np.concatenate([np.asarray(metrics(jnp.asarray(c), jnp.asarray(lc)))
                             for c, lc in zip(np.array_split(tt, max(1, tt.size // 20000)),
-                                             np.array_split(left, max(1, tt.size // 20000)))])
+                                             np.array_split(left, max(1, tt.size // 20000)),
+                                             strict=True)])
         for k in range(M):
             i = int(np.argmax(v[:, k]))
             if v[i, k] > best[k][0]:
                 best[k] = (v[i, k], tt[max(i - 1, 0)], tt[min(i + 1, tt.size - 1)])
     peaks = []
     for k, (value, lo, hi) in enumerate(best):
-        f = lambda x: -float(metrics(jnp.asarray([x]), jnp.zeros(1, bool))[0, k])
+        f = lambda x, k=k: -float(metrics(jnp.asarray([x]), jnp.zeros(1, bool))[0, k])
         res = minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": 1e-12})
         peaks.append(max(value, -res.fun))
     return integrals, np.array(peaks)

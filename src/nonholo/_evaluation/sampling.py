@@ -370,7 +370,6 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
     idx = np.array([robot.coordinate_names.index(c) for c in robot.smooth_sign_coordinates],
                    dtype=int)  # fmt: skip
     width = f_robot.sign_width
-    reach = LAYER_MESH[-1]
     # the events' times in order, bounding the smooth pieces
     e_order = jnp.argsort(jnp.where(ev.valid, jax.lax.stop_gradient(ev.t), jnp.inf))
     e_t = jnp.where(ev.valid, jax.lax.stop_gradient(ev.t), f_t1)[e_order]
@@ -488,7 +487,8 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
     t_ev = jnp.where(ev.valid, ev.t, t1)[one_side]
     # spare layer cuts (slots left unused) refine the uniform time splits instead
     if cuts.shape[0]:
-        spare = f_t0 + (f_t1 - f_t0) * (jnp.arange(cuts.shape[0], dtype=float) + 0.5) / cuts.shape[0]
+        k = jnp.arange(cuts.shape[0], dtype=float)
+        spare = f_t0 + (f_t1 - f_t0) * (k + 0.5) / cuts.shape[0]
         cuts = jnp.where(jnp.repeat(okl, len(LAYER_MESH) + 1), cuts, spare)
     bp = jnp.concatenate([t_ev, t_split, cuts])
     bp = jnp.sort(jnp.clip(bp, t0, t1))

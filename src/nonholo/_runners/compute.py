@@ -63,12 +63,12 @@ KINDS = ("geometry", "profile", "dynamics", "limit")
 #: and zeroed again on every call. The same figure bounds a chunk on every CPU, so that a sweep
 #: is cut into the same chunks on any of them.
 ARENA_HEAP_MAX = 64 * 2**20
-#: Bytes per point of the summary rule of a chunk's evaluation temporaries: a speed family's share per
-#: geometry (its motion and inverted reaction matrices) and per run, or a run evaluated on
-#: its own (`run_on_geometry`). Fitted, not derived: to XLA:CPU's
-#: `compiled.memory_analysis()` of the chunk functions of the shipped sweeps/*.toml
-#: (radius_speed_friction, million, notebook_small, paper, two_wheel_design: within 15%,
-#: two_wheel_design 13% under).
+#: Bytes per point of the summary rule of a chunk's evaluation temporaries: a speed
+#: family's share per geometry (its motion and inverted reaction matrices) and per run, or a
+#: run evaluated on its own. Fitted, not derived: to XLA:CPU's `compiled.memory_analysis()`
+#: of the shipped sweeps' chunk functions under the earlier grid-based rule, per grid
+#: instant (within 15%); carried over per point unchanged and checked since against one
+#: config alone (tests/test_sweep_compute.py: within a third). Not refitted yet.
 FITTED_FAMILY_GEOMETRY_BYTES = 1536
 FITTED_FAMILY_RUN_BYTES = 512
 FITTED_RUN_BYTES = 4096
