@@ -187,7 +187,8 @@ def test_the_closed_form_refuses_loads_that_are_not_affine():
     affine = AffineLoads(F0=jnp.zeros((n, nc, 2)), F1=jnp.ones((n, nc, 2)),
                          N0=jnp.full((n, nc), 100.0), N1=jnp.zeros((n, nc)),
                          T0=jnp.full((n, nc), 100.0), T1=jnp.zeros((n, nc)),
-                         valid=jnp.ones(n, bool), residual=jnp.asarray(1e-3))  # fmt: skip
+                         valid=jnp.ones(n, bool), residual=jnp.asarray(1e-3),
+                         layer_points=jnp.asarray(0))  # fmt: skip
     cf = jax.jit(closed_form_envelope)(affine, 0.2)
     assert ENVELOPE_STATUS[int(cf.status)] == "not_affine" and np.isnan(float(cf.v_star))
     ok = eqx.tree_at(lambda a: a.residual, affine, jnp.asarray(1e-15))

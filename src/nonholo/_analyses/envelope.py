@@ -67,6 +67,9 @@ _RUN_FAILURE = {
 }
 #: Largest relative departure from affinity along the family that the closed form accepts.
 AFFINE_RTOL = 1e-9
+#: A smooth sign tanh(rate / w) counts as saturated (constant in the speed scale to 2e-13)
+#: where |rate| >= SATURATED_WIDTHS w at scale 1, hence at every larger scale.
+SATURATED_WIDTHS = 15.0
 #: An internal status of the scan: a run failed before any unsafe speed.
 _FAILED = -1
 #: Speeds of the initial scan (geometric spacing over [lower, upper]).
@@ -399,9 +402,12 @@ class AffineLoads(eqx.Module):
     (`AbstractRobot.friction_cones`, axis nc: one per wheel contact under the default axle
     split), and every wheel's normal load T (axis nw) for the tip condition. `valid`: the
     samples that count. `residual`: the largest relative departure from affinity at
-    $x = 9$ (c = 3) over all samples, cones and wheels; rounding-sized when the model is
-    affine along the family. `closed_form_envelope` refuses (status not_affine) above
-    `AFFINE_RTOL`."""
+    $x = 9$ (c = 3) over the samples outside the switching layers of the smooth signs,
+    cones and wheels; rounding-sized when the model is affine along the family.
+    `closed_form_envelope` refuses (status not_affine) above `AFFINE_RTOL`. Inside a layer
+    (a rate within `SATURATED_WIDTHS` sign widths of zero) the passive forces are not
+    constant in the scale: the `layer_points` whose departure exceeds `AFFINE_RTOL` are not
+    `valid` (the closed form leaves them to the search that starts from it)."""
 
     F0: Array
     F1: Array
@@ -411,6 +417,7 @@ class AffineLoads(eqx.Module):
     T1: Array
     valid: Array
     residual: Array
+    layer_points: Array
 
 
 def affine_loads(robot, family: SpeedFamily) -> AffineLoads:
@@ -437,13 +444,20 @@ def affine_loads(robot, family: SpeedFamily) -> AffineLoads:
     const = [a - p for a, p in zip(g1, per_x, strict=True)]
     (F0, N0, T0), (F1, N1, T1) = const, per_x
     scale = jnp.max(jnp.stack([jnp.max(jnp.abs(g)) for g in g9]))
-    valid = family.samples.valid
     off = [jnp.abs(c + 9.0 * p - g) for c, p, g in zip(const, per_x, g9, strict=True)]
     off = jnp.maximum(jnp.maximum(jnp.max(off[0], axis=(1, 2)), jnp.max(off[1], axis=1)),
-                      jnp.max(off[2], axis=1))  # fmt: skip
-    residual = jnp.max(jnp.where(valid, off, 0.0)) / scale
-    return AffineLoads(F0=F0, F1=F1, N0=N0, N1=N1, T0=T0, T1=T1, valid=valid,
-                       residual=residual)  # fmt: skip
+                      jnp.max(off[2], axis=1)) / scale  # fmt: skip
+    # A point inside a switching layer of a smooth sign (a rate within SATURATED_WIDTHS
+    # widths of zero) has passive forces that move with the scale: where that shows, the
+    # point is left to the search (`envelope_on_family` refines from the closed form).
+    idx = [robot.coordinate_names.index(c) for c in robot.smooth_sign_coordinates]
+    qd = head(family.motion).qd
+    in_layer = jnp.any(jnp.abs(qd[:, idx]) < SATURATED_WIDTHS * robot.sign_width, axis=1)
+    valid = family.samples.valid
+    layer_left = valid & in_layer & (off > AFFINE_RTOL)
+    residual = jnp.max(jnp.where(valid & ~in_layer, off, 0.0))
+    return AffineLoads(F0=F0, F1=F1, N0=N0, N1=N1, T0=T0, T1=T1, valid=valid & ~layer_left,
+                       residual=residual, layer_points=jnp.sum(layer_left))  # fmt: skip
 
 
 class ClosedForm(eqx.Module):
