@@ -5,6 +5,7 @@ from ._analyses.envelope import AFFINE_RTOL as AFFINE_RTOL
 from ._analyses.envelope import CAUSES as CAUSES
 from ._analyses.envelope import ENVELOPE_STATUS as ENVELOPE_STATUS
 from ._analyses.envelope import MAX_ITERATIONS as MAX_ITERATIONS
+from ._analyses.envelope import SATURATED_WIDTHS as SATURATED_WIDTHS
 from ._analyses.envelope import AffineLoads as AffineLoads
 from ._analyses.envelope import ClosedForm as ClosedForm
 from ._analyses.envelope import Envelope as Envelope
@@ -25,6 +26,7 @@ __all__ = [
     "ENVELOPE_STATUS",
     "Envelope",
     "MAX_ITERATIONS",
+    "SATURATED_WIDTHS",
     "affine_loads",
     "closed_form_envelope",
     "derivative_only_where",
