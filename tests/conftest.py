@@ -15,6 +15,15 @@ os.environ.setdefault(
     "JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="nonholo-test-jax-cache-")
 )
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+# The suite's cost is compilation: most programs run once, on a few points. XLA's CPU backend
+# at optimisation level 0 compiles them in about 60 % of the time (a run of the C80 on the
+# paper path: 14 s against 23 s) and runs them about 4x slower (64 runs vmapped: 0.13 s
+# against 0.03 s); the numbers are the same (no fast-math at any level). A user's XLA_FLAGS
+# that already choose a level are kept.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+    ).strip()
 
 import equinox as eqx  # noqa: E402
 import jax  # noqa: E402
@@ -72,6 +81,19 @@ def one_sided_derivatives(f, x, s, left, boundary, step):
 
 
 TS = np.linspace(0.0, 40.0, 4001)  # the paper's 40 s run, dt = 10 ms
+
+
+@pytest.fixture(autouse=True)
+def _keep_the_sessions_cache():
+    """A command run in-process (`nonholo.cli`) points JAX's persistent cache at its own
+    folder for the rest of the process: put the session's back after each test."""
+    before = (jax.config.jax_compilation_cache_dir,
+              jax.config.jax_persistent_cache_min_compile_time_secs)  # fmt: skip
+    yield
+    if (jax.config.jax_compilation_cache_dir,
+            jax.config.jax_persistent_cache_min_compile_time_secs) != before:  # fmt: skip
+        jax.config.update("jax_compilation_cache_dir", before[0])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", before[1])
 
 
 @pytest.fixture(scope="session")
