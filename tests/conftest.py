@@ -18,8 +18,9 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 # The suite's cost is compilation: most programs run once, on a few points. XLA's CPU backend
 # at optimisation level 0 compiles them in about 60 % of the time (a run of the C80 on the
 # paper path: 14 s against 23 s) and runs them about 4x slower (64 runs vmapped: 0.13 s
-# against 0.03 s); the numbers are the same (no fast-math at any level). A user's XLA_FLAGS
-# that already choose a level are kept.
+# against 0.03 s). No level uses fast-math; the roundings differ (fused multiply-adds), which
+# the adaptive solvers' step choices carry to about 1e-10 relative (the RMS moments of the
+# Pioneer on the clothoid S-curve: 1.3e-10). A user's XLA_FLAGS that choose a level are kept.
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (
         os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"

@@ -98,6 +98,9 @@ def _reference(robot, scenario, T):
                                               scenario.profile.distance(T), SETTINGS)  # fmt: skip
     ev = eqx.filter_jit(event_samples)(scenario, geo, jnp.array([0.0, T]))
     ends = np.unique(np.asarray(ev.t)[np.asarray(ev.valid)])
+    side_piece = {(t, bool(lf)): int(p) for t, lf, p, ok in zip(
+        np.asarray(ev.t), np.asarray(ev.left), np.asarray(ev.piece), np.asarray(ev.valid),
+        strict=True) if ok}  # fmt: skip
     idx = jnp.asarray([robot.coordinate_names.index(c) for c in robot.smooth_sign_coordinates])
 
     @jax.jit
@@ -108,8 +111,8 @@ def _reference(robot, scenario, T):
         return jnp.concatenate([power[:, None], (u / robot.gear_ratios()) ** 2], axis=1)
 
     @jax.jit
-    def metrics(t, left):
-        m = motion_at(robot, scenario, geo, t, left)
+    def metrics(t, left, piece):
+        m = motion_at(robot, scenario, geo, t, left, piece)
         u, _, friction, normal, _ = jax.vmap(lambda q, qd, qdd: loads_at(robot, q, qd, qdd))(
             m.q, m.qd, m.qdd)
         ratio = slip_ratio(friction, robot.mu * normal)
@@ -128,25 +131,41 @@ def _reference(robot, scenario, T):
     integrals = adaptive(lambda t: chunked(point, t), cuts[:-1], cuts[1:], tol=1e-13)
     # peaks: each metric's largest value on a 0.1 ms grid of every piece (its ends as
     # one-sided limits), refined by a bounded scalar search around the best instant
-    M = metrics(jnp.zeros(1), jnp.zeros(1, bool)).shape[1]
-    best = [(-np.inf, 0.0, 0.0)] * M
+    M = metrics(jnp.zeros(1), jnp.zeros(1, bool), -jnp.ones(1, int)).shape[1]
+    candidates = [[] for _ in range(M)]  # each piece's best sample, per metric
     for a, b in zip(ends[:-1], ends[1:], strict=True):
         tt = np.linspace(a, b, max(3, int((b - a) / 1e-4) + 1))
         left = np.zeros(tt.size, bool)
         left[-1] = True  # the piece's end: the limit from the left
-        v = np.concatenate([np.asarray(metrics(jnp.asarray(c), jnp.asarray(lc)))
-                            for c, lc in zip(np.array_split(tt, max(1, tt.size // 20000)),
-                                             np.array_split(left, max(1, tt.size // 20000)),
-                                             strict=True)])
+        # and the path piece of each end named, as the events name it: a join's distance
+        # comes from its time through the profile, and a rounding can put it on the other
+        # side (seen at XLA's CPU optimisation level 0: a swivel peak at a join taken from
+        # the wrong piece)
+        piece = np.full(tt.size, -1)
+        piece[0], piece[-1] = side_piece.get((a, False), -1), side_piece.get((b, True), -1)
+        n_split = max(1, tt.size // 20000)
+        v = np.concatenate([np.asarray(metrics(jnp.asarray(c), jnp.asarray(lc), jnp.asarray(pc)))
+                            for c, lc, pc in zip(np.array_split(tt, n_split),
+                                                 np.array_split(left, n_split),
+                                                 np.array_split(piece, n_split), strict=True)])
         for k in range(M):
             i = int(np.argmax(v[:, k]))
-            if v[i, k] > best[k][0]:
-                best[k] = (v[i, k], tt[max(i - 1, 0)], tt[min(i + 1, tt.size - 1)])
+            candidates[k].append((v[i, k], tt[max(i - 1, 0)], tt[min(i + 1, tt.size - 1)]))
+    # every piece whose best sample is within 1e-6 of the largest is refined: maxima of
+    # nearly equal height (an S-curve's two turns) are told apart only after refinement
     peaks = []
-    for k, (value, lo, hi) in enumerate(best):
-        f = lambda x, k=k: -float(metrics(jnp.asarray([x]), jnp.zeros(1, bool))[0, k])
-        res = minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": 1e-12})
-        peaks.append(max(value, -res.fun))
+    for k in range(M):
+        top = max(c[0] for c in candidates[k])
+        value = top
+        for v_k, lo, hi in candidates[k]:
+            if v_k < top - 1e-6 * abs(top):
+                continue
+            f = lambda x, k=k: -float(
+                metrics(jnp.asarray([x]), jnp.zeros(1, bool), -jnp.ones(1, int))[0, k])
+            res = minimize_scalar(f, bounds=(lo, hi), method="bounded",
+                                  options={"xatol": 1e-12})  # fmt: skip
+            value = max(value, -res.fun)
+        peaks.append(value)
     return integrals, np.array(peaks)
 
 
