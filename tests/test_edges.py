@@ -282,9 +282,11 @@ def test_a_tip_bound_speed_does_not_move_with_dt():
     """The speed scale at which the tall C80 (h_z = 1.5 m) first lifts a wheel (the tip
     margin alone, `Summary.tip_margin`) on the short path, braking from 2 s on, as E enters
     the arc: the inner wheel's load is smallest inside that smooth piece (the speed falls as
-    the turn builds up). At dt 0.1 s and 0.025 s: equal to 1e-8 relative, because the
-    smallest normal load is refined inside its piece (measured 1.1e-16: 1.41858144081151).
-    Taken on the samples alone it moved with dt: 1.41911 against 1.41861 (3.5e-4)."""
+    the turn builds up). On a 0.1 s grid and on an uneven one of the same shape (one program:
+    25 ms steps over the first 1.6 s, then one step): equal to 1e-8 relative, because the
+    smallest normal load is refined inside its piece and the summary's points do not depend
+    on the grid (1.41858144081151 at dt 0.1 and 0.025 s before the summary rule, 1.1e-16
+    apart). Taken on the samples alone it moved with dt: 1.41911 against 1.41861 (3.5e-4)."""
     robot = nh.robocar_c80(h_z=1.5)
     sc = eqx.tree_at(lambda s: s.profile, short_scenario(),
                      nh.KnotProfile([0.0, 1.5, 2.0, 6.5], [0.0, 1.0, 1.0, 0.0]))  # fmt: skip
@@ -295,9 +297,11 @@ def test_a_tip_bound_speed_does_not_move_with_dt():
         return e.v_star, e.status, e.run.summary.min_load_ratio, e.run.summary.min_load_time
 
     f = eqx.filter_jit(v_star)
-    coarse, fine = f(jnp.linspace(0.0, 6.5, 66)), f(jnp.linspace(0.0, 6.5, 261))
+    # another grid of the same shape (one program): uneven, its first 65 steps 25 ms
+    uneven = jnp.concatenate([jnp.linspace(0.0, 1.6, 65), jnp.array([6.5])])
+    coarse, fine = f(jnp.linspace(0.0, 6.5, 66)), f(uneven)
     for r in (coarse, fine):
         assert ENVELOPE_STATUS[int(r[1])] == "found"
         assert int(jnp.argmin(r[2])) == 0, "the inner wheel 2 of the left arc lifts first"
-    assert_close(coarse[0], fine[0], rtol=1e-8, name="tip-bound v* at dt 0.1 against 0.025 s",
+    assert_close(coarse[0], fine[0], rtol=1e-8, name="tip-bound v* on two grids",
                  unit="1")  # fmt: skip

@@ -178,8 +178,9 @@ CASES = {
     "two_wheel-clothoid-trapezoid": (nh.pioneer_2dx, clothoid_trapezoid, None),
 }
 DEFAULT = ("three_wheel-paper",)
-#: In CI's slow run; the others are run by hand (-m heavy): each compiles a program of its own.
-SLOW = ("two_wheel-clothoid-trapezoid",)
+#: In CI's slow run (none: CI's 30 minutes are spent); the others are run by hand
+#: (-m heavy, about 2.5 minutes each): each compiles a program of its own.
+SLOW = ()
 
 run_jit = eqx.filter_jit(run)
 
