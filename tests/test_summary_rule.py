@@ -89,6 +89,19 @@ def adaptive(f, a, b, tol=1e-13, max_rounds=60):
     raise RuntimeError("adaptive quadrature did not converge")
 
 
+def _in_chunks(fn, *arrays, size=8192):
+    """``fn`` over the leading axis of ``arrays`` in chunks of one shape (the last padded
+    with copies of its last entry), so that each jitted function compiles once."""
+    n = arrays[0].shape[0]
+    out = []
+    for i in range(0, n, size):
+        part = [np.asarray(x[i:i + size]) for x in arrays]
+        m = part[0].shape[0]
+        part = [np.concatenate([x, np.repeat(x[-1:], size - m, axis=0)]) for x in part]
+        out.append(np.asarray(fn(*(jnp.asarray(x) for x in part)))[:m])
+    return np.concatenate(out)
+
+
 def _reference(robot, scenario, T):
     """Energy and the integral of each squared motor moment over [0, T] by adaptive
     Gauss-Kronrod quadrature (`adaptive`, 1e-13 of the totals), started from the smooth
@@ -120,8 +133,7 @@ def _reference(robot, scenario, T):
                                                            axis=1, keepdims=True)], axis=1)
 
     rates = jax.jit(lambda t: motion_at(robot, scenario, geo, t).qd[:, idx])
-    chunked = lambda fn, t: np.concatenate([np.asarray(fn(jnp.asarray(c)))
-                                            for c in np.array_split(t, max(1, t.size // 20000))])
+    chunked = lambda fn, t: _in_chunks(fn, t)
     scan = np.linspace(0.0, T, int(T / 1e-4) + 1)
     g = chunked(rates, scan)
     band = np.any(np.abs(g) < 300 * float(robot.sign_width), axis=1)
@@ -143,11 +155,7 @@ def _reference(robot, scenario, T):
         # the wrong piece)
         piece = np.full(tt.size, -1)
         piece[0], piece[-1] = side_piece.get((a, False), -1), side_piece.get((b, True), -1)
-        n_split = max(1, tt.size // 20000)
-        v = np.concatenate([np.asarray(metrics(jnp.asarray(c), jnp.asarray(lc), jnp.asarray(pc)))
-                            for c, lc, pc in zip(np.array_split(tt, n_split),
-                                                 np.array_split(left, n_split),
-                                                 np.array_split(piece, n_split), strict=True)])
+        v = _in_chunks(metrics, tt, left, piece)
         for k in range(M):
             i = int(np.argmax(v[:, k]))
             candidates[k].append((v[i, k], tt[max(i - 1, 0)], tt[min(i + 1, tt.size - 1)]))
@@ -178,9 +186,9 @@ CASES = {
     "two_wheel-clothoid-trapezoid": (nh.pioneer_2dx, clothoid_trapezoid, None),
 }
 DEFAULT = ("three_wheel-paper",)
-#: In CI's slow run (none: CI's 30 minutes are spent); the others are run by hand
-#: (-m heavy, about 2.5 minutes each): each compiles a program of its own.
-SLOW = ()
+#: In CI's slow run; the others are run by hand (-m heavy, about a minute each): each
+#: compiles a program of its own.
+SLOW = ("two_wheel-clothoid-trapezoid",)
 
 run_jit = eqx.filter_jit(run)
 
