@@ -478,12 +478,14 @@ def closed_form_envelope(affine: AffineLoads, mu, lower=0.05, upper=5.0) -> Clos
     r"""The envelope speed scale on the family's samples in closed form: the first $x = c^2$
     above ``lower``^2 at which a sample's friction leaves its cone, $q(x) = |F0 + x F1|^2 -
     \mu^2 (N0 + x N1)^2$ crossing zero upwards (a quadratic in x), or a wheel's load reaches
-    zero ($T0 + x T1 = 0$, tip), minimised over samples, cones and wheels. Equal to
-    `speed_envelope` with ``margin_of=sampled_margin`` (no refinement between samples) to
-    the search's tolerance. Where ``affine`` is not affine to `AFFINE_RTOL`, status
-    not_affine and v* NaN: the closed form does not apply. ``mu`` only moves the limit: vmap
-    this over friction coefficients on one `AffineLoads`. Differentiable in ``mu`` and
-    through ``affine`` in every parameter."""
+    zero ($T0 + x T1 = 0$, tip), minimised over the `valid` samples, cones and wheels. Equal
+    to `speed_envelope` with ``margin_of=sampled_margin`` (no refinement between samples) to
+    the search's tolerance, unless a point inside a smooth sign's switching layer that it
+    leaves out (`AffineLoads.layer_points`) binds first: it is an upper bound then, and the
+    search started from it (`closed_form_start`) gives the root. Where ``affine`` is not
+    affine to `AFFINE_RTOL`, status not_affine and v* NaN: the closed form does not apply.
+    ``mu`` only moves the limit: vmap this over friction coefficients on one `AffineLoads`.
+    Differentiable in ``mu`` and through ``affine`` in every parameter."""
     mu = jnp.asarray(mu, float)
     x_lo = jnp.asarray(lower, float) ** 2
     x_hi = jnp.asarray(upper, float) ** 2
