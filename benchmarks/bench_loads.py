@@ -10,7 +10,9 @@ Each run returns its peak slip ratio per wheel and its peak drive motor torque. 
 ``--repeats`` calls, each ended with block_until_ready), in fixed-size chunks (``--chunk``;
 the last chunk padded so that nothing recompiles).
 
-Run: ``python benchmarks/bench_loads.py [--n 4096] [--chunk 512] [--robot three_wheel]``.
+Run: ``python benchmarks/bench_loads.py [--n 4096] [--chunk 512] [--robot three_wheel]
+[--max-steps K]`` (``--max-steps 16384``: the budget nonholo's defaults had before they were
+sized from the path).
 """
 
 from __future__ import annotations
@@ -30,6 +32,9 @@ def main() -> None:
     ap.add_argument("--robot", choices=["three_wheel", "two_wheel"], default="three_wheel")
     ap.add_argument("--rtol", type=float, default=1e-8)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--max-steps", type=int, default=None,
+                    help="each geometry solve's step budget (default: nonholo's, sized from "
+                         "the path)")  # fmt: skip
     args = ap.parse_args()
 
     import equinox as eqx
@@ -49,7 +54,7 @@ def main() -> None:
     knots = nh.paper_profile()
     t_k, v_k = jnp.asarray(knots.t), jnp.asarray(knots.v)
     ts = jnp.linspace(0.0, 40.0, 401)
-    settings = nh.SolverSettings(rtol=args.rtol, atol=args.rtol)
+    settings = nh.SolverSettings(rtol=args.rtol, atol=args.rtol, max_steps=args.max_steps)
 
     def one(r1, r2, f, mass):
         robot = preset(m1=mass)
@@ -89,7 +94,11 @@ def main() -> None:
     print(f"== bench_loads: kinematics + inverse dynamics, paper path, {args.robot}")
     print(f"machine : {cpu}, {jax.device_count()} device(s) {jax.default_backend()}, "
           f"{len(__import__('os').sched_getaffinity(0))} cores; jax {jax.__version__}")  # fmt: skip
-    print(f"workload: N={n}, chunks of {chunk}, 401 samples, rtol=atol={args.rtol:g}")
+    budget = settings.steps_for(nh.paper_path().num_pieces)
+    print(
+        f"workload: N={n}, chunks of {chunk}, 401 samples, rtol=atol={args.rtol:g}, "
+        f"step budget {budget}" + (" (the default)" if args.max_steps is None else "")
+    )
     print(f"compile : trace+lower {t1 - t0:.2f} s, XLA {t2 - t1:.2f} s")
     print(f"run     : {run:.3f} s for N (median of {args.repeats}: "
           f"{' '.join(f'{x:.3f}' for x in times)})")  # fmt: skip

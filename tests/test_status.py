@@ -49,6 +49,31 @@ def test_feasible_run_is_ok_with_finite_outputs():
     assert np.all(np.isfinite(np.asarray(r.summary.peak_slip_ratio)))
 
 
+def test_the_default_step_budget_is_sized_from_the_path_and_its_end_is_reported():
+    """`SolverSettings()` without max_steps gives each solve 64 steps per smooth piece; 21
+    arcs of 1.5 m at rtol 1e-12 take 284 of their 1,408 (measured), and a budget below what a
+    solve takes ends it as max_steps_reached, never as a truncated success."""
+    import diffrax as dfx
+
+    from nonholo._model.geometry import STEPS_PER_PIECE, solve_path_geometry
+
+    path = nh.Path([nh.Arc(1.5, 0.6, "left" if i % 2 else "right") for i in range(20)]
+                   + [nh.Line(1.0)])  # fmt: skip
+    tight = nh.SolverSettings(rtol=1e-12, atol=1e-12)
+    budget = tight.steps_for(path.num_pieces)
+    assert budget == STEPS_PER_PIECE * 22 == 1408
+    solve = eqx.filter_jit(solve_path_geometry)
+    robot = nh.robocar_c80()
+    geo = solve(robot, path, path.length, tight)
+    assert geo.result == dfx.RESULTS.successful and bool(geo.feasible)
+    steps = int(geo.num_steps)
+    assert 100 < steps < budget // 3, steps
+    short = nh.SolverSettings(rtol=1e-12, atol=1e-12, max_steps=steps // 2)
+    assert short.steps_for(path.num_pieces) == steps // 2
+    cut = solve(robot, path, path.length, short)
+    assert cut.result == dfx.RESULTS.max_steps_reached
+
+
 def test_new_tolerances_do_not_retrace():
     f = eqx.filter_jit(eqx.debug.assert_max_traces(nh.simulate, max_traces=1))
     robot, sc = nh.robocar_c80(), nh.paper_scenario()

@@ -273,12 +273,12 @@ def test_the_shipped_sweeps_widths_on_a_cpu():
 
     sweeps = Path(__file__).resolve().parents[1] / "sweeps"
     expected = {  # (g_c, g_e, e_c), chunks
-        "radius_speed_friction": ((5, 5, 20), 5),
-        "clothoid_path": ((5, 5, 20), 5),
-        "two_wheel_design": ((142, 2, 1), 29),
+        "radius_speed_friction": ((9, 9, 20), 3),
+        "clothoid_path": ((9, 9, 20), 3),
+        "two_wheel_design": ((64, 2, 1), 64),
         "paper": ((1, 1, 1), 1),
         "million": ((1, 1, 100), 100),
-        "notebook_small": ((2, 2, 4), 2),
+        "notebook_small": ((4, 4, 4), 1),
     }
     for name, (widths, chunks) in expected.items():
         ev = Evaluator(load_sweep(sweeps / f"{name}.toml"), CPU)

@@ -48,6 +48,12 @@ class ForwardRun(eqx.Module):
     ok: Bool[Array, ""]
 
 
+#: The step budget of the forward solve where `SolverSettings.max_steps` is not set: a stiff
+#: solve in time, whose step count grows with the run's duration, not with the path's pieces
+#: (it saves only the requested times: the budget costs no memory).
+FORWARD_STEPS = 16_384
+
+
 def simulate_forward(
     robot,
     scenario: Scenario,
@@ -89,7 +95,8 @@ def simulate_forward(
         stepsize_controller=dfx.ClipStepSizeController(
             dfx.PIDController(rtol=settings.rtol, atol=settings.atol), jump_ts=profile.jump_times
         ),
-        max_steps=settings.max_steps, throw=False,
+        max_steps=settings.max_steps if settings.max_steps is not None else FORWARD_STEPS,
+        throw=False,
     )  # fmt: skip
     y_ref, q, qd = sol.ys
     q_ref = jax.vmap(lambda y: robot.coordinates(y, path.heading(y[0])))(y_ref)

@@ -24,6 +24,16 @@ from .paths import Path
 from .robots.base import AbstractRobot
 from .scenario import Scenario
 
+#: The default step budget per smooth piece of a solve (`SolverSettings.steps_for`). Dopri8
+#: takes 7-30 steps per piece of a geometry solve at rtol 1e-8 to 1e-12 (the paper path's six
+#: pieces: 59 and 136 steps; 21 arcs of 1.5 m: 142 and 324; a 1 km line and an arc: 33 and
+#: 72; one arc of 30 rad: 45 and 61), so the budget leaves a margin of 2x or more at rtol
+#: 1e-12 (3x or more on paths of several segments). The dense solution of each
+#: geometry holds its budget's steps: the earlier fixed default of 16,384 (10 MB for the
+#: C80) made a vmapped batch of 512 runs of the paper path 7-10x slower than this budget
+#: (benchmarks/bench_loads.py --max-steps 16384).
+STEPS_PER_PIECE = 64
+
 
 class SolverSettings(eqx.Module):
     """ODE solver settings, all explicit: relative and absolute tolerances of the adaptive
@@ -34,12 +44,18 @@ class SolverSettings(eqx.Module):
     `diffrax.ForwardMode()` for forward mode (`jax.jvp`, `jax.jacfwd`; then reverse mode
     raises). `nonholo.sensitivities` picks one per request.
 
+    `max_steps` is the step budget of a solve (its dense solution holds that many steps);
+    ``None`` (the default) sizes it from the path (`steps_for`): `STEPS_PER_PIECE` per
+    smooth piece, a few times what Dopri8 takes at rtol 1e-12. A solve that runs out of steps
+    is reported (`dfx.RESULTS.max_steps_reached`, a run's status ``solver_failed``), never
+    truncated silently; set `max_steps` to give it more.
+
     `rtol` and `atol` are array leaves: a new tolerance does not retrace a compiled function
     (only `max_steps` and the solver's type are structure)."""
 
     rtol: Array = eqx.field(converter=as_float)
     atol: Array = eqx.field(converter=as_float)
-    max_steps: int = eqx.field(static=True, default=16_384)
+    max_steps: int | None = eqx.field(static=True, default=None)
     solver: dfx.AbstractAdaptiveSolver = eqx.field(default_factory=dfx.Dopri8)
     adjoint: dfx.AbstractAdjoint = eqx.field(default_factory=dfx.RecursiveCheckpointAdjoint)
 
@@ -47,8 +63,15 @@ class SolverSettings(eqx.Module):
         for name in ("rtol", "atol"):
             check_value("SolverSettings", name, getattr(self, name), low=0.0, high=1.0,
                         high_open=True)  # fmt: skip
-        if self.max_steps < 1:
+        if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"SolverSettings.max_steps must be >= 1, got {self.max_steps}")
+
+    def steps_for(self, pieces: int) -> int:
+        """The step budget of a solve across ``pieces`` smooth pieces (static): `max_steps`
+        where set, else `STEPS_PER_PIECE` times ``pieces``."""
+        if self.max_steps is not None:
+            return self.max_steps
+        return STEPS_PER_PIECE * int(pieces)
 
 
 #: Where the solve stops (the requested distance, or where the kinematics turns singular),
@@ -195,7 +218,8 @@ def solve_path_geometry(
     singular (`AbstractRobot.kinematic_margin` reaches 0: a path too tight for the robot),
     so such a run ends early instead of spending the step budget.
 
-    Dense output stores every step: memory grows with ``settings.max_steps``.
+    Dense output stores every step: memory grows with the step budget
+    (``settings.steps_for(path.num_pieces)``).
     """
     y0 = robot.initial_state(path, 0.0)
     # A solve of zero length is ill-posed for diffrax; stretch it to a micrometre.
@@ -231,7 +255,8 @@ def solve_path_geometry(
     sol = dfx.diffeqsolve(
         dfx.ODETerm(rhs), settings.solver, t0=0.0, t1=s_bound, dt0=None,
         y0=y0.at[0].set(0.0), saveat=dfx.SaveAt(dense=True, t1=True),
-        stepsize_controller=controller, event=event, max_steps=settings.max_steps,
+        stepsize_controller=controller, event=event,
+        max_steps=settings.steps_for(path.num_pieces),
         throw=False, adjoint=settings.adjoint,
     )  # fmt: skip
     s_stop, Y_stop = jax.lax.stop_gradient((sol.ts[-1], sol.ys[-1]))
@@ -286,7 +311,7 @@ def solve_time_domain(
             dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
             jump_ts=profile.jump_times,
         ),
-        max_steps=settings.max_steps,
+        max_steps=settings.steps_for(path.num_pieces + profile.jump_times.shape[0]),
         adjoint=settings.adjoint,
         throw=False,
     )

@@ -66,12 +66,16 @@ ARENA_HEAP_MAX = 64 * 2**20
 #: Bytes per point of the summary rule of a chunk's evaluation temporaries: a speed
 #: family's share per geometry (its motion and inverted reaction matrices) and per run, or a
 #: run evaluated on its own. Fitted, not derived: to XLA:CPU's `compiled.memory_analysis()`
-#: of the shipped sweeps' chunk functions under the earlier grid-based rule, per grid
-#: instant (within 15%); carried over per point unchanged and checked since against one
-#: config alone (tests/test_sweep_compute.py: within a third). Not refitted yet.
-FITTED_FAMILY_GEOMETRY_BYTES = 1536
-FITTED_FAMILY_RUN_BYTES = 512
-FITTED_RUN_BYTES = 4096
+#: of chunk functions (jax 0.10.2), less the dense solutions (`Footprint.solve`, whose model
+#: the same figures confirm: a budget of 4,096 steps instead of 576 adds 3.18 MB against the
+#: 3.15 MB estimated). Family: radius_speed_friction (20 runs per geometry), million (100)
+#: and notebook_small (4), within 3% of each; tests/test_sweep_compute.py's small grid
+#: (4 runs per geometry, not fitted) within 10%. Single runs: two_wheel_design (3,181 bytes
+#: per point; the shipped config whose layout the figure decides); the paper's single
+#: three-wheeled run takes 1,269, which this overestimates twice, on the safe side.
+FITTED_FAMILY_GEOMETRY_BYTES = 700
+FITTED_FAMILY_RUN_BYTES = 224
+FITTED_RUN_BYTES = 3200
 #: Runs evaluated together, on a CPU, where each geometry of a chunk has a single run.
 #: Measured, not derived: two_wheel_design.toml on a 2-core x86-64 VM, 100 geometries solved
 #: per chunk and evaluated 1, 2 or 5 at a time: 531, 592-638 and 524-582 runs/s. The
@@ -247,6 +251,8 @@ class Evaluator:
         self.num_samples = self._num_samples()
         #: Rows of the path table the program takes (`path_rows`).
         self.path_rows = path_rows(len(plan.scenario.path.segments))
+        #: The step budget of each geometry solve (`SolverSettings.steps_for` of the table).
+        self.steps_per_solve = plan.settings.steps_for(self.path_rows + 1)
         #: Points of the summary rule per run (`sampling.summary_points`).
         self.num_points = num_points(plan.robot, plan.scenario, self.path_rows)
         #: The device's `Budget` and the chunk's `Footprint`, from which `layout` takes the
@@ -271,7 +277,7 @@ class Evaluator:
         self.estimated_bytes = self.footprint.bytes(widths)
 
     def _footprint(self) -> Footprint:
-        """The chunk's temporaries by part: each geometry's dense solution (``max_steps`` + 1
+        """The chunk's temporaries by part: each geometry's dense solution (its step budget + 1
         steps of the solver's dense information, for Dopri8 its 14 stages and the step's two
         end states, in doubles), and per point of the summary rule the evaluation's `FITTED_*`
         bytes."""
@@ -279,7 +285,7 @@ class Evaluator:
         solver = plan.settings.solver
         tableau = getattr(type(solver), "tableau", None)
         rows = len(tableau.c) + 1 + 2 if tableau is not None else 16  # Dopri8: 14 + 2
-        solve = (plan.settings.max_steps + 1) * rows * len(plan.robot.state_names) * 8
+        solve = (self.steps_per_solve + 1) * rows * len(plan.robot.state_names) * 8
         n = self.num_points
         if self.uses_family:
             return Footprint(solve, n * FITTED_FAMILY_GEOMETRY_BYTES, n * FITTED_FAMILY_RUN_BYTES)

@@ -78,10 +78,17 @@ def describe(plan, evaluator) -> list[tuple[str, str]]:
         ("robot", f"{plan.robot_kind} on {plan.scenario_name}"),
         ("axes", f"{plan.mode}: {axes}"),
         ("runs", f"{int(plan.num_runs):,}"),
-        ("geometries", f"{int(evaluator.num_geometries):,} distinct (one ODE solve each)"),
+        (
+            "geometries",
+            f"{int(evaluator.num_geometries):,} distinct (one ODE solve each, "
+            f"{evaluator.steps_per_solve:,} steps at most"
+            + (")" if plan.settings.max_steps is not None else ": sized from the path)"),
+        ),
         ("chunks", f"{int(evaluator.num_chunks):,} of {runs_per_chunk:,} runs"),
-        ("points", f"{int(evaluator.num_points):,} per run (the summary rule; dt sets the "
-                   f"series only)"),
+        (
+            "points",
+            f"{int(evaluator.num_points):,} per run (the summary rule; dt sets the series only)",
+        ),
         (
             "memory",
             f"~{human_bytes(evaluator.estimated_bytes)} per chunk (XLA temporaries, estimated)",
