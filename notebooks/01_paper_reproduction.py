@@ -50,6 +50,8 @@ import numpy as np
 import nonholo as nh
 from nonholo import plotting, run, run_dataset
 
+nh.use_compilation_cache()  # compiled programs kept on disk: a second run reads them back
+
 start = time.perf_counter()
 t = jnp.linspace(0.0, 40.0, 4001)  # the paper's 40 s run at dt = 10 ms
 scenario = nh.paper_scenario()

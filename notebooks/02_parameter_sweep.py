@@ -48,7 +48,7 @@ if not config.is_file():  # run from the repository root
 out = Path(tempfile.mkdtemp(prefix="nonholo-nb02-"))
 proc = subprocess.run(
     [sys.executable, "-m", "nonholo.cli", "sweep", str(config), "--out", str(out),
-     "--no-figures", "--no-progress", "--no-cache"],
+     "--no-figures", "--no-progress"],  # the command keeps its program in the cache
     capture_output=True, text=True, check=True,
 )  # fmt: skip
 print(proc.stderr[-600:])

@@ -51,6 +51,8 @@ from nonholo.envelope import ENVELOPE_STATUS, affine_loads, closed_form_envelope
 from nonholo.fastest import fastest_profile
 from nonholo.params import apply
 
+nh.use_compilation_cache()  # compiled programs kept on disk: a second run reads them back
+
 start = time.perf_counter()
 settings = nh.SolverSettings(rtol=1e-10, atol=1e-10)
 robot0, paper = nh.robocar_c80(), nh.paper_scenario()

@@ -49,6 +49,8 @@ import nonholo as nh
 from nonholo import design
 from nonholo import sensitivities as sens
 
+nh.use_compilation_cache()  # compiled programs kept on disk: a second run reads them back
+
 start = time.perf_counter()
 settings = nh.SolverSettings(rtol=1e-8, atol=1e-8)
 scenario = nh.paper_scenario()

@@ -81,3 +81,37 @@ def test_new_tolerances_do_not_retrace():
     for tol in (1e-6, 1e-8, 1e-9):
         m = f(robot, sc, t, nh.SolverSettings(rtol=tol, atol=tol))
         assert bool(m.ok)
+
+
+def test_use_compilation_cache_keeps_a_program_for_the_next_process(tmp_path):
+    """`nh.use_compilation_cache(folder)` (what the notebooks call first): a program compiled
+    in one process is read back from the folder by the next (a cache hit, no new entry)."""
+    import subprocess
+    import sys
+
+    code = """if True:
+        import sys
+        import jax
+        import equinox as eqx
+        import nonholo as nh
+        hits = []
+        jax.monitoring.register_event_listener(
+            lambda event, **kw: hits.append(event) if event.endswith("cache_hits") else None)
+        folder = nh.use_compilation_cache(sys.argv[1])
+        assert str(folder) == sys.argv[1], folder
+        geo = eqx.filter_jit(nh.solve_path_geometry)(
+            nh.robocar_c80(), nh.paper_path(), 20.0, nh.SolverSettings(rtol=1e-8, atol=1e-8))
+        assert bool(geo.feasible)
+        print(len(hits))
+    """
+    env = {k: v for k, v in __import__("os").environ.items()
+           if k not in ("NONHOLO_CACHE_DIR", "JAX_COMPILATION_CACHE_DIR")}  # fmt: skip
+    out = []
+    for _ in range(2):
+        proc = subprocess.run([sys.executable, "-c", code, str(tmp_path)], env=env,
+                              capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        out.append((int(proc.stdout.split()[-1]), sorted(p.name for p in tmp_path.iterdir())))
+    (hits0, files0), (hits1, files1) = out
+    assert hits0 == 0 and files0, out  # compiled and kept
+    assert hits1 >= 1 and files1 == files0, out  # read back, nothing new

@@ -61,6 +61,7 @@ _API = {
     "nonholo._files.scenario_file": ("LoadedScenario", "load_scenario", "scenario_from_dict"),
     "nonholo._files.datasets": ("motion_dataset", "run_dataset", "slip_report", "write_dataset"),
     "nonholo._malloc": ("keep_freed_memory",),
+    "nonholo._runners.executors": ("use_compilation_cache",),
 }  # fmt: skip
 _WHERE = {name: module for module, names in _API.items() for name in names}
 _NAMESPACES = ("cli", "design", "envelope", "fastest", "params", "plotting", "robots",

@@ -82,6 +82,25 @@ def configure_jax(cache_dir: FsPath | None) -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 
+def use_compilation_cache(folder=None) -> FsPath:
+    """Keep this process's compiled programs in JAX's persistent compilation cache, in the
+    folder the ``nonholo`` commands use (``folder``, else ``NONHOLO_CACHE_DIR``, else
+    ``JAX_COMPILATION_CACHE_DIR``, else ``~/.cache/nonholo/jax``), and return it: a notebook
+    or script that calls it first compiles each program once per machine, and later runs
+    (and the commands) read it back.
+
+    The cache refuses programs with host callbacks, which equinox's runtime checks are; so
+    like the commands it makes those checks return NaN (``EQX_ON_ERROR=nan``, unless the
+    environment chose a mode). nonholo reports failures as statuses, not exceptions, so
+    its results do not change; a check of the caller's own code then gives NaN instead of
+    raising."""
+    from .runner import cache_dir
+
+    path = cache_dir(folder)
+    configure_jax(path)
+    return path
+
+
 def chunk_sharding(enabled: bool = True):
     """A sharding of a chunk's leading (run) axis over all local devices; None on one (or
     when not ``enabled``: ``--no-shard``)."""
