@@ -181,6 +181,7 @@ class FakeEvaluator:
         self.num_geometries = int(np.prod(geometry)) if plan.mode == "grid" else n
         self.estimated_bytes = plan.chunk * 4096
         self.num_points = 1
+        self.steps_per_solve, self.steps_from_path = 64, True
 
     def chunk_runs(self, i: int) -> np.ndarray:
         return self._order[i * self._chunk : (i + 1) * self._chunk]

@@ -253,6 +253,7 @@ class Evaluator:
         self.path_rows = path_rows(len(plan.scenario.path.segments))
         #: The step budget of each geometry solve (`SolverSettings.steps_for` of the table).
         self.steps_per_solve = plan.settings.steps_for(self.path_rows + 1)
+        self.steps_from_path = plan.settings.max_steps is None  # the default budget
         #: Points of the summary rule per run (`sampling.summary_points`).
         self.num_points = num_points(plan.robot, plan.scenario, self.path_rows)
         #: The device's `Budget` and the chunk's `Footprint`, from which `layout` takes the

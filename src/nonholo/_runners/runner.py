@@ -82,7 +82,7 @@ def describe(plan, evaluator) -> list[tuple[str, str]]:
             "geometries",
             f"{int(evaluator.num_geometries):,} distinct (one ODE solve each, "
             f"{evaluator.steps_per_solve:,} steps at most"
-            + (")" if plan.settings.max_steps is not None else ": sized from the path)"),
+            + (": sized from the path)" if evaluator.steps_from_path else ")"),
         ),
         ("chunks", f"{int(evaluator.num_chunks):,} of {runs_per_chunk:,} runs"),
         (
