@@ -4,10 +4,11 @@ smooth sign) against an independent reference: adaptive quadrature of the same i
 events, started from cuts at every instant where a resisted rate comes within a few hundred
 sign widths of zero, found on a 0.1 ms scan.
 
-The summary does not depend on the user's grid at all. Measured (GAUSS_NODES = 8): energy
-within 5e-11 relative in every case; the integrals of the squared motor moments within
-1.2e-8 (the C80's drive and steering, the Pioneer's wheels), the Pioneer's caster swivel
-moment (1e-4 of the wheels') within 9.3e-8."""
+The summary does not depend on the user's grid at all. Measured (GAUSS_NODES = 8, per
+interval against composite Gauss-Kronrod; docs/models.md, "Sampling policy"): energy within
+2.2e-11 relative in every case; the integrals of the squared motor moments within 6.8e-9
+(the C80's steering after a clothoid's start; the wheels and drives within 5.1e-10), the
+Pioneer's caster swivel moment (1e-4 of the wheels') within 1.4e-8."""
 
 import equinox as eqx
 import jax
@@ -212,7 +213,7 @@ def test_integrals_meet_an_adaptive_reference(case):
     # RMS: half the relative error of the integral of the square
     rtol = np.full(len(robot.actuator_names), 1e-7)
     if "tau_beta" in robot.actuator_names:
-        rtol[robot.actuator_names.index("tau_beta")] = 1e-6
+        rtol[robot.actuator_names.index("tau_beta")] = 3e-7
     for k, name in enumerate(robot.actuator_names):
         assert_close(coarse.rms_motor_torque[k], np.sqrt(ref[1 + k] / T), rtol=rtol[k],
                      name=f"{case}: RMS motor moment {name}", unit="N m")  # fmt: skip

@@ -56,7 +56,7 @@ GAUSS_NODES = 8
 DISTANCE_SPLITS = 16
 TIME_SPLITS = 16
 LAYER_MESH = (1.0, 4.0, 12.0, 36.0)
-LAYER_SLOTS = 12
+LAYER_SLOTS = 14
 #: A rate within this many sign widths of zero at an event's side, moving away from zero,
 #: starts a layer there (beyond it tanh is saturated to 2 exp(-24)).
 END_WIDTHS = 12.0
@@ -330,9 +330,11 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
       sign switches within w / |g'| (milliseconds), a near-jump inside a smooth piece. Each
       side of such an instant t_c gets the graded cuts t_c +- (w / |g'|) `LAYER_MESH`, within
       its piece. The instants are: a sign change of the rate between consecutive scouts (the
-      events and the splits), placed by safeguarded Newton steps; and a rate within
+      events and the splits), placed by safeguarded Newton steps; a rate within
       `END_WIDTHS` widths of zero at one side of an event, moving away from it (a start
-      from rest, a steering rate that sets off at a join), at the zero of its tangent.
+      from rest, a steering rate that sets off at a join), at the zero of its tangent; and
+      a rate that passes one width from zero between consecutive scouts without crossing
+      it (it decays into the layer or leaves it), where |rate| = w.
       Layers wider than their piece over ``LAYER_MESH[-1]`` are smooth enough for the rule and
       are left out; at most `LAYER_SLOTS` sides are used, the narrowest first
       (`Points.layers_missed` counts the sides left out).
@@ -416,24 +418,36 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
                                & (e_side[o][1:] == e_side[o][:-1])
                                & (e_est[o][1:] <= 2.0 * e_est[o][:-1])])  # fmt: skip
         e_ok = e_ok.at[o].set(e_ok[o] & ~dup)
-        # One pool of slots, one side of one layer each: a crossing's two sides, the ends;
-        # the narrowest layers get them (a crossing's width estimated from the chord)
+        # entries: a rate that passes one sign width from zero between the pair without
+        # crossing it (it decays into the layer, as a steering rate on a final straight, or
+        # leaves it): the layer is centred where |rate| = w (a pair with an end's layer has
+        # that one instead)
+        level = (jnp.abs(ga) - width) * (jnp.abs(gb) - width) < 0
+        n_ok = flat(no_cross & level & ~(boundary[:-1, None] & near_a)
+                    & ~(boundary[1:, None] & near_b))  # fmt: skip
+        n_est = flat(width * (b - a)[:, None]
+                     / jnp.maximum(jnp.abs(jnp.abs(gb) - jnp.abs(ga)), 1e-300))  # fmt: skip
+        # One pool of slots, one side of one layer each: a crossing's two sides, the ends,
+        # an entry's two sides; the narrowest layers get them (a crossing's and an entry's
+        # width estimated from the chord)
         npj = ga.size
         c_est = flat(width * (b - a)[:, None] / jnp.maximum(jnp.abs(gb - ga), 1e-300))
-        pool_ok = jnp.concatenate([c_ok, c_ok, e_ok])
-        pool_est = jnp.concatenate([c_est, c_est, e_est])
+        pool_ok = jnp.concatenate([c_ok, c_ok, e_ok, n_ok, n_ok])
+        pool_est = jnp.concatenate([c_est, c_est, e_est, n_est, n_est])
         pick = jnp.lexsort((jnp.arange(pool_ok.shape[0]), jnp.where(pool_ok, pool_est, jnp.inf),
                             ~pool_ok))[:LAYER_SLOTS]  # fmt: skip
-        group, fi = pick // npj, pick % npj  # 0, 1: a crossing's sides; 2, 3: left, right ends
+        # 0, 1: a crossing's sides; 2, 3: left, right ends; 4, 5: an entry's sides
+        group, fi = pick // npj, pick % npj
         ci = fi // J
         coord_s = coord[fi]
         g_lo, g_hi = flat(ga)[fi], flat(gb)[fi]
-        is_end = group >= 2
+        is_end = (group == 2) | (group == 3)
         is_left = group == 2
+        is_entry = group >= 4
         g_ev = jnp.where(is_left, g_lo, g_hi)  # the event side's rate (ends)
         g_far = jnp.where(is_left, g_hi, g_lo)
         sgn = jnp.where(is_end, jnp.sign(g_far), jnp.sign(g_hi))
-        target = jnp.where(is_end, jnp.abs(g_ev) + width, 0.0)
+        target = jnp.where(is_end, jnp.abs(g_ev) + width, jnp.where(is_entry, width, 0.0))
         xa, xb = a[ci], b[ci]
         ha, hb = sgn * g_lo - target, sgn * g_hi - target
         x0 = xa - ha * (xb - xa) / jnp.where(hb != ha, hb - ha, 1.0)
@@ -447,7 +461,10 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
             below = jnp.sign(hx) == jnp.sign(ha)
             xa, xb = jnp.where(below, x, xa), jnp.where(below, xb, x)
             xn = x - hx / jnp.where(dh != 0, dh, 1.0)
-            inside = (dh != 0) & (xn > jnp.minimum(xa, xb)) & (xn < jnp.maximum(xa, xb))
+            # (inclusive: a converged step moves x by less than its ulp and lands on the
+            # bracket's end that x became; a strict test took that for a step outside and
+            # bisected away from the root: a start from rest got a layer 7x too wide)
+            inside = (dh != 0) & (xn >= jnp.minimum(xa, xb)) & (xn <= jnp.maximum(xa, xb))
             return xa, xb, jnp.where(inside, xn, 0.5 * (xa + xb)), sx
 
         _, _, root, slope = jax.lax.fori_loop(0, CROSSING_STEPS, newton,
@@ -457,7 +474,8 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
                        width / jnp.where(slope != 0, jnp.abs(slope), jnp.inf))  # fmt: skip
         span = (hi - lo)[ci]
         okl = pool_ok[pick] & jnp.isfinite(root) & (wl > 0) & (LAYER_MESH[1] * wl < span)
-        sl = jnp.where(is_end, jnp.where(is_left, 1.0, -1.0), jnp.where(group == 0, -1.0, 1.0))
+        sl = jnp.where(is_end, jnp.where(is_left, 1.0, -1.0),
+                       jnp.where((group == 0) | (group == 4), -1.0, 1.0))  # fmt: skip
         # the anchors and the piece's ends with the events' derivatives: a mesh at an event
         # moves with it rigidly, and a cut clipped to an event is the event
         # (a crossing moves with the parameters as -g_theta / g_t: the implicit function
