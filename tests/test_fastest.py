@@ -15,7 +15,14 @@ import numpy as np
 import pytest
 
 import nonholo as nh
-from nonholo._analyses.fastest import cone_interval, fastest_profile, linear_interval, scenario_toml
+from nonholo._analyses.fastest import (
+    FastestStatus,
+    cone_interval,
+    fastest_profile,
+    fastest_solution,
+    linear_interval,
+    scenario_toml,
+)
 from nonholo._evaluation.runs import run
 from nonholo._files.scenario_file import scenario_from_dict
 from nonholo._model.geometry import SolverSettings, solve_path_geometry
@@ -101,6 +108,48 @@ def test_affine_rest_to_rest_and_within_the_curve(c80):
     assert abs(float(fp.sigma[-1]) - float(joins[-1])) < 1e-9
     # the rest knots have the resistances taken both on and off
     assert np.asarray(fp.low_speed)[[0, -1]].any()
+
+
+def test_fastest_solution_batches_and_reports_statuses(c80):
+    # The pure form under one jax.vmap over (mu, m1, a drive motor limit, the arc radius R1):
+    # the same numbers as the host driver's calls for each, and a status where it raises.
+    robot, sc, fp = c80
+    # The last run ends on the backward pass's bound at its final interval (one admissible
+    # deceleration into rest): the forward pass used to round that window empty and refuse it.
+    R1 = [2.0, 2.0, 2.0, 2.5, 2.4554425309821815]
+    mu = jnp.array([robot.mu, 0.5, robot.mu, robot.mu, 0.2540386020089645])
+    m1 = jnp.array([robot.m1, robot.m1, robot.m1, robot.m1, 901.0888840650176])
+    drive = jnp.array([np.inf, np.inf, 3.0, np.inf, np.inf])  # 3 N m: too weak to start
+    scenarios = [nh.paper_scenario(R1=r) for r in R1]
+    table = jax.tree.map(lambda *x: jnp.stack(x), *[s.path.table(8) for s in scenarios])
+
+    def robot_with(mu, m1):
+        return eqx.tree_at(lambda r: (r.mu, r.m1), robot, (mu, m1))
+
+    def one(mu, m1, drive, table):
+        return fastest_solution(robot_with(mu, m1), nh.Scenario(table, sc.profile), SETTINGS,
+                                401, motor_torque_limits=jnp.stack([drive, jnp.inf]))  # fmt: skip
+
+    sol = jax.jit(jax.vmap(one))(mu, m1, drive, table)
+    status = np.asarray(sol.status)
+    ok = FastestStatus.FOUND
+    assert status.tolist() == [ok, ok, FastestStatus.NO_ACCELERATION, ok, ok]
+    assert np.isnan(float(sol.travel_time[2]))
+    with pytest.raises(ValueError, match="no admissible acceleration"):
+        fastest_profile(robot, sc, SETTINGS, n=401, motor_torque_limits=[3.0, np.inf])
+    for i in (0, 1, 3, 4):
+        ref = fp if i == 0 else fastest_profile(robot_with(mu[i], m1[i]), scenarios[i],
+                                                SETTINGS, n=401)  # fmt: skip
+        m = int(sol.count[i])
+        # the driver's knots (the joins among them), then the padding repeats the end
+        np.testing.assert_allclose(np.asarray(sol.sigma[i, :m]), np.asarray(ref.sigma),
+                                   rtol=1e-13, atol=1e-13)  # fmt: skip
+        assert np.all(np.asarray(sol.sigma[i, m:]) == float(sol.sigma[i, m - 1]))
+        # batched against one at a time: rounding, through bisections on cone roots (7.6e-11)
+        np.testing.assert_allclose(np.asarray(sol.v[i, :m]), np.asarray(ref.profile.v),
+                                   rtol=2e-9, atol=1e-12)  # fmt: skip
+        assert float(sol.travel_time[i]) == pytest.approx(float(ref.travel_time), rel=1e-10)
+    assert float(sol.travel_time[1]) < 0.6 * float(sol.travel_time[0])  # more grip: faster
 
 
 def test_scenario_file_round_trip(c80):

@@ -48,6 +48,14 @@ is made safe for the whole range by requiring both ends (passive force on and of
 every knot where a rate may be that small (at rest, and at the first and last knots of the
 profile). The set of such knots follows from the speeds, so the search is repeated with
 the set of the previous profile until it no longer grows (`FastestProfile.passes`).
+
+**One program.** `fastest_solution` is the whole method as a pure function: the grid (the
+uniform knots, then one slot per join of the path's table; unused slots repeat the last
+knot), the coefficients, and the searches inside a `jax.lax.while_loop` of at most
+`MAX_PASSES`, with a `FastestStatus` where no profile is found. It compiles once per grid
+size and table size, and `jax.vmap` batches it over robots, paths, friction coefficients
+and limits. `fastest_profile` is its host-side driver: it checks the arguments, runs the
+compiled function and raises the status's reason.
 """
 
 from __future__ import annotations
@@ -66,6 +74,7 @@ from .._model.motion import kinematics_at
 from .._model.profiles import KnotProfile
 from .._model.robots.base import AbstractRobot
 from .._model.scenario import Scenario
+from .._programs import path_rows
 from .._types import Array, Float
 from .envelope import AFFINE_RTOL
 
@@ -90,6 +99,9 @@ class FastestProfile(eqx.Module):
     - `affinity_residual`: largest relative misfit of the affine model at a fourth point
     - `low_speed` (n, 2, k): where the resistance of each smooth-sign coordinate was taken
       both on and off (each knot's left and right side); `passes`: searches run
+    - `status`: `FastestStatus.FOUND`, or `FastestStatus.NOT_CONVERGED` where the set of
+      low-speed knots still grew after `MAX_PASSES` searches (the profile is that of the
+      last search)
     """
 
     profile: KnotProfile
@@ -101,6 +113,7 @@ class FastestProfile(eqx.Module):
     affinity_residual: Array
     low_speed: Array
     passes: int = eqx.field(static=True)
+    status: int = eqx.field(static=True, default=0)
 
 
 # -- cones ------------------------------------------------------------------------------------
@@ -280,21 +293,13 @@ def _vertices(on_mask, verts):
     return jnp.where(need[..., None], verts[None, None], jnp.nan)
 
 
-_solve = eqx.filter_jit(solve_path_geometry)
-
-
-@eqx.filter_jit
-def _coefficients_on_grid(robot, scenario, geometry, sigma, piece):
-    """Coefficients at every knot, both sides: leaves (n, 2, ...)."""
-    y = jax.vmap(geometry.state)(sigma)
-    one = lambda y, p: _coefficients(robot, scenario, y, p)
-    return jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, 0))(y, piece)
-
-
-@eqx.filter_jit
 def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
-    """Max-velocity curve, backward and forward pass for one set of required vertices."""
+    """Max-velocity curve, backward and forward pass for one set of required vertices.
+    Intervals of zero length (the padding of `fastest_solution`'s grid, repeated knots at
+    the end, where the robot is at rest) hold the speed and are always admissible."""
     h = jnp.diff(sigma)
+    flat = h <= 0.0
+    h = jnp.where(flat, 1.0, h)
     right = jax.tree.map(lambda x: x[:, 1], coef)
     left = jax.tree.map(lambda x: x[:, 0], coef)
     on_r, on_l = on[:, 1], on[:, 0]
@@ -325,41 +330,255 @@ def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
         return lo, hi
 
     def back(k_next, xs):
-        c_s, c_e, o_s, o_e, hh, um = xs
+        c_s, c_e, o_s, o_e, hh, um, fl = xs
         feasible = lambda u: jnp.less_equal(*window(c_s, c_e, o_s, o_e, hh, u, k_next))
-        k = _bisect_largest(feasible, um)
+        k = jnp.where(fl, jnp.minimum(k_next, um), _bisect_largest(feasible, um))
         return k, k
 
-    _, ks = jax.lax.scan(back, jnp.zeros(()), (starts, ends, on_s, on_e, h, u_max[:-1]),
+    _, ks = jax.lax.scan(back, jnp.zeros(()), (starts, ends, on_s, on_e, h, u_max[:-1], flat),
                          reverse=True)  # fmt: skip
     k = jnp.concatenate([ks, jnp.zeros(1)])
 
     def fwd(u, xs):
-        c_s, c_e, o_s, o_e, hh, k_next = xs
+        c_s, c_e, o_s, o_e, hh, k_here, k_next, fl = xs
         lo, hi = window(c_s, c_e, o_s, o_e, hh, u, k_next)
-        u_next = jnp.clip(u + 2.0 * hh * hi, 0.0, k_next)
-        a = (u_next - u) / (2.0 * hh)
-        return u_next, (u_next, a, lo <= hi)
+        u_next = jnp.where(fl, u, jnp.clip(u + 2.0 * hh * hi, 0.0, k_next))
+        a = jnp.where(fl, 0.0, (u_next - u) / (2.0 * hh))
+        # At u = k_here > 0 (the last interval ended on the backward pass's bound) the window
+        # can be a single point (the largest speed that still stops in time): the backward
+        # pass tested it admissible (a bisection's k > 0 always was), and the same test
+        # compiled in this loop may round it empty by an ulp.
+        tested = (k_here > 0) & (u >= k_here)
+        return u_next, (u_next, a, fl | (lo <= hi) | tested)
 
-    _, (u_next, a, ok) = jax.lax.scan(fwd, jnp.zeros(()), (starts, ends, on_s, on_e, h, k[1:]))
+    xs = (starts, ends, on_s, on_e, h, k[:-1], k[1:], flat)
+    _, (u_next, a, ok) = jax.lax.scan(fwd, jnp.zeros(()), xs)
     u = jnp.concatenate([jnp.zeros(1), u_next])
     return u, a, u_max, k, jnp.all(ok)
 
 
-def _grid(joins: np.ndarray, end: float, n: int) -> np.ndarray:
-    """Uniform grid of ``n`` knots on [0, end] with the joins inside inserted (a join within
-    1e-9 of the spacing of a knot replaces it)."""
-    base = np.linspace(0.0, end, n)
+def _grid(joins, end, n: int):
+    """``n`` uniform knots on [0, end] and one slot per join (``joins``, (nj,)): a join inside
+    (0, end) is a knot of its own, or replaces a uniform knot within 1e-9 of the spacing of
+    it; an unused slot repeats ``end`` (a zero-length interval at the end, `_search`). Sorted:
+    (n + nj,). Shapes depend on ``n`` and the number of joins only."""
+    base = jnp.linspace(0.0, end, n)
     spacing = end / (n - 1)
-    for j in joins:
-        if not 0.0 < j < end:
-            continue
-        near = np.argmin(np.abs(base - j))
-        if abs(base[near] - j) < 1e-9 * spacing:
-            base[near] = j
-        else:
-            base = np.sort(np.append(base, j))
-    return base
+    for j in range(joins.shape[0]):
+        join = joins[j]
+        inside = (join > 0.0) & (join < end)
+        near = jnp.argmin(jnp.abs(base - join))
+        snap = inside & (jnp.abs(base[near] - join) < 1e-9 * spacing)
+        base = base.at[near].set(jnp.where(snap, join, base[near]))
+        joins = joins.at[j].set(jnp.where(inside & ~snap, join, end))
+    return jnp.sort(jnp.concatenate([base, joins]))
+
+
+class FastestStatus:
+    """`FastestSolution.status`: why a fastest profile was or was not found (`MESSAGES`)."""
+
+    FOUND = 0
+    NOT_REACHED = 1  # E does not reach the path's end (the kinematics turns singular first)
+    DISTANCE = 2  # the distance asked for is beyond where the kinematics turns singular
+    NOT_AFFINE = 3  # the loads are not affine in (v^2, a)
+    NO_ACCELERATION = 4  # no admissible acceleration at some knot, even at rest
+    NO_MOTION = 5  # zero admissible speed on some interval
+    NOT_CONVERGED = 6  # the set of low-speed knots still grew after MAX_PASSES searches
+    RESISTANCE = 7  # a resistance on an actuated coordinate moves a friction force
+
+    MESSAGES = {
+        0: "found",
+        1: "E does not reach the path's end (infeasible path?)",
+        2: "the distance lies beyond where the robot's kinematics turns singular",
+        3: "the loads are not affine in (v^2, a)",
+        4: ("no admissible acceleration at some knot: even at rest the loads there exceed mu N, "
+            "lift a wheel or exceed motor_torque_limits (e.g. a drive limit below what "
+            "overcomes the rolling resistance), or a solve failed"),
+        5: "the robot cannot move on some interval (zero admissible speed); check mu and the path",
+        6: f"the set of low-speed knots still grew after {MAX_PASSES} searches",
+        7: ("a resistance on an actuated coordinate moves a friction force (the search takes "
+            "such resistances to be the actuator's to overcome)"),
+    }  # fmt: skip
+
+
+class FastestSolution(eqx.Module):
+    """`fastest_solution`'s result for one (robot, scenario): arrays of a fixed shape (``N =
+    n + rows + 1`` knots for a path table of ``rows`` rows: the uniform grid, then a slot per
+    join; the unused slots repeat the last knot), so that it batches with `jax.vmap`. SI
+    units. The knots in use are the first `count`; past them ``sigma`` and ``t`` repeat
+    their last value and the speed is 0.
+
+    - `sigma` (m), `v` (m/s), `t` (s): the knots; `a` (m/s^2, N - 1): acceleration on each
+      interval; `travel_time` (s): the time at the last knot (NaN unless `status` is FOUND)
+    - `v_max`, `v_stop` (m/s): the maximum-velocity curve and the backward pass
+      (`FastestProfile`); `affinity_residual`; `low_speed` (N, 2, k); `passes`
+    - `status`: a `FastestStatus` code; `reach` (m): the largest distance the geometry allows
+      (where the kinematics turns singular, or the solve's end)
+    """
+
+    sigma: Float[Array, " N"]
+    v: Float[Array, " N"]
+    t: Float[Array, " N"]
+    a: Float[Array, " M"]
+    v_max: Float[Array, " N"]
+    v_stop: Float[Array, " N"]
+    travel_time: Array
+    count: Array
+    affinity_residual: Array
+    low_speed: Array
+    passes: Array
+    status: Array
+    reach: Array
+
+    @property
+    def found(self) -> Array:
+        return self.status == FastestStatus.FOUND
+
+
+def _candidates(robot: AbstractRobot, limited: bool) -> list[bool]:
+    """Which smooth-sign resistances (`smooth_sign_coordinates`) can move a constraint of the
+    search: with motor limits every one (each moves some actuator's moment); else those on
+    coordinates no actuator drives, since a driven coordinate's resistance is its motor's to
+    overcome and leaves the multipliers alone (`fastest_solution` checks that on the
+    coefficients). Without a selection of actuated coordinates, every one."""
+    acted = robot.actuated_coordinates
+    names = robot.coordinate_names
+    if limited or acted is None:
+        return [True] * len(robot.smooth_sign_coordinates)
+    return [names.index(c) not in acted for c in robot.smooth_sign_coordinates]
+
+
+def _motor_limits(robot, motor_torque_limits):
+    """Host check of ``motor_torque_limits`` (concrete values only) as an array (nu,)."""
+    nu = len(robot.actuator_names)
+    if motor_torque_limits is None:
+        return jnp.full(nu, jnp.inf)
+    if isinstance(motor_torque_limits, jax.core.Tracer):
+        return jnp.asarray(motor_torque_limits, dtype=float)
+    limits = np.asarray(motor_torque_limits, dtype=float)
+    if limits.shape != (nu,) or np.any(np.isnan(limits)) or np.any(limits <= 0):
+        raise ValueError(
+            f"fastest_profile: motor_torque_limits must be {nu} numbers > 0 (inf: none), "
+            f"one per actuator {robot.actuator_names}, got {motor_torque_limits!r}"
+        )
+    return jnp.asarray(limits)
+
+
+def fastest_solution(
+    robot: AbstractRobot,
+    scenario: Scenario,
+    settings: SolverSettings,
+    n: int = 2001,
+    margin=1e-3,
+    distance=None,
+    v_cap=5.0,
+    motor_torque_limits=None,
+) -> FastestSolution:
+    """The fastest slip-safe profile as a pure function: `fastest_profile`'s method and
+    arguments (``n`` static; every other number may be traced), whose failures are a
+    `FastestSolution.status` rather than an exception, so that it compiles once and batches
+    with `jax.vmap` over robots, paths (as tables of a fixed number of rows,
+    `nonholo.Path.table`), friction coefficients, margins and limits. The low-speed
+    searches run in a `jax.lax.while_loop` of at most `MAX_PASSES`."""
+    _check_robot(robot)
+    limits = _motor_limits(robot, motor_torque_limits)
+    margin = jnp.asarray(margin, dtype=float)
+    limits = limits * robot.gear_ratios() * (1.0 - margin)
+    path = scenario.path
+    reach = 2.0 * path.length + 10.0
+    geometry = solve_path_geometry(robot, path, reach, settings)
+    joins = geometry.joins
+    limit = jnp.minimum(geometry.sigma_stop, reach)
+    # where E reaches the path's end: the last row's join (a table's padding rows after it
+    # report joins that E never reaches)
+    last = path.count - 1 if hasattr(path, "count") else len(path.segments) - 1
+    end_E = jnp.where(joins[last] < reach, joins[last], jnp.nan)
+    end = end_E if distance is None else jnp.asarray(distance, dtype=float)
+    reached = jnp.isfinite(end) & (end > 0)
+    within = end <= limit
+    end = jnp.where(reached & within, end, 1.0)  # a placeholder grid where there is no answer
+    sigma = _grid(joins[:-1], end, n)
+    is_join = jnp.any(sigma[:, None] == joins[None, :], axis=1)
+    piece_r = geometry.piece(sigma, False)
+    piece_l = jnp.where(is_join, geometry.piece(sigma, True), piece_r)
+    pieces = jnp.stack([piece_l, piece_r], 1)
+    y = jax.vmap(geometry.state)(sigma)
+    one = lambda y, p: _coefficients(robot, scenario, y, p)
+    coef = jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, 0))(y, pieces)
+    residual = jnp.max(coef.residual)
+    k = coef.z1.shape[-1]
+    # resistances that move a friction force at all (a driven coordinate's goes to its motor);
+    # with a motor limit, also those that move an actuator's moment
+    scale = jnp.max(jnp.abs(coef.N[:, :, 0])) + 1e-300
+    active = jnp.max(jnp.abs(coef.Pj), axis=(0, 1, 3, 4)) > 1e-12 * scale  # (k,)
+    if motor_torque_limits is not None:
+        active = active | (jnp.max(jnp.abs(coef.Uj), axis=(0, 1, 3)) > 1e-12)
+    # The vertices are structure: the on/off combinations of the resistances that can be
+    # active (`_candidates`: all with motor limits, else those of unactuated coordinates);
+    # the others stay on. A vertex with a coordinate off is required only where that
+    # coordinate is flagged low-speed, and only active ones are flagged.
+    cand = _candidates(robot, motor_torque_limits is not None)
+    leak = jnp.any(active & ~jnp.asarray(cand))
+    verts = np.ones((2 ** sum(cand), k))
+    for r, combo in enumerate(itertools.product((1.0, 0.0), repeat=sum(cand))):
+        verts[r, np.flatnonzero(cand)] = combo
+    verts = jnp.asarray(verts)
+    z1 = jnp.abs(coef.z1)  # (N, 2, k)
+    width = SATURATED_WIDTHS * robot.sign_width
+    # a rate that changes sign between two knots passes through zero: both knots flagged
+    sgn = jnp.sign(coef.z1)
+    flip = sgn[1:, 0] != sgn[:-1, 1]
+    low = jnp.zeros(z1.shape, bool)
+    low = low.at[:-1, 1].set(flip).at[1:, 0].set(low[1:, 0] | flip)
+    low = low & active
+    mu = robot.mu * (1.0 - margin)
+    u_cap = jnp.asarray(v_cap, dtype=float) ** 2
+
+    def search(low):
+        return _search(coef, _vertices(low, verts), mu, limits, sigma, u_cap)
+
+    def cond(state):
+        return ~state[2]
+
+    def body(state):
+        low, passes, _, _, _ = state
+        out = search(low)
+        v = jnp.sqrt(jnp.maximum(out[0], 0.0))
+        grown = low | ((z1 * v[:, None, None] < width) & active)
+        settled = jnp.array_equal(grown, low)
+        done = settled | (passes + 1 >= MAX_PASSES)
+        return jnp.where(done, low, grown), passes + 1, done, settled, out
+
+    # as the host loop did: search, grow the low-speed set from the speeds found, and search
+    # again until it no longer grows; the carry holds the last search's result
+    out0 = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(search, low))
+    no = jnp.asarray(False)
+    low, passes, _, settled, out = jax.lax.while_loop(
+        cond, body, (low, jnp.asarray(0), no, no, out0))  # fmt: skip
+    u, a, u_max, kk, ok = out
+    v = jnp.sqrt(jnp.maximum(u, 0.0))
+    h = jnp.diff(sigma)
+    vs = v[:-1] + v[1:]
+    flat = h <= 0.0
+    moving = jnp.all(flat | (vs > 0))
+    dt = jnp.where(flat, 0.0, 2.0 * h / jnp.where(vs > 0, vs, 1.0))
+    t = jnp.concatenate([jnp.zeros(1), jnp.cumsum(dt)])
+    status = jnp.select(
+        [~reached, ~within, ~(residual <= AFFINE_RTOL), leak, ~ok, ~moving, ~settled],
+        [FastestStatus.NOT_REACHED, FastestStatus.DISTANCE, FastestStatus.NOT_AFFINE,
+         FastestStatus.RESISTANCE, FastestStatus.NO_ACCELERATION, FastestStatus.NO_MOTION,
+         FastestStatus.NOT_CONVERGED],
+        FastestStatus.FOUND,
+    )  # fmt: skip
+    count = jnp.sum(sigma < end) + 1
+    return FastestSolution(
+        sigma=sigma, v=v, t=t, a=a, v_max=jnp.sqrt(u_max), v_stop=jnp.sqrt(kk),
+        travel_time=jnp.where(status == FastestStatus.FOUND, t[-1], jnp.nan), count=count,
+        affinity_residual=residual, low_speed=low, passes=passes, status=status, reach=limit,
+    )  # fmt: skip
+
+
+_fastest_solution = eqx.filter_jit(fastest_solution)
 
 
 def fastest_profile(
@@ -384,7 +603,10 @@ def fastest_profile(
       the joint over its gear ratio), in the order of ``robot.actuator_names``; > 0, inf for
       none; None (default): no limit. They are linear in (v^2, a) too, and get the margin
 
-    Host-side driver (compiles two programs); not itself jittable."""
+    Host-side: checks its arguments, runs the compiled `fastest_solution` (one program per
+    grid size and path table size) and raises `ValueError` with the reason where it finds
+    no profile. `fastest_solution` is the same method as a pure function (for `jax.jit` and
+    `jax.vmap`)."""
     _check_robot(robot)
     if not isinstance(n, int) or not 3 <= n <= 200_001:
         raise ValueError(f"fastest_profile: n must be an integer in [3, 200001], got {n!r}")
@@ -392,94 +614,34 @@ def fastest_profile(
         raise ValueError(f"fastest_profile: margin must lie in [0, 0.5), got {margin}")
     if not 0.0 < v_cap <= 100.0:
         raise ValueError(f"fastest_profile: v_cap must lie in (0, 100] m/s, got {v_cap}")
-    nu = len(robot.actuator_names)
-    if motor_torque_limits is None:
-        limits = np.full(nu, np.inf)
-    else:
-        limits = np.asarray(motor_torque_limits, dtype=float)
-        if limits.shape != (nu,) or np.any(np.isnan(limits)) or np.any(limits <= 0):
-            raise ValueError(
-                f"fastest_profile: motor_torque_limits must be {nu} numbers > 0 (inf: none), "
-                f"one per actuator {robot.actuator_names}, got {motor_torque_limits!r}"
-            )
-    limits = jnp.asarray(limits * np.asarray(robot.gear_ratios()) * (1.0 - margin))
+    limits = None if motor_torque_limits is None else _motor_limits(robot, motor_torque_limits)
     path = scenario.path
-    reach = 2.0 * float(path.length) + 10.0
-    geometry = _solve(robot, path, reach, settings)
-    joins = np.asarray(geometry.joins)
-    stop = float(geometry.sigma_stop)
-    end_E = float(joins[-1]) if joins[-1] < reach else math.nan
-    end = end_E if distance is None else float(distance)
-    if not np.isfinite(end) or end <= 0:
-        raise ValueError("fastest_profile: E does not reach the path's end (infeasible path?)")
-    if not end <= min(stop, reach):
+    table = path.table(path_rows(len(path.segments))) if hasattr(path, "segments") else path
+    number = lambda x: jnp.asarray(float(x))  # noqa: E731 (an input, not a new program)
+    sol = _fastest_solution(robot, Scenario(table, scenario.profile), settings, n,
+                            number(margin), None if distance is None else number(distance),
+                            number(v_cap), limits)  # fmt: skip
+    status = int(sol.status)
+    if status == FastestStatus.DISTANCE:
         raise ValueError(
-            f"fastest_profile: distance must lie in (0, {min(stop, reach):g}] m (the robot's "
-            f"kinematics turns singular beyond), got {end:g}"
+            f"fastest_profile: distance must lie in (0, {float(sol.reach):g}] m (the robot's "
+            f"kinematics turns singular beyond), got {distance:g}"
         )
-    sigma = _grid(joins, end, n)
-    is_join = np.isin(sigma, joins)
-    piece_r = np.asarray(geometry.piece(jnp.asarray(sigma), False))
-    piece_l = np.where(is_join, np.asarray(geometry.piece(jnp.asarray(sigma), True)), piece_r)
-    pieces = jnp.asarray(np.stack([piece_l, piece_r], 1))
-    coef = _coefficients_on_grid(robot, scenario, geometry, jnp.asarray(sigma), pieces)
-    residual = float(jnp.max(coef.residual))
-    if not residual <= AFFINE_RTOL:
+    if status == FastestStatus.NOT_AFFINE:
         raise ValueError(
             f"fastest_profile: the loads of {type(robot).__name__} are not affine in (v^2, a) "
-            f"(relative residual {residual:.3g} > {AFFINE_RTOL:g}); the method needs them so"
+            f"(relative residual {float(sol.affinity_residual):.3g} > {AFFINE_RTOL:g}); the "
+            "method needs them so"
         )
-    k = coef.z1.shape[-1]
-    # resistances that move a friction force at all (a driven coordinate's goes to its motor)
-    pj = np.asarray(coef.Pj)
-    scale = float(np.max(np.abs(np.asarray(coef.N[:, :, 0])))) + 1e-300
-    active = [j for j in range(k) if np.max(np.abs(pj[:, :, j])) > 1e-12 * scale]
-    if motor_torque_limits is not None:  # a resistance moves the moments of its actuator
-        uj = np.abs(np.asarray(coef.Uj))
-        active = sorted(set(active) | {j for j in range(k) if np.max(uj[:, :, j]) > 1e-12})
-    verts = np.ones((2 ** len(active), k))
-    for r, combo in enumerate(itertools.product((1.0, 0.0), repeat=len(active))):
-        verts[r, active] = combo
-    verts = jnp.asarray(verts)
-    z1 = np.abs(np.asarray(coef.z1))  # (n, 2, k)
-    width = SATURATED_WIDTHS * float(robot.sign_width)
-    # a rate that changes sign between two knots passes through zero: both knots flagged
-    sgn = np.sign(np.asarray(coef.z1))
-    flip = sgn[1:, 0] != sgn[:-1, 1]
-    low = np.zeros(z1.shape, bool)
-    low[:-1, 1] |= flip
-    low[1:, 0] |= flip
-    mu = robot.mu * (1.0 - margin)
-    u_cap = jnp.asarray(v_cap**2)
-    sig = jnp.asarray(sigma)
-    passes = 0
-    while True:
-        passes += 1
-        on = _vertices(jnp.asarray(low), verts)
-        u, a, u_max, kk, ok = _search(coef, on, mu, limits, sig, u_cap)
-        v = np.sqrt(np.maximum(np.asarray(u), 0.0))
-        grown = low.copy()
-        grown[:, :, active] |= z1[:, :, active] * v[:, None, None] < width
-        if np.array_equal(grown, low) or passes >= MAX_PASSES:
-            break
-        low = grown
-    if not bool(ok):
-        raise ValueError(
-            "fastest_profile: no admissible acceleration at some knot: even at rest the loads "
-            "there exceed mu N, lift a wheel or exceed motor_torque_limits (e.g. a drive limit "
-            "below what overcomes the rolling resistance), or a solve failed"
-        )
-    h = np.diff(sigma)
-    vs = v[:-1] + v[1:]
-    if np.any(vs <= 0):
-        raise ValueError("fastest_profile: the robot cannot move on some interval (zero "
-                         "admissible speed); check mu and the path")  # fmt: skip
-    t = np.concatenate([[0.0], np.cumsum(2.0 * h / vs)])
-    profile = KnotProfile(t, v)
+    if status not in (FastestStatus.FOUND, FastestStatus.NOT_CONVERGED):
+        raise ValueError(f"fastest_profile: {FastestStatus.MESSAGES[status]}")
+    m = int(sol.count)
+    t, v = np.asarray(sol.t)[:m], np.asarray(sol.v)[:m]
     return FastestProfile(
-        profile=profile, travel_time=jnp.asarray(t[-1]), sigma=sig, a=a,
-        v_max=jnp.sqrt(u_max), v_stop=jnp.sqrt(kk), affinity_residual=jnp.asarray(residual),
-        low_speed=jnp.asarray(low), passes=passes,
+        profile=KnotProfile(t, v), travel_time=jnp.asarray(t[-1]), sigma=sol.sigma[:m],
+        a=sol.a[: m - 1], v_max=sol.v_max[:m], v_stop=sol.v_stop[:m],
+        affinity_residual=sol.affinity_residual, low_speed=sol.low_speed[:m],
+        passes=int(sol.passes), status=status,
     )  # fmt: skip
 
 
