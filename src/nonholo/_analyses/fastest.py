@@ -464,22 +464,33 @@ def _motor_limits(robot, motor_torque_limits):
     return jnp.asarray(limits)
 
 
-def fastest_solution(
-    robot: AbstractRobot,
-    scenario: Scenario,
-    settings: SolverSettings,
-    n: int = 2001,
-    margin=1e-3,
-    distance=None,
-    v_cap=5.0,
-    motor_torque_limits=None,
-) -> FastestSolution:
-    """The fastest slip-safe profile as a pure function: `fastest_profile`'s method and
-    arguments (``n`` static; every other number may be traced), whose failures are a
-    `FastestSolution.status` rather than an exception, so that it compiles once and batches
-    with `jax.vmap` over robots, paths (as tables of a fixed number of rows,
-    `nonholo.Path.table`), friction coefficients, margins and limits. The low-speed
-    searches run in a `jax.lax.while_loop` of at most `MAX_PASSES`."""
+class _Problem(eqx.Module):
+    """What the passes of `fastest_solution` search, as `_problem` sets it up: the grid
+    `sigma` (N,), the affine coefficients `coef` at each knot side (leaves (N, 2, ...)), the
+    on/off `verts` of the resistances (nv, k), the `active` ones (k,), the initial low-speed
+    flags `low` (N, 2, k), the cones' `mu` and the motors' `limits` (margin included), the
+    bracket `u_cap` of v^2, the low-speed `width`, and the checks (`reached`, `within`,
+    `residual`, `leak`), `reach` and `end` (m)."""
+
+    sigma: Array
+    coef: _Coefficients
+    verts: Array
+    active: Array
+    low: Array
+    mu: Array
+    limits: Array
+    u_cap: Array
+    width: Array
+    reached: Array
+    within: Array
+    residual: Array
+    leak: Array
+    reach: Array
+    end: Array
+
+
+def _problem(robot, scenario, settings, n, margin, distance, v_cap, motor_torque_limits):
+    """The grid and the cones of `fastest_solution` (its arguments), before any search."""
     _check_robot(robot)
     limits = _motor_limits(robot, motor_torque_limits)
     margin = jnp.asarray(margin, dtype=float)
@@ -524,7 +535,7 @@ def fastest_solution(
         verts[r, np.flatnonzero(cand)] = combo
     verts = jnp.asarray(verts)
     z1 = jnp.abs(coef.z1)  # (N, 2, k)
-    width = SATURATED_WIDTHS * robot.sign_width
+    width = jnp.asarray(SATURATED_WIDTHS * robot.sign_width, dtype=float)
     # a rate that changes sign between two knots passes through zero: both knots flagged
     sgn = jnp.sign(coef.z1)
     flip = sgn[1:, 0] != sgn[:-1, 1]
@@ -533,9 +544,34 @@ def fastest_solution(
     low = low & active
     mu = robot.mu * (1.0 - margin)
     u_cap = jnp.asarray(v_cap, dtype=float) ** 2
+    return _Problem(sigma=sigma, coef=coef, verts=verts, active=active, low=low, mu=mu,
+                    limits=limits, u_cap=u_cap, width=width, reached=reached, within=within,
+                    residual=residual, leak=leak, reach=limit, end=end)  # fmt: skip
+
+
+def fastest_solution(
+    robot: AbstractRobot,
+    scenario: Scenario,
+    settings: SolverSettings,
+    n: int = 2001,
+    margin=1e-3,
+    distance=None,
+    v_cap=5.0,
+    motor_torque_limits=None,
+) -> FastestSolution:
+    """The fastest slip-safe profile as a pure function: `fastest_profile`'s method and
+    arguments (``n`` static; every other number may be traced), whose failures are a
+    `FastestSolution.status` rather than an exception, so that it compiles once and batches
+    with `jax.vmap` over robots, paths (as tables of a fixed number of rows,
+    `nonholo.Path.table`), friction coefficients, margins and limits. The low-speed
+    searches run in a `jax.lax.while_loop` of at most `MAX_PASSES`."""
+    pb = _problem(robot, scenario, settings, n, margin, distance, v_cap, motor_torque_limits)
+    sigma, coef, verts, active = pb.sigma, pb.coef, pb.verts, pb.active
+    mu, limits = pb.mu, pb.limits
+    z1, width, low = jnp.abs(coef.z1), pb.width, pb.low
 
     def search(low):
-        return _search(coef, _vertices(low, verts), mu, limits, sigma, u_cap)
+        return _search(coef, _vertices(low, verts), mu, limits, sigma, pb.u_cap)
 
     def cond(state):
         return ~state[2]
@@ -564,17 +600,18 @@ def fastest_solution(
     dt = jnp.where(flat, 0.0, 2.0 * h / jnp.where(vs > 0, vs, 1.0))
     t = jnp.concatenate([jnp.zeros(1), jnp.cumsum(dt)])
     status = jnp.select(
-        [~reached, ~within, ~(residual <= AFFINE_RTOL), leak, ~ok, ~moving, ~settled],
+        [~pb.reached, ~pb.within, ~(pb.residual <= AFFINE_RTOL), pb.leak, ~ok, ~moving,
+         ~settled],
         [FastestStatus.NOT_REACHED, FastestStatus.DISTANCE, FastestStatus.NOT_AFFINE,
          FastestStatus.RESISTANCE, FastestStatus.NO_ACCELERATION, FastestStatus.NO_MOTION,
          FastestStatus.NOT_CONVERGED],
         FastestStatus.FOUND,
     )  # fmt: skip
-    count = jnp.sum(sigma < end) + 1
+    count = jnp.sum(sigma < pb.end) + 1
     return FastestSolution(
         sigma=sigma, v=v, t=t, a=a, v_max=jnp.sqrt(u_max), v_stop=jnp.sqrt(kk),
         travel_time=jnp.where(status == FastestStatus.FOUND, t[-1], jnp.nan), count=count,
-        affinity_residual=residual, low_speed=low, passes=passes, status=status, reach=limit,
+        affinity_residual=pb.residual, low_speed=low, passes=passes, status=status, reach=pb.reach,
     )  # fmt: skip
 
 
