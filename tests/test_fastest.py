@@ -236,3 +236,37 @@ def test_envelope_verb_writes_fastest_profiles(tmp_path):
     assert (tmp_path / "o" / "fastest.png").is_file()
     got = scenario_from_dict(tomllib.loads(files[0].read_text()))
     assert float(got.scenario.profile.duration) == pytest.approx(times[0], rel=1e-9)
+
+
+@pytest.mark.slow  # one compile per robot (~45 s each on 2 cores)
+@pytest.mark.parametrize("kind", ["three_wheel", "two_wheel"])
+def test_travel_time_gradients_against_central_differences(kind):
+    # dT*/d(mu, R1, m1, h_z) in forward mode (the bisections' implicit derivatives, the
+    # geometry solve's ForwardMode) against central differences of T* itself, step 1e-4
+    # relative. Measured (n = 201): C80 within 6e-6, Pioneer within 2.3e-6; a step of 1e-5
+    # straddles a switch of the Pioneer's binding constraint in h_z.
+    import diffrax as dfx
+
+    settings = eqx.tree_at(lambda s: s.adjoint, SETTINGS, dfx.ForwardMode())
+    base = nh.robocar_c80(h_z=0.2) if kind == "three_wheel" else nh.pioneer_2dx(mu=0.2)
+    h_z = 0.2 if kind == "three_wheel" else 0.05
+
+    def travel_time(theta):
+        mu, R1, m1, hz = theta
+        robot = eqx.tree_at(lambda r: (r.mu, r.m1, r.h_z), base, (mu, m1, hz))
+        sc = nh.paper_scenario(R1=R1)
+        return fastest_solution(robot, nh.Scenario(sc.path.table(8), sc.profile), settings,
+                                201).travel_time  # fmt: skip
+
+    # one program for the value and the four derivatives, evaluated at theta and beside it
+    both = jax.jit(lambda th: jax.vmap(lambda t: jax.jvp(travel_time, (th,), (t,)))(jnp.eye(4)))
+    theta = jnp.array([float(base.mu), 2.0, float(base.m1), h_z])
+    T, dT = both(theta)
+    assert np.all(np.isfinite(np.asarray(dT)))
+    for i, name in enumerate(["mu", "R1", "m1", "h_z"]):
+        d = 1e-4 * float(theta[i])
+        e = jnp.zeros(4).at[i].set(d)
+        fd = (float(both(theta + e)[0][0]) - float(both(theta - e)[0][0])) / (2 * d)
+        assert float(dT[i]) == pytest.approx(fd, rel=1e-4, abs=1e-9), name
+    # more grip, shorter time
+    assert float(dT[0]) < 0

@@ -130,6 +130,20 @@ def _check_robot(robot: AbstractRobot) -> None:
 
 
 # -- closed-form intervals of the acceleration ------------------------------------------------
+@jax.custom_jvp
+def _bound(x):
+    """An interval's end, whose derivative is 0 where it is infinite (no bound): the
+    quotients that give an infinite end would otherwise carry inf * 0 = NaN into the
+    derivatives wherever forward mode carries explicit zero tangents (`jax.jacfwd`)."""
+    return x
+
+
+@_bound.defjvp
+def _bound_jvp(primals, tangents):
+    (x,), (t,) = primals, tangents
+    return x, jnp.where(jnp.isfinite(x), t, jnp.zeros_like(t))
+
+
 def linear_interval(c0, c1) -> tuple[Array, Array]:
     """The interval of ``a`` with ``c0 + a c1 >= 0`` as (lo, hi); empty as lo > hi."""
     inf = jnp.inf
@@ -137,7 +151,7 @@ def linear_interval(c0, c1) -> tuple[Array, Array]:
     root = -c0 / safe
     lo = jnp.where(c1 > 0, root, jnp.where((c1 == 0) & (c0 < 0), inf, -inf))
     hi = jnp.where(c1 < 0, root, jnp.where((c1 == 0) & (c0 < 0), -inf, inf))
-    return lo, hi
+    return _bound(lo), _bound(hi)
 
 
 def cone_interval(P, D, m0, m1) -> tuple[Array, Array]:
@@ -158,7 +172,7 @@ def cone_interval(P, D, m0, m1) -> tuple[Array, Array]:
     B = 2.0 * (jnp.sum(P * D, -1) - m0 * m1)
     C = jnp.sum(P * P, -1) - m0**2
     disc = B**2 - 4.0 * A * C
-    sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+    sq = _root(disc)
     qq = -0.5 * (B + jnp.where(B >= 0, sq, -sq))
     nz = lambda x: jnp.where(x != 0, x, 1.0)
     r1 = jnp.where(A != 0, qq / nz(A), inf)
@@ -176,7 +190,7 @@ def cone_interval(P, D, m0, m1) -> tuple[Array, Array]:
     lo = jnp.where(A > 0, lo_p, jnp.where(A < 0, lo_n, lo_z))
     hi = jnp.where(A > 0, hi_p, jnp.where(A < 0, hi_n, hi_z))
     hl_lo, hl_hi = linear_interval(m0, m1)
-    return jnp.maximum(lo, hl_lo), jnp.minimum(hi, hl_hi)
+    return _bound(jnp.maximum(lo, hl_lo)), _bound(jnp.minimum(hi, hl_hi))
 
 
 # -- affine coefficients ----------------------------------------------------------------------
@@ -267,22 +281,43 @@ def _interval(c: _Coefficients, on: Array, mu, limits, u, e) -> tuple[Array, Arr
     lo = jnp.max(jnp.where(need[:, None], lo, -jnp.inf))
     hi = jnp.min(jnp.where(need[:, None], hi, jnp.inf))
     tlo, thi = linear_interval(T[0] + u * T[1], T[2] + e * T[1])
-    return jnp.maximum(lo, jnp.max(tlo)), jnp.minimum(hi, jnp.min(thi))
+    return _bound(jnp.maximum(lo, jnp.max(tlo))), _bound(jnp.minimum(hi, jnp.min(thi)))
 
 
-def _bisect_largest(feasible, hi) -> Array:
-    """Largest u in [0, hi] with ``feasible(u)`` (feasible at 0 assumed, down-closed);
-    the result is always a tested feasible value (or 0)."""
+def _largest(gap, hi, *args) -> Array:
+    """Largest u in [0, hi] with ``gap(u, *args) >= 0`` (the width of an admissible interval
+    of the acceleration; admissible at 0 assumed, the admissible u an interval from 0), by
+    bisection on values with their derivatives stopped: the result is always a tested
+    admissible value (or 0).
+
+    Its derivative with respect to ``args`` (and ``hi``) is the implicit one: where ``hi``
+    is admissible, ``hi``'s; else that of the root of ``gap(u) = 0``, ``-gap_args / gap_u``
+    at the bisection's value (one Newton step whose value is discarded), so that the search
+    differentiates in forward mode (`jax.jvp`, `jax.jacfwd`) without differentiating its
+    loop. A root at 0, or one where ``gap`` does not fall, has none."""
+    fixed = jax.lax.stop_gradient(args)
+    hi_c = jax.lax.stop_gradient(hi)
 
     def body(_, lohi):
         lo, hi_ = lohi
         mid = 0.5 * (lo + hi_)
-        ok = feasible(mid)
+        ok = gap(mid, *fixed) >= 0.0
         return jnp.where(ok, mid, lo), jnp.where(ok, hi_, mid)
 
-    top = feasible(hi)
-    lo, _ = jax.lax.fori_loop(0, BISECTIONS, body, (jnp.zeros_like(hi), hi))
-    return jnp.where(top, hi, lo)
+    top = gap(hi_c, *fixed) >= 0.0
+    lo, _ = jax.lax.fori_loop(0, BISECTIONS, body, (jnp.zeros_like(hi_c), hi_c))
+    g = gap(lo, *args)  # carries the derivatives of args
+    _, slope = jax.jvp(lambda u: gap(u, *fixed), (lo,), (jnp.ones_like(lo),))
+    falls = (slope < 0) & jnp.isfinite(slope) & (lo > 0)
+    root = lo - (g - jax.lax.stop_gradient(g)) / jnp.where(falls, slope, -1.0)
+    return jnp.where(top, hi, jnp.where(falls, root, lo))
+
+
+def _root(u):
+    """sqrt(max(u, 0)) with the derivative 0 where u <= 0 (a speed at rest: its square's
+    derivative is 0 there too)."""
+    pos = u > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, u, 1.0)), 0.0)
 
 
 def _vertices(on_mask, verts):
@@ -304,13 +339,13 @@ def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
     left = jax.tree.map(lambda x: x[:, 0], coef)
     on_r, on_l = on[:, 1], on[:, 0]
 
-    def at_knot(cr, cl, onr, onl):
-        def feasible(u):
-            lo1, hi1 = _interval(cr, onr, mu, limits, u, 0.0)
-            lo2, hi2 = _interval(cl, onl, mu, limits, u, 0.0)
-            return jnp.maximum(lo1, lo2) <= jnp.minimum(hi1, hi2)
+    def knot_gap(u, cr, cl, onr, onl, mu, limits):
+        lo1, hi1 = _interval(cr, onr, mu, limits, u, 0.0)
+        lo2, hi2 = _interval(cl, onl, mu, limits, u, 0.0)
+        return jnp.minimum(hi1, hi2) - jnp.maximum(lo1, lo2)
 
-        return _bisect_largest(feasible, u_cap)
+    def at_knot(cr, cl, onr, onl):
+        return _largest(knot_gap, u_cap, cr, cl, onr, onl, mu, limits)
 
     u_max = jax.vmap(at_knot)(right, left, on_r, on_l)
     take = lambda tree, sl: jax.tree.map(lambda x: x[sl], tree)  # noqa: E731
@@ -322,17 +357,24 @@ def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
     starts, ends = take(both, slice(0, -1)), take(both, slice(1, None))
     on_s, on_e = on_both[:-1], on_both[1:]
 
-    def window(c_s, c_e, o_s, o_e, hh, u, k_next):
+    def window(c_s, c_e, o_s, o_e, hh, u, k_next, mu=mu, limits=limits):
         lo1, hi1 = jax.vmap(lambda c, o: _interval(c, o, mu, limits, u, 0.0))(c_s, o_s)
         lo2, hi2 = jax.vmap(lambda c, o: _interval(c, o, mu, limits, u, 2.0 * hh))(c_e, o_e)
         lo = jnp.maximum(jnp.maximum(jnp.max(lo1), jnp.max(lo2)), -u / (2.0 * hh))
         hi = jnp.minimum(jnp.minimum(jnp.min(hi1), jnp.min(hi2)), (k_next - u) / (2.0 * hh))
         return lo, hi
 
+    def window_gap(u, c_s, c_e, o_s, o_e, hh, k_next, mu, limits):
+        lo, hi = window(c_s, c_e, o_s, o_e, hh, u, k_next, mu, limits)
+        return hi - lo
+
     def back(k_next, xs):
         c_s, c_e, o_s, o_e, hh, um, fl = xs
-        feasible = lambda u: jnp.less_equal(*window(c_s, c_e, o_s, o_e, hh, u, k_next))
-        k = jnp.where(fl, jnp.minimum(k_next, um), _bisect_largest(feasible, um))
+        k = jnp.where(
+            fl,
+            jnp.minimum(k_next, um),
+            _largest(window_gap, um, c_s, c_e, o_s, o_e, hh, k_next, mu, limits),
+        )
         return k, k
 
     _, ks = jax.lax.scan(back, jnp.zeros(()), (starts, ends, on_s, on_e, h, u_max[:-1], flat),
@@ -579,7 +621,7 @@ def fastest_solution(
     def body(state):
         low, passes, _, _, _ = state
         out = search(low)
-        v = jnp.sqrt(jnp.maximum(out[0], 0.0))
+        v = _root(out[0])
         grown = low | ((z1 * v[:, None, None] < width) & active)
         settled = jnp.array_equal(grown, low)
         done = settled | (passes + 1 >= MAX_PASSES)
@@ -592,7 +634,7 @@ def fastest_solution(
     low, passes, _, settled, out = jax.lax.while_loop(
         cond, body, (low, jnp.asarray(0), no, no, out0))  # fmt: skip
     u, a, u_max, kk, ok = out
-    v = jnp.sqrt(jnp.maximum(u, 0.0))
+    v = _root(u)
     h = jnp.diff(sigma)
     vs = v[:-1] + v[1:]
     flat = h <= 0.0
@@ -609,7 +651,7 @@ def fastest_solution(
     )  # fmt: skip
     count = jnp.sum(sigma < pb.end) + 1
     return FastestSolution(
-        sigma=sigma, v=v, t=t, a=a, v_max=jnp.sqrt(u_max), v_stop=jnp.sqrt(kk),
+        sigma=sigma, v=v, t=t, a=a, v_max=_root(u_max), v_stop=_root(kk),
         travel_time=jnp.where(status == FastestStatus.FOUND, t[-1], jnp.nan), count=count,
         affinity_residual=pb.residual, low_speed=low, passes=passes, status=status, reach=pb.reach,
     )  # fmt: skip
