@@ -151,6 +151,21 @@ def test_derivative_inputs_of_every_kind_of_name():
     assert parameter_columns(plan, []).shape == (4, 0)
 
 
+def test_fastest_options_have_no_cap_on_points_and_name_a_bad_key():
+    from nonholo._errors import ConfigError
+    from nonholo._files.sweep_file import sweep_from_dict
+    from nonholo._runners.envelope_grid import envelope_options
+
+    axes = [{"param": "robot.mu", "start": 0.1, "stop": 0.8, "num": 100}]
+    plan = sweep_from_dict({**_LOOKUP_CONFIG, "axes": axes,
+                            "envelope": {"fastest": True}})  # fmt: skip
+    opts = envelope_options(plan)  # 100 points: one batched program, no cap
+    assert plan.num_runs == 100 and opts["fastest"] and not opts["fastest_scenarios"]
+    bad = sweep_from_dict({**_LOOKUP_CONFIG, "envelope": {"fastest_scenarios": "yes"}})
+    with pytest.raises(ConfigError, match="envelope.fastest_scenarios: must be true or false"):
+        envelope_options(bad)
+
+
 @pytest.mark.heavy  # two compiles (values, then the reverse pass): 5-6 min on 2 cores
 def test_envelope_of_path_and_knot_names_and_the_peak_of_each_points_profile(tmp_path, monkeypatch):
     """`nonholo envelope` with derivatives in path.x0, profile.v.1 and profile.t.2 (which

@@ -224,7 +224,8 @@ def test_envelope_verb_writes_fastest_profiles(tmp_path):
     text = text.replace("start = 0.1\nstop = 0.8\nnum = 8", "start = 0.2\nstop = 0.2\nnum = 1")
     assert text.count("num = ") == 2 and "num = 12" not in text and "num = 8" not in text
     text = text.replace('derivatives = ["robot.mu", "path.segments.1.radius"]',
-                        "derivatives = []\nfastest = true\nfastest_points = 201")  # fmt: skip
+                        "derivatives = []\nfastest = true\nfastest_points = 201\n"
+                        "fastest_scenarios = true")  # fmt: skip
     (tmp_path / "c.toml").write_text(text)
     r = _cli("envelope", str(tmp_path / "c.toml"), "--out", str(tmp_path / "o"), cwd=tmp_path)
     assert r.returncode == 0, r.stderr

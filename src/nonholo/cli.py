@@ -390,9 +390,10 @@ def envelope(
 
     At each point: which wheel and friction component bind, where and when, and
     d v*/d(parameter) for the parameters the \\[envelope] table names. Writes
-    OUT/envelope.zarr, OUT/v_star.png, OUT/v_star_map.png; with `fastest = true` also
-    OUT/fastest/<point>.toml (the time-optimal slip-safe profile of each point, a scenario
-    file) and OUT/fastest.png."""
+    OUT/envelope.zarr, OUT/v_star.png, OUT/v_star_map.png; with `fastest = true` also the
+    time-optimal slip-safe profile of each point (its travel time in envelope.zarr,
+    OUT/fastest.png; with `fastest_scenarios = true` each as OUT/fastest/<point>.toml, a
+    scenario file)."""
     if not config.is_file():
         _fail(f"CONFIG: no such file: {config}")
     if out_dir.exists() and not out_dir.is_dir():

@@ -714,13 +714,19 @@ def fastest_profile(
         )
     if status not in (FastestStatus.FOUND, FastestStatus.NOT_CONVERGED):
         raise ValueError(f"fastest_profile: {FastestStatus.MESSAGES[status]}")
+    return profile_of(sol)
+
+
+def profile_of(sol: FastestSolution) -> FastestProfile:
+    """The `FastestProfile` of one (unbatched) `FastestSolution` whose status is FOUND or
+    NOT_CONVERGED: its first `count` knots (host side)."""
     m = int(sol.count)
     t, v = np.asarray(sol.t)[:m], np.asarray(sol.v)[:m]
     return FastestProfile(
         profile=KnotProfile(t, v), travel_time=jnp.asarray(t[-1]), sigma=sol.sigma[:m],
         a=sol.a[: m - 1], v_max=sol.v_max[:m], v_stop=sol.v_stop[:m],
         affinity_residual=sol.affinity_residual, low_speed=sol.low_speed[:m],
-        passes=int(sol.passes), status=status,
+        passes=int(sol.passes), status=int(sol.status),
     )  # fmt: skip
 
 

@@ -89,6 +89,7 @@ ENVELOPE_KEYS = (
     "fastest",
     "fastest_points",
     "fastest_margin",
+    "fastest_scenarios",
 )
 
 _LABEL = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*$")
@@ -172,6 +173,7 @@ class EnvelopeSection(_Strict):
     fastest: Any = None
     fastest_points: Any = None
     fastest_margin: Any = None
+    fastest_scenarios: Any = None
 
 
 class SweepSpec(_Strict):

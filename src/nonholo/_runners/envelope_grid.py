@@ -35,9 +35,8 @@ from .._model.params import SPEED_SCALE, apply, classify, current_value, units, 
 
 ENVELOPE_DEFAULTS = {"speed": SPEED_SCALE, "lower": 0.05, "upper": 5.0, "rtol": 1e-8,
                      "max_iterations": MAX_ITERATIONS, "derivatives": [], "fastest": False,
-                     "fastest_points": 2001, "fastest_margin": 1e-3}  # fmt: skip
-#: Most grid points of a config with ``fastest = true`` (one profile search each).
-FASTEST_MAX_RUNS = 64
+                     "fastest_points": 2001, "fastest_margin": 1e-3,
+                     "fastest_scenarios": False}  # fmt: skip
 
 
 def envelope_options(plan) -> dict:
@@ -79,9 +78,9 @@ def envelope_options(plan) -> dict:
         raise bad("speed", f"{SPEED_SCALE} is searched: it cannot also be an axis")
     if not isinstance(opts["fastest"], bool):
         raise bad("fastest", f"must be true or false, got {opts['fastest']!r}")
-    if opts["fastest"] and plan.num_runs > FASTEST_MAX_RUNS:
-        raise bad("fastest", f"true for at most {FASTEST_MAX_RUNS} grid points (one profile "
-                  f"search each), the config has {plan.num_runs}")  # fmt: skip
+    if not isinstance(opts["fastest_scenarios"], bool):
+        raise bad("fastest_scenarios",
+                  f"must be true or false, got {opts['fastest_scenarios']!r}")  # fmt: skip
     pts = opts["fastest_points"]
     if isinstance(pts, bool) or not isinstance(pts, int) or not 3 <= pts <= 200_001:
         raise bad("fastest_points", f"must be an integer in [3, 200001], got {pts!r}")
@@ -360,37 +359,70 @@ def point_label(plan, r: int) -> str:
     return "_".join(parts)
 
 
+#: Grid points per compiled call of the fastest profiles (`compute_fastest`).
+FASTEST_CHUNK = 16
+
+
 def compute_fastest(plan, opts, out_dir, *, progress=None):
-    """The fastest slip-safe profile (`nonholo.fastest.fastest_profile`) of every run of
-    ``plan``: writes ``out_dir/fastest/<label>.toml`` (a scenario file that ``nonholo
-    simulate`` runs) and returns the travel times (NaN where no profile exists, with the
-    reason), and the profiles of the first runs (for the figure)."""
-    from .._analyses.fastest import fastest_profile, scenario_toml
+    """The fastest slip-safe profile (`nonholo.fastest.fastest_solution`) of every run of
+    ``plan``, `FASTEST_CHUNK` runs per call of one compiled, vmapped program: returns the
+    travel times (NaN where no profile exists), the profiles of the first runs (for the
+    figure) and the reasons of the runs without one. With ``fastest_scenarios`` it also
+    writes ``out_dir/fastest/<label>.toml`` (a scenario file that ``nonholo simulate`` runs)
+    for each run that has a profile."""
+    from .._analyses.fastest import FastestStatus, fastest_solution, profile_of, scenario_toml
+    from .._model.scenario import Scenario
+    from .._programs import path_rows
 
     values = plan.run_values() if plan.axes else {}
+    rows = path_rows(len(plan.scenario.path.segments))
+    n, settings = opts["fastest_points"], plan.settings
+    margin, v_cap = jnp.asarray(float(opts["fastest_margin"])), jnp.asarray(5.0)
+
+    def point(r):
+        robot, sc = apply(plan.robot, plan.scenario, {k: jnp.asarray(v[r]) for k, v in
+                                                      values.items()})  # fmt: skip
+        return robot, sc, (robot, Scenario(sc.path.table(rows), sc.profile))
+
+    _, static = eqx.partition(point(0)[2], eqx.is_array)
+
+    @jax.jit
+    def solve(arrays):
+        def one(a):
+            robot, sc = eqx.combine(a, static)
+            return fastest_solution(robot, sc, settings, n, margin, None, v_cap)
+
+        return jax.vmap(one)(arrays)
+
     folder = out_dir / "fastest"
-    folder.mkdir(parents=True, exist_ok=True)
+    if opts["fastest_scenarios"]:
+        folder.mkdir(parents=True, exist_ok=True)
     times = np.full(plan.num_runs, np.nan)
     kept, failures = [], []
-    for r in range(plan.num_runs):
-        point = {k: jnp.asarray(v[r]) for k, v in values.items()}
-        robot, sc = apply(plan.robot, plan.scenario, point)
-        label = point_label(plan, r)
-        try:
-            fp = fastest_profile(robot, sc, plan.settings, n=opts["fastest_points"],
-                                 margin=opts["fastest_margin"])  # fmt: skip
-        except ValueError as e:
-            failures.append(f"{label}: {e}")
-        else:
+    for start in range(0, plan.num_runs, FASTEST_CHUNK):
+        idx = list(range(start, min(start + FASTEST_CHUNK, plan.num_runs)))
+        points = [point(r) for r in idx]
+        pad = points + [points[-1]] * (FASTEST_CHUNK - len(points))  # one shape for all calls
+        arrays = [eqx.partition(p[2], eqx.is_array)[0] for p in pad]
+        sol = solve(jax.tree.map(lambda *x: jnp.stack(x), *arrays))
+        for j, r in enumerate(idx):
+            label = point_label(plan, r)
+            status = int(sol.status[j])
+            if status not in (FastestStatus.FOUND, FastestStatus.NOT_CONVERGED):
+                failures.append(f"{label}: {FastestStatus.MESSAGES[status]}")
+                continue
+            fp = profile_of(jax.tree.map(lambda x, j=j: x[j], sol))
             times[r] = float(fp.travel_time)
-            head = (f"Fastest slip-safe profile of {plan.source}, run {label} "
-                    f"(travel time {times[r]:.6g} s).\nRun it with: nonholo simulate --robot "
-                    f"{plan.robot.kind} --scenario {label}.toml --out DIR")  # fmt: skip
-            (folder / f"{label}.toml").write_text(scenario_toml(sc, fp, header=head))
+            if opts["fastest_scenarios"]:
+                head = (f"Fastest slip-safe profile of {plan.source}, run {label} (travel "
+                        f"time {times[r]:.6g} s).\nRun it with: nonholo simulate --robot "
+                        f"{plan.robot.kind} --scenario {label}.toml --out DIR")  # fmt: skip
+                (folder / f"{label}.toml").write_text(scenario_toml(points[j][1], fp,
+                                                                    header=head))  # fmt: skip
             if len(kept) < 3:
                 kept.append((label, fp))
         if progress is not None:
-            progress(1)
+            progress(len(idx))
     return times, kept, failures
 
 
