@@ -164,6 +164,14 @@ def test_fastest_options_have_no_cap_on_points_and_name_a_bad_key():
     bad = sweep_from_dict({**_LOOKUP_CONFIG, "envelope": {"fastest_scenarios": "yes"}})
     with pytest.raises(ConfigError, match="envelope.fastest_scenarios: must be true or false"):
         envelope_options(bad)
+    limited = sweep_from_dict({**_LOOKUP_CONFIG, "envelope": {
+        "fastest": True, "fastest_motor_torque_limits": [4.0, float("inf")]}})  # fmt: skip
+    assert envelope_options(limited)["fastest_motor_torque_limits"] == [4.0, float("inf")]
+    for wrong in ([4.0], [4.0, 0.0], "4"):
+        bad = sweep_from_dict({**_LOOKUP_CONFIG, "envelope": {
+            "fastest_motor_torque_limits": wrong}})  # fmt: skip
+        with pytest.raises(ConfigError, match=r"fastest_motor_torque_limits: must be 2 numbers"):
+            envelope_options(bad)
 
 
 @pytest.mark.heavy  # two compiles (values, then the reverse pass): 5-6 min on 2 cores

@@ -90,6 +90,7 @@ ENVELOPE_KEYS = (
     "fastest_points",
     "fastest_margin",
     "fastest_scenarios",
+    "fastest_motor_torque_limits",
 )
 
 _LABEL = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*$")
@@ -174,6 +175,7 @@ class EnvelopeSection(_Strict):
     fastest_points: Any = None
     fastest_margin: Any = None
     fastest_scenarios: Any = None
+    fastest_motor_torque_limits: Any = None
 
 
 class SweepSpec(_Strict):
@@ -600,7 +602,12 @@ def sweep_from_dict(
 
     envelope = None
     if spec.envelope is not None:
-        _finite(data["envelope"], "envelope", source)
+        # finite numbers, except the motor limits' inf (no limit on that motor)
+        limits = "fastest_motor_torque_limits"
+        _finite({k: v for k, v in data["envelope"].items() if k != limits}, "envelope", source)
+        for i, x in enumerate(data["envelope"].get(limits) or []):
+            if isinstance(x, float) and math.isnan(x):
+                raise _error(source, f"envelope.{limits}.{i}", "must be a number, got nan")
         envelope = dict(data["envelope"])
 
     return SweepPlan(

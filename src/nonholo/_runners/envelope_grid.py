@@ -36,7 +36,7 @@ from .._model.params import SPEED_SCALE, apply, classify, current_value, units, 
 ENVELOPE_DEFAULTS = {"speed": SPEED_SCALE, "lower": 0.05, "upper": 5.0, "rtol": 1e-8,
                      "max_iterations": MAX_ITERATIONS, "derivatives": [], "fastest": False,
                      "fastest_points": 2001, "fastest_margin": 1e-3,
-                     "fastest_scenarios": False}  # fmt: skip
+                     "fastest_scenarios": False, "fastest_motor_torque_limits": None}  # fmt: skip
 
 
 def envelope_options(plan) -> dict:
@@ -87,6 +87,16 @@ def envelope_options(plan) -> dict:
     mg = opts["fastest_margin"]
     if isinstance(mg, bool) or not isinstance(mg, int | float) or not 0 <= mg < 0.5:
         raise bad("fastest_margin", f"must be a number in [0, 0.5), got {mg!r}")
+    lim = opts["fastest_motor_torque_limits"]
+    if lim is not None:
+        names = plan.robot.actuator_names
+        number = lambda x: not isinstance(x, bool) and isinstance(x, int | float)  # noqa: E731
+        ok = isinstance(lim, list) and len(lim) == len(names)
+        ok = ok and all(number(x) and x > 0 for x in lim)
+        if not ok:
+            raise bad("fastest_motor_torque_limits",
+                      f"must be {len(names)} numbers > 0 (N m at each motor; inf: none), one "
+                      f"per actuator {list(names)}, got {lim!r}")  # fmt: skip
     return opts
 
 
@@ -378,6 +388,8 @@ def compute_fastest(plan, opts, out_dir, *, progress=None):
     rows = path_rows(len(plan.scenario.path.segments))
     n, settings = opts["fastest_points"], plan.settings
     margin, v_cap = jnp.asarray(float(opts["fastest_margin"])), jnp.asarray(5.0)
+    lim = opts["fastest_motor_torque_limits"]
+    limits = None if lim is None else jnp.asarray([float(x) for x in lim])
 
     def point(r):
         robot, sc = apply(plan.robot, plan.scenario, {k: jnp.asarray(v[r]) for k, v in
@@ -390,7 +402,7 @@ def compute_fastest(plan, opts, out_dir, *, progress=None):
     def solve(arrays):
         def one(a):
             robot, sc = eqx.combine(a, static)
-            return fastest_solution(robot, sc, settings, n, margin, None, v_cap)
+            return fastest_solution(robot, sc, settings, n, margin, None, v_cap, limits)
 
         return jax.vmap(one)(arrays)
 
