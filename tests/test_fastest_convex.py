@@ -10,6 +10,8 @@ the search (backward and forward passes over bisections) is the code under test.
 
 from __future__ import annotations
 
+import warnings
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -117,7 +119,9 @@ def _reference_time(pb, sol, limited: bool) -> float:
         f"{raw.r_prim:.1e}, relative gap {gap:.1e}"
     )
     assert gap < 1e-6 and raw.r_prim < 1e-6
-    problem.solve(solver="CLARABEL", max_iter=400)
+    with warnings.catch_warnings():  # "may be inaccurate": the gap above says how much
+        warnings.simplefilter("ignore", UserWarning)
+        problem.solve(solver="CLARABEL", max_iter=400)
     assert problem.value == pytest.approx(value, rel=1e-6)  # the same optimum, no offset
     return value
 
