@@ -306,8 +306,14 @@ def _largest(gap, hi, *args) -> Array:
 
     top = gap(hi_c, *fixed) >= 0.0
     lo, _ = jax.lax.fori_loop(0, BISECTIONS, body, (jnp.zeros_like(hi_c), hi_c))
-    g = gap(lo, *args)  # carries the derivatives of args
-    _, slope = jax.jvp(lambda u: gap(u, *fixed), (lo,), (jnp.ones_like(lo),))
+    # The slope is read a relative 2^-30 inside the root: where the interval closes as a
+    # double root of one cone (its width a square root of the discriminant) the last
+    # value may round onto the root itself, where the square root has no derivative; a
+    # little inside, the width's derivatives are those of the discriminant over one
+    # square root, whose ratio is the root's derivative to about 1e-9.
+    inside = lo * (1.0 - 2.0**-30)
+    g = gap(inside, *args)  # carries the derivatives of args
+    _, slope = jax.jvp(lambda u: gap(u, *fixed), (inside,), (jnp.ones_like(lo),))
     falls = (slope < 0) & jnp.isfinite(slope) & (lo > 0)
     root = lo - (g - jax.lax.stop_gradient(g)) / jnp.where(falls, slope, -1.0)
     return jnp.where(top, hi, jnp.where(falls, root, lo))
@@ -357,16 +363,26 @@ def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
     starts, ends = take(both, slice(0, -1)), take(both, slice(1, None))
     on_s, on_e = on_both[:-1], on_both[1:]
 
-    def window(c_s, c_e, o_s, o_e, hh, u, k_next, mu=mu, limits=limits):
+    def parts(c_s, c_e, o_s, o_e, hh, u, mu, limits):
         lo1, hi1 = jax.vmap(lambda c, o: _interval(c, o, mu, limits, u, 0.0))(c_s, o_s)
         lo2, hi2 = jax.vmap(lambda c, o: _interval(c, o, mu, limits, u, 2.0 * hh))(c_e, o_e)
-        lo = jnp.maximum(jnp.maximum(jnp.max(lo1), jnp.max(lo2)), -u / (2.0 * hh))
-        hi = jnp.minimum(jnp.minimum(jnp.min(hi1), jnp.min(hi2)), (k_next - u) / (2.0 * hh))
+        return jnp.maximum(jnp.max(lo1), jnp.max(lo2)), jnp.minimum(jnp.min(hi1), jnp.min(hi2))
+
+    def window(c_s, c_e, o_s, o_e, hh, u, k_next, mu=mu, limits=limits):
+        lo, hi = parts(c_s, c_e, o_s, o_e, hh, u, mu, limits)
+        lo = jnp.maximum(lo, -u / (2.0 * hh))  # the speed stays real
+        hi = jnp.minimum(hi, (k_next - u) / (2.0 * hh))  # the next knot can still stop
         return lo, hi
 
     def window_gap(u, c_s, c_e, o_s, o_e, hh, k_next, mu, limits):
-        lo, hi = window(c_s, c_e, o_s, o_e, hh, u, k_next, mu, limits)
-        return hi - lo
+        # The window is nonempty when every upper bound is above every lower bound. The
+        # pair (next knot's bound, speed stays real) differs by k_next / 2h >= 0 whatever u
+        # is, so it is left out: with k_next = 0 (the last interval) those two bounds
+        # coincide, the window is the single point -u / 2h for every admissible u, and its
+        # width would be flat 0, which gives the root no slope to differentiate. The
+        # pairs kept close at the root with a slope.
+        lo, hi = parts(c_s, c_e, o_s, o_e, hh, u, mu, limits)
+        return jnp.minimum(hi - jnp.maximum(lo, -u / (2.0 * hh)), (k_next - u) / (2.0 * hh) - lo)
 
     def back(k_next, xs):
         c_s, c_e, o_s, o_e, hh, um, fl = xs
@@ -384,14 +400,25 @@ def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
     def fwd(u, xs):
         c_s, c_e, o_s, o_e, hh, k_here, k_next, fl = xs
         lo, hi = window(c_s, c_e, o_s, o_e, hh, u, k_next)
-        u_next = jnp.where(fl, u, jnp.clip(u + 2.0 * hh * hi, 0.0, k_next))
+        # At u = k_here (the last interval ended on the backward pass's bound, or an ulp
+        # below it) the window closes to a single point: k_here is where the bisection of
+        # the backward pass found it closing, or the start knot's own maximum speed, where
+        # the knot's interval closes (except k_here = u_cap, the bracket's top). The point
+        # is taken as the middle of the window a relative 2^-40 below k_here, where it is
+        # open by about 1e-6 of its scale where it closes as a double root of one cone
+        # (its ends centre -+ a square root), far less where two bounds cross:
+        # - the same test compiled in this loop may round the window at k_here empty by an
+        #   ulp (the backward pass tested k_here admissible: a bisection's k > 0 was);
+        # - its upper end's derivative would be the centre's plus a square root's, whose
+        #   total derivative along k_here(theta) is 0 / 0 at the root; the middle's is the
+        #   centre's alone.
+        below = k_here * (1.0 - 2.0**-40)
+        tested = (k_here > 0) & (u >= below) & (k_here < u_cap)
+        lo_in, hi_in = window(c_s, c_e, o_s, o_e, hh, jnp.minimum(u, below), k_next)
+        step = jnp.where(tested, 0.5 * (lo_in + hi_in), hi)
+        u_next = jnp.where(fl, u, jnp.clip(u + 2.0 * hh * step, 0.0, k_next))
         a = jnp.where(fl, 0.0, (u_next - u) / (2.0 * hh))
-        # At u = k_here > 0 (the last interval ended on the backward pass's bound) the window
-        # can be a single point (the largest speed that still stops in time): the backward
-        # pass tested it admissible (a bisection's k > 0 always was), and the same test
-        # compiled in this loop may round it empty by an ulp.
-        tested = (k_here > 0) & (u >= k_here)
-        return u_next, (u_next, a, fl | (lo <= hi) | tested)
+        return u_next, (u_next, a, fl | (lo <= hi) | (tested & (lo_in <= hi_in)))
 
     xs = (starts, ends, on_s, on_e, h, k[:-1], k[1:], flat)
     _, (u_next, a, ok) = jax.lax.scan(fwd, jnp.zeros(()), xs)
@@ -715,6 +742,21 @@ def fastest_profile(
     if status not in (FastestStatus.FOUND, FastestStatus.NOT_CONVERGED):
         raise ValueError(f"fastest_profile: {FastestStatus.MESSAGES[status]}")
     return profile_of(sol)
+
+
+#: Knots of the fastest profile behind the sensitivity metric ``fastest_travel_time``.
+SENSITIVITY_POINTS = 1001
+
+
+def sensitivity_metric(robot, scenario: Scenario, t, settings: SolverSettings,
+                       geometry=None) -> Array:  # fmt: skip
+    """T* of the fastest slip-safe profile along ``scenario``'s path, as the metric
+    ``fastest_travel_time`` of `nonholo.sensitivities` (`fastest_solution` on
+    `SENSITIVITY_POINTS` knots, its defaults otherwise; NaN where none is found). The run's
+    grid ``t`` and ``geometry`` are not used: the search solves the geometry to the path's
+    end. Forward mode only (``settings`` with `diffrax.ForwardMode` for geometry parameters)."""
+    del t, geometry
+    return fastest_solution(robot, scenario, settings, SENSITIVITY_POINTS).travel_time
 
 
 def profile_of(sol: FastestSolution) -> FastestProfile:
