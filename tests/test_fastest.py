@@ -271,3 +271,44 @@ def test_travel_time_gradients_against_central_differences(kind):
         assert float(dT[i]) == pytest.approx(fd, rel=1e-4, abs=1e-9), name
     # more grip, shorter time
     assert float(dT[0]) < 0
+
+
+@pytest.mark.slow  # the sensitivities program (a run and the search) and the reference: ~90 s
+def test_sensitivities_metric_against_central_differences():
+    # `nonholo sensitivities --metric fastest_travel_time`: T* on 1001 knots in forward mode,
+    # against central differences of T* from `fastest_solution` compiled on its own (step
+    # 1e-4 relative). At this size two derivatives were once lost to rounding: the last
+    # interval's window is one point for every speed (its width flat 0: no slope at the
+    # root), and a double root of one cone rounded onto itself (no square-root slope).
+    # Measured: within 3e-8 of central differences of steps 1e-5 (solver tolerances 1e-12).
+    from nonholo import sensitivities as S
+
+    robot = nh.robocar_c80(h_z=0.2)
+    scenario = nh.paper_scenario()
+    params = ["robot.mu", "robot.m1", "robot.h_z", "path.segments.1.radius"]
+    tight = SolverSettings(1e-12, 1e-12)  # T* to ~1e-12: differences of steps 1e-5
+    ds = S.sensitivities(robot, scenario, ["fastest_travel_time"], params, dt=0.23,
+                         settings=tight)  # fmt: skip
+    assert ds.attrs["mode"] == "forward" and ds.metric_units.values[0] == "s"
+
+    @jax.jit
+    def travel_time(x):
+        mu, m1, h_z, R1 = x
+        r = eqx.tree_at(lambda b: (b.mu, b.m1, b.h_z), robot, (mu, m1, h_z))
+        sc = nh.paper_scenario(R1=R1)
+        return fastest_solution(r, nh.Scenario(sc.path.table(8), sc.profile), tight,
+                                1001).travel_time  # fmt: skip
+
+    x0 = np.array([0.2, 980.0, 0.2, 2.0])
+    T = float(travel_time(x0))
+    assert float(ds.value.values[0]) == pytest.approx(T, rel=1e-12)
+    for j, p in enumerate(params):
+        # T* is piecewise smooth: its slope in R1 jumps by 6% at R1 = 2 - 1.4e-4 (a switch
+        # of the binding constraint at some knot), within a step of 1e-4 relative
+        d = 1e-5 * x0[j]
+        e = np.zeros(4)
+        e[j] = d
+        fd = (float(travel_time(x0 + e)) - float(travel_time(x0 - e))) / (2 * d)
+        g = float(ds.gradient.sel(parameter=p).values[0])
+        print(f"dT*/d {p}: ad {g!r} fd {fd!r} rel {abs(g - fd) / abs(fd):.2e}")
+        assert g == pytest.approx(fd, rel=1e-6), p

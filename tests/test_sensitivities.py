@@ -221,6 +221,14 @@ def test_bad_names_are_refused():
     assert S.choose_mode(robot, ["robot.m1"], "reverse", num_outputs=9) == "reverse"
     with pytest.raises(ValueError, match="mode must be auto, forward or reverse"):
         S.choose_mode(robot, ["robot.m1"], "sideways")
+    # T* of the fastest profile: forward mode only, and only where the loads are cones
+    with pytest.raises(ConfigError, match="'fastest_travel_time' differentiates in forward "
+                                          "mode only; accepted modes for it: auto, forward"):
+        S.sensitivities(robot, sc, ["fastest_travel_time", "energy"], ["robot.m1"], dt=0.2,
+                        settings=SETTINGS, mode="reverse")  # fmt: skip
+    leaky = nh.pioneer_2dx(h_z=0.1, axle_share="optimistic_bound")
+    with pytest.raises(ConfigError, match="metric 'fastest_travel_time': .*h_z"):
+        S.validate(leaky, sc, ["fastest_travel_time"], ["robot.m1"])
 
 
 @pytest.mark.parametrize(

@@ -34,6 +34,12 @@ its derivative by implicit differentiation at the root, $dc^*/d\theta = -(\parti
 forward mode on the geometry solved once, in reverse mode through the solve. NaN (value and
 gradient) where there is no envelope speed in [0.05, 5] (it slips at the lower end or the path
 is infeasible); where no wheel slips up to the upper end it is 5 with gradient 0.
+
+The metric ``fastest_travel_time`` is the travel time $T^*$ (s) of the fastest slip-safe
+profile along the run's path (`nonholo.fastest.fastest_solution` on 1001 knots, its
+defaults otherwise), whatever the run's own profile is. Its bisections carry the implicit
+derivatives of their roots as forward-mode tangents, so a table that asks for it is computed
+in forward mode (``mode="reverse"`` is refused); NaN where no profile is found.
 """
 
 from __future__ import annotations
@@ -63,7 +69,13 @@ EXTERNAL_METRICS = {
     "v_star": ("nonholo._analyses.envelope", "sensitivity_metric", "1",
                "slip-safe speed scale v* (largest profile.speed_scale at which no wheel slips "
                "or lifts)"),
+    "fastest_travel_time": ("nonholo._analyses.fastest", "sensitivity_metric", "s",
+                            "travel time T* of the fastest slip-safe profile along the path "
+                            "(nonholo.fastest, 1001 knots)"),
 }  # fmt: skip
+#: Metrics whose derivatives exist in forward mode only (their searches carry implicit
+#: derivatives as jvps inside loops that reverse mode cannot run through).
+FORWARD_ONLY = frozenset({"fastest_travel_time"})
 
 
 def summary_metrics(robot) -> dict[str, tuple[Callable[[Summary], jax.Array], str, str]]:
@@ -105,6 +117,9 @@ def validate(robot, scenario, metrics: Sequence[str], params: Sequence[str]) -> 
     P.validate_names(params, robot, scenario)
     if not metrics:
         raise ConfigError("no metrics asked for")
+    problem = robot.friction_cones_problem()
+    if "fastest_travel_time" in metrics and problem is not None:
+        raise ConfigError(f"metric 'fastest_travel_time': {problem}")
 
 
 def base_values(robot, scenario, params: Sequence[str]) -> np.ndarray:
@@ -266,7 +281,11 @@ def sensitivities(
     A run that fails (status other than ok) gives NaN values and gradients."""
     metrics, params = tuple(metrics), tuple(params)
     validate(robot, scenario, metrics, params)
-    mode = choose_mode(robot, params, mode, len(metrics))
+    forward_only = sorted(FORWARD_ONLY.intersection(metrics))
+    if forward_only and mode == "reverse":
+        raise ConfigError(f"metric {forward_only[0]!r} differentiates in forward mode only; "
+                          f"accepted modes for it: auto, forward")  # fmt: skip
+    mode = "forward" if forward_only else choose_mode(robot, params, mode, len(metrics))
     x0 = base_values(robot, scenario, params)
     n = num_samples(duration if duration is not None else float(scenario.profile.duration), dt)
     problem = _Problem(robot, scenario, settings_for(settings, mode), params, n, duration)
