@@ -312,3 +312,32 @@ def test_sensitivities_metric_against_central_differences():
         g = float(ds.gradient.sel(parameter=p).values[0])
         print(f"dT*/d {p}: ad {g!r} fd {fd!r} rel {abs(g - fd) / abs(fd):.2e}")
         assert g == pytest.approx(fd, rel=1e-6), p
+
+
+def test_sweep_outputs_fastest_per_distinct_run(c80):
+    # `[outputs] fastest = true`: one search per distinct (R1, mu), shared by the runs that
+    # differ in the speed scale alone, batched; at the base point the travel time of the
+    # host driver's own program (this module's profile, n = 401), to rounding.
+    from nonholo._files.sweep_file import sweep_from_dict
+    from nonholo._runners.fastest_grid import sweep_fastest
+
+    _, _, fp = c80
+    plan = sweep_from_dict({
+        "robot": {"kind": "three_wheel", "preset": "robocar_c80"},
+        "scenario": {"preset": "paper"}, "sampling": {"dt": 0.1},
+        "solver": {"rtol": 1e-10, "atol": 1e-10},
+        "axes": [{"param": "path.segments.1.radius", "label": "R1", "values": [2.0, 2.5]},
+                 {"param": "profile.speed_scale", "label": "c", "values": [0.8, 1.2]},
+                 {"param": "robot.mu", "label": "mu", "values": [0.2, 0.4]}],
+        "outputs": {"fastest": True, "fastest_points": 401},
+    }, "fast.toml")  # fmt: skip
+    out = sweep_fastest(plan)
+    T = out["fastest_travel_time"]
+    assert T.shape == (2, 2, 2) and np.all(np.isfinite(T))
+    assert np.array_equal(T[:, 0], T[:, 1])  # the speed scale does not move it
+    assert float(T[0, 0, 0]) == pytest.approx(float(fp.travel_time), rel=1e-12)
+    assert np.all(T[:, :, 1] < T[:, :, 0])  # more grip, faster
+    assert np.all(out["fastest_status"] == FastestStatus.FOUND)
+    assert float(out["fastest_peak_speed"][0, 0, 0]) == pytest.approx(
+        float(np.max(fp.profile.v)), rel=1e-12)
+    assert set(np.unique(out["fastest_binding_wheel"])) <= {0, 1, 2}  # a wheel binds

@@ -513,3 +513,35 @@ def test_real_config_dry_run(tmp_path, monkeypatch):
     text = " ".join(result.output.split())
     assert "runs 12" in text and "geometries 6 distinct" in text, text
     assert not (tmp_path / "o").exists()
+
+
+def test_post_variables_are_written_once_after_the_chunks(tmp_path, invoke, monkeypatch):
+    """A store with post variables (``[outputs] fastest``'s): created at their fill values,
+    `write_post` fills them in full and marks them done, `open_results` lists them after the
+    chunk variables, decoded; a rerun of the complete store does not compute them again."""
+    cfg = fakes.write_config(tmp_path / "sweep.toml")
+    plan = fakes.load_plan(cfg)
+    evaluator = fakes.FakeEvaluator(plan)
+    evaluator.post_variables = {
+        "fastest_travel_time": fakes.VariableInfo(np.float64, "s", "travel time"),
+        "fastest_status": fakes.VariableInfo(np.int8, "1", "status",
+                                             {"flag_values": [0, 1],
+                                              "flag_meanings": "found not_reached"}),
+    }  # fmt: skip
+    store, _ = prepare_store(tmp_path / "out", plan, evaluator)
+    assert store.post_variables == ("fastest_travel_time", "fastest_status")
+    assert not store.post_done()
+    job = executors.SweepJob(plan.source, plan.config_sha256, store.path, fakes.backend())
+    run_sweep(job, store, evaluator, executors.LocalExecutor(), progress=False)
+    assert not store.post_done()  # the chunks do not write them
+    with pytest.raises(ValueError, match="expected"):
+        store.write_post({"fastest_travel_time": np.zeros(plan.shape)})
+    T = np.arange(np.prod(plan.shape), dtype=float).reshape(plan.shape)
+    st = (T % 2).astype(np.int8)
+    store.write_post({"fastest_travel_time": T, "fastest_status": st})
+    reopened = SweepStore.open(store.path, mode="r")
+    assert reopened.post_done()
+    ds = open_results(tmp_path / "out")
+    assert list(ds.data_vars)[-2:] == ["fastest_travel_time", "fastest_status"]
+    np.testing.assert_array_equal(ds.fastest_travel_time.values, T)
+    assert set(np.unique(ds.fastest_status.values)) == {"found", "not_reached"}

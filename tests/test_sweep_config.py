@@ -456,6 +456,10 @@ BAD = [
     ("outputs", {"series_runs": 2}, "outputs.series_runs", "needs series"),
     ("outputs", {"series": ["phi"], "series_runs": 13}, "outputs.series_runs", r"\[1, 12\]"),
     ("envelope", {"speedy": 1.0}, "envelope.speedy", "Extra inputs"),
+    ("outputs", {"fastest_points": 501}, "outputs.fastest_points", "needs fastest = true"),
+    ("outputs", {"fastest": True, "fastest_points": 5}, "outputs.fastest_points",
+     "greater than or equal to 11"),
+    ("outputs", {"fastest": "yes"}, "outputs.fastest", "valid boolean"),
 ]
 
 

@@ -297,9 +297,14 @@ def sweep(
                 else executors.DaskExecutor(workers=workers, scheduler=scheduler)
             )
             report = runner.run_sweep(job, store, evaluator, chosen, console=err, progress=progress)
+            fastest = None
+            if report.complete and not report.interrupted and not store.post_done():
+                fastest = _sweep_fastest(plan, store, progress)
     except StoreError as e:
         _fail(str(e))
     err.print(_rows_table(report.rows()))
+    if fastest:
+        err.print(fastest)
     if report.interrupted:
         err.print(
             f"[bold yellow]interrupted:[/] {report.chunks_resumed + report.chunks_computed} of "
@@ -316,6 +321,32 @@ def sweep(
         _print_path(path)
     if figures:
         _draw(out_dir)
+
+
+def _sweep_fastest(plan, store, progress: bool) -> str:
+    """``[outputs] fastest = true``: the fastest slip-safe profile of every distinct run (the
+    non-profile axes), after the chunks, into the store's post variables; returns a line
+    saying how it went."""
+    import time
+
+    from rich.progress import Progress
+
+    from nonholo._runners.fastest_grid import sweep_fastest
+
+    start = time.perf_counter()
+    with Progress(console=err, transient=True, disable=not progress) as bar:
+        task = bar.add_task("fastest profiles", total=None)
+        results = sweep_fastest(
+            plan, progress=lambda done, total: bar.update(task, completed=done, total=total)
+        )
+    store.write_post(results)
+    T = results["fastest_travel_time"]
+    found = int(np.count_nonzero(np.isfinite(T)))
+    return (
+        f"fastest profiles: {found:,} of {T.size:,} runs found, T* "
+        + (f"{np.nanmin(T):.3f} .. {np.nanmax(T):.3f} s" if found else "-")
+        + f" ({time.perf_counter() - start:.1f} s, compile included)"
+    )
 
 
 def _draw(out_dir: FsPath, x: str | None = None, y: str | None = None) -> None:

@@ -123,6 +123,14 @@ def friction_cones(robot: AbstractRobot, q, qd, qdd, lam) -> tuple[Array, Array,
     return robot.friction_cones(q, qd, qdd, lam)
 
 
+def friction_cones_count(robot: AbstractRobot) -> int:
+    """How many friction cones `friction_cones` gives for ``robot`` (traced shapes only)."""
+    z = jnp.zeros(len(robot.coordinate_names))
+    m = jax.eval_shape(robot.load_constraints, z).shape[0]
+    F, _, _ = jax.eval_shape(lambda q, lam: friction_cones(robot, q, q, q, lam), z, jnp.zeros(m))
+    return int(F.shape[0])
+
+
 def _check_robot(robot: AbstractRobot) -> None:
     problem = robot.friction_cones_problem()
     if problem is not None:
@@ -426,6 +434,26 @@ def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
     return u, a, u_max, k, jnp.all(ok)
 
 
+def _cone_ratios(coef: _Coefficients, u, a, sigma, mu) -> Array:
+    """Each cone's |F| / (mu N) on each interval of the profile (u at the knots, a on the
+    intervals), (N - 1, nc): the larger of its two ends, on either side of their knots,
+    with every smooth-sign resistance saturated (the loads of the profile at speed)."""
+    h = jnp.diff(sigma)
+    F0 = coef.F[:, :, 0] + jnp.sum(coef.Pj, axis=2)  # (N, 2, nc, 2)
+
+    def ratio(i, e, uu, aa):  # knot i (both sides), u at the interval's start, e = 0 or 2h
+        P = F0[i] + uu * coef.F[i, :, 1]
+        D = coef.F[i, :, 2] + e * coef.F[i, :, 1]
+        load = coef.N[i, :, 0] + uu * coef.N[i, :, 1] + aa * (coef.N[i, :, 2] + e * coef.N[i, :, 1])
+        force = jnp.linalg.norm(P + aa * D, axis=-1)
+        return jnp.max(force / jnp.where(load > 0, mu * load, jnp.inf), axis=0)  # (nc,)
+
+    idx = jnp.arange(h.shape[0])
+    start = jax.vmap(lambda i: ratio(i, 0.0, u[i], a[i]))(idx)
+    end = jax.vmap(lambda i: ratio(i + 1, 2.0 * h[i], u[i], a[i]))(idx)
+    return jnp.maximum(start, end)
+
+
 def _grid(joins, end, n: int):
     """``n`` uniform knots on [0, end] and one slot per join (``joins``, (nj,)): a join inside
     (0, end) is a knot of its own, or replaces a uniform knot within 1e-9 of the spacing of
@@ -455,6 +483,9 @@ class FastestStatus:
     NOT_CONVERGED = 6  # the set of low-speed knots still grew after MAX_PASSES searches
     RESISTANCE = 7  # a resistance on an actuated coordinate moves a friction force
 
+    #: One word per code, as flag meanings of a stored status.
+    NAMES = ("found", "not_reached", "distance", "not_affine", "no_acceleration", "no_motion",
+             "not_converged", "resistance")  # fmt: skip
     MESSAGES = {
         0: "found",
         1: "E does not reach the path's end (infeasible path?)",
@@ -483,6 +514,12 @@ class FastestSolution(eqx.Module):
       (`FastestProfile`); `affinity_residual`; `low_speed` (N, 2, k); `passes`
     - `status`: a `FastestStatus` code; `reach` (m): the largest distance the geometry allows
       (where the kinematics turns singular, or the solve's end)
+    - `peak_ratio` (nc,): each friction cone's largest |F| / (mu N) along the profile (mu
+      without the margin; the resistances saturated), at both ends of every interval with
+      its acceleration; `binding_share` (nc,): the fraction of the distance over which
+      that cone binds (its ratio the interval's highest and at the limit, 1 - margin, to
+      1e-6). `AbstractRobot.friction_cones` orders the cones (one per wheel contact under
+      the default axle split)
     """
 
     sigma: Float[Array, " N"]
@@ -498,6 +535,8 @@ class FastestSolution(eqx.Module):
     passes: Array
     status: Array
     reach: Array
+    peak_ratio: Array
+    binding_share: Array
 
     @property
     def found(self) -> Array:
@@ -677,10 +716,16 @@ def fastest_solution(
         FastestStatus.FOUND,
     )  # fmt: skip
     count = jnp.sum(sigma < pb.end) + 1
+    ratios = _cone_ratios(coef, u, a, sigma, robot.mu)  # (N - 1, nc)
+    top = jnp.argmax(ratios, axis=1)
+    limit = (1.0 - jnp.asarray(margin, dtype=float)) * (1.0 - 1e-6)
+    binds = (jnp.arange(ratios.shape[1])[None] == top[:, None]) & (ratios >= limit)
+    share = jnp.sum(jnp.where(binds, h[:, None], 0.0), 0) / pb.end
     return FastestSolution(
         sigma=sigma, v=v, t=t, a=a, v_max=_root(u_max), v_stop=_root(kk),
         travel_time=jnp.where(status == FastestStatus.FOUND, t[-1], jnp.nan), count=count,
         affinity_residual=pb.residual, low_speed=low, passes=passes, status=status, reach=pb.reach,
+        peak_ratio=jnp.max(ratios, 0), binding_share=share,
     )  # fmt: skip
 
 

@@ -267,7 +267,8 @@ class SweepStore:
         self.dims = tuple(self._manifest.attrs["dims"])
         self.shape = tuple(int(n) for n in self._manifest.attrs["shape"])
         self.variables = tuple(self._manifest.attrs["variables"])
-        self._arrays = {name: group[name] for name in self.variables}
+        self.post_variables = tuple(self._manifest.attrs.get("post_variables", ()))
+        self._arrays = {name: group[name] for name in (*self.variables, *self.post_variables)}
 
     @property
     def attrs(self) -> dict:
@@ -317,11 +318,12 @@ class SweepStore:
 
         path = FsPath(path)
         variables = dict(evaluator.variables)
+        post = dict(getattr(evaluator, "post_variables", {}) or {})
         labels = [ax.label for ax in plan.axes]
         grid = plan.mode == "grid" and bool(plan.axes)
         dims = tuple(plan.dims)
         shape = tuple(int(n) for n in plan.shape) if grid else (int(plan.num_runs),)
-        clash = (set(labels) | {"run"}) & set(variables)
+        clash = (set(labels) | {"run"}) & (set(variables) | set(post))
         if clash:
             raise StoreError(f"variables named like a coordinate: {sorted(clash)}")
         per_chunk = len(evaluator.chunk_runs(0)) if evaluator.num_chunks else 1
@@ -372,7 +374,7 @@ class SweepStore:
                 coord(ax.label, "run", values, axis_attrs(ax))
             var_extra = {"coordinates": " ".join(labels)} if labels else {}
         chunks = zarr_chunks(shape, target)
-        for name, info in variables.items():
+        for name, info in {**variables, **post}.items():
             dtype = np.dtype(info.dtype)
             attrs = {"units": info.units, "long_name": info.long_name}
             attrs.update(getattr(info, "attrs", None) or {})
@@ -396,6 +398,9 @@ class SweepStore:
                 "dims": list(dims),
                 "shape": list(shape),
                 "variables": list(variables),
+                # computed over the whole sweep once its chunks are done (`write_post`)
+                "post_variables": list(post),
+                "post_done": False,
             },
         )
         manifest.create_array(
@@ -427,6 +432,25 @@ class SweepStore:
             if not np.can_cast(value.dtype, arr.dtype, "same_kind"):
                 raise ValueError(f"{name}: dtype {value.dtype} does not fit {arr.dtype}")
             arr.vindex[index] = value.astype(arr.dtype, copy=False)
+
+    def post_done(self) -> bool:
+        """Whether the `post_variables` are written (trivially, where there are none)."""
+        return not self.post_variables or bool(self._manifest.attrs.get("post_done", False))
+
+    def write_post(self, results: Mapping[str, np.ndarray]) -> None:
+        """Write every post variable in full (arrays of the store's shape), then mark them
+        done and refresh the consolidated metadata."""
+        if set(results) != set(self.post_variables):
+            raise ValueError(f"post results: {sorted(results)}, expected "
+                             f"{sorted(self.post_variables)}")  # fmt: skip
+        for name in self.post_variables:
+            value = np.asarray(results[name])
+            if value.shape != self.shape:
+                raise ValueError(f"{name}: shape {value.shape}, expected {self.shape}")
+            arr = self._arrays[name]
+            arr[...] = value.astype(arr.dtype, copy=False)
+        self._manifest.attrs["post_done"] = True
+        self.consolidate()
 
     def mark_done(self, *indices: int) -> None:
         """Mark chunks finished (after their data is written)."""
@@ -658,7 +682,7 @@ def open_results(out: str | FsPath, *, decode: bool = True):
             "rerun the sweep to finish it",
             stacklevel=2,
         )
-    order = [v for v in store.variables if v in ds.data_vars]
+    order = [v for v in (*store.variables, *store.post_variables) if v in ds.data_vars]
     ds = ds[order]  # the evaluator's order (zarr lists arrays in no particular order)
     if decode:
         for name in list(ds.data_vars):

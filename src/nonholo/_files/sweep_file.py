@@ -161,6 +161,8 @@ class AxisSection(_Strict):
 class OutputsSection(_Strict):
     series: list[Annotated[str, Field(min_length=1)]] = []
     series_runs: Count | None = None
+    fastest: bool = False
+    fastest_points: Annotated[int, Field(ge=11, le=100_001)] | None = None
 
 
 class EnvelopeSection(_Strict):
@@ -217,6 +219,8 @@ class SweepPlan:
       (at most the number of runs; the batches' widths, `compute.layout`, may be smaller).
     - `series`: time-series names to keep for `series_runs` evenly spread runs (0: none).
     - `envelope`: the ``[envelope]`` table as given, or None.
+    - `fastest`: whether each run gets the travel time of its fastest slip-safe profile
+      (``[outputs] fastest``) on `fastest_points` uniform knots.
 
     With no axes the plan is one run of the base robot and scenario: ``shape == (1,)``,
     ``dims == ("run",)`` and `run_values` is empty.
@@ -238,6 +242,8 @@ class SweepPlan:
     series: tuple[str, ...]
     series_runs: int
     envelope: dict | None
+    fastest: bool = False
+    fastest_points: int = 1001
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -600,6 +606,18 @@ def sweep_from_dict(
     if series_runs is None:
         series_runs = min(DEFAULT_SERIES_RUNS, num_runs) if series else 0
 
+    fastest = spec.outputs.fastest
+    if spec.outputs.fastest_points is not None and not fastest:
+        raise _error(source, "outputs.fastest_points", "needs fastest = true")
+    if fastest:
+        # the base robot and each robot axis at its extremes (h_z > 0 may end the cones)
+        robots = [robot] + [P.apply(robot, scenario, {ax.param: float(v)})[0]
+                            for ax in axes if ax.param.startswith("robot.")
+                            for v in (np.min(ax.values), np.max(ax.values))]  # fmt: skip
+        for r in robots:
+            if r.friction_cones_problem() is not None:
+                raise _error(source, "outputs.fastest", r.friction_cones_problem())
+
     envelope = None
     if spec.envelope is not None:
         # finite numbers, except the motor limits' inf (no limit on that motor)
@@ -627,6 +645,8 @@ def sweep_from_dict(
         series=series,
         series_runs=series_runs,
         envelope=envelope,
+        fastest=fastest,
+        fastest_points=spec.outputs.fastest_points or 1001,
     )
 
 

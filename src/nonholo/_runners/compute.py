@@ -224,6 +224,10 @@ class Evaluator:
         self.plan = plan
         robot = plan.robot
         self.variables = result_variables(robot)
+        from .fastest_grid import post_variables
+
+        #: Variables computed after the chunks, over the whole sweep (`fastest_grid`).
+        self.post_variables = post_variables(plan)
         values = plan.run_values() if plan.axes else {}
         self._axes = list(plan.axes)
         by_kind = {k: [a for a in self._axes if a.kind == k] for k in KINDS}

@@ -369,54 +369,26 @@ def point_label(plan, r: int) -> str:
     return "_".join(parts)
 
 
-#: Grid points per compiled call of the fastest profiles (`compute_fastest`).
-FASTEST_CHUNK = 16
-
-
 def compute_fastest(plan, opts, out_dir, *, progress=None):
     """The fastest slip-safe profile (`nonholo.fastest.fastest_solution`) of every run of
-    ``plan``, `FASTEST_CHUNK` runs per call of one compiled, vmapped program: returns the
-    travel times (NaN where no profile exists), the profiles of the first runs (for the
-    figure) and the reasons of the runs without one. With ``fastest_scenarios`` it also
-    writes ``out_dir/fastest/<label>.toml`` (a scenario file that ``nonholo simulate`` runs)
-    for each run that has a profile."""
-    from .._analyses.fastest import FastestStatus, fastest_solution, profile_of, scenario_toml
-    from .._model.scenario import Scenario
-    from .._programs import path_rows
+    ``plan``, batched (`fastest_grid.solve_points`): returns the travel times (NaN where no
+    profile exists), the profiles of the first runs (for the figure) and the reasons of the
+    runs without one. With ``fastest_scenarios`` it also writes
+    ``out_dir/fastest/<label>.toml`` (a scenario file that ``nonholo simulate`` runs) for each
+    run that has a profile."""
+    from .._analyses.fastest import FastestStatus, profile_of, scenario_toml
+    from .fastest_grid import solve_points
 
     values = plan.run_values() if plan.axes else {}
-    rows = path_rows(len(plan.scenario.path.segments))
-    n, settings = opts["fastest_points"], plan.settings
-    margin, v_cap = jnp.asarray(float(opts["fastest_margin"])), jnp.asarray(5.0)
-    lim = opts["fastest_motor_torque_limits"]
-    limits = None if lim is None else jnp.asarray([float(x) for x in lim])
-
-    def point(r):
-        robot, sc = apply(plan.robot, plan.scenario, {k: jnp.asarray(v[r]) for k, v in
-                                                      values.items()})  # fmt: skip
-        return robot, sc, (robot, Scenario(sc.path.table(rows), sc.profile))
-
-    _, static = eqx.partition(point(0)[2], eqx.is_array)
-
-    @jax.jit
-    def solve(arrays):
-        def one(a):
-            robot, sc = eqx.combine(a, static)
-            return fastest_solution(robot, sc, settings, n, margin, None, v_cap, limits)
-
-        return jax.vmap(one)(arrays)
-
+    points = [{k: v[r] for k, v in values.items()} for r in range(plan.num_runs)]
     folder = out_dir / "fastest"
     if opts["fastest_scenarios"]:
         folder.mkdir(parents=True, exist_ok=True)
     times = np.full(plan.num_runs, np.nan)
     kept, failures = [], []
-    for start in range(0, plan.num_runs, FASTEST_CHUNK):
-        idx = list(range(start, min(start + FASTEST_CHUNK, plan.num_runs)))
-        points = [point(r) for r in idx]
-        pad = points + [points[-1]] * (FASTEST_CHUNK - len(points))  # one shape for all calls
-        arrays = [eqx.partition(p[2], eqx.is_array)[0] for p in pad]
-        sol = solve(jax.tree.map(lambda *x: jnp.stack(x), *arrays))
+    for idx, sol, scenarios in solve_points(plan, points, opts["fastest_points"],
+                                            opts["fastest_margin"],
+                                            opts["fastest_motor_torque_limits"]):  # fmt: skip
         for j, r in enumerate(idx):
             label = point_label(plan, r)
             status = int(sol.status[j])
@@ -429,7 +401,7 @@ def compute_fastest(plan, opts, out_dir, *, progress=None):
                 head = (f"Fastest slip-safe profile of {plan.source}, run {label} (travel "
                         f"time {times[r]:.6g} s).\nRun it with: nonholo simulate --robot "
                         f"{plan.robot.kind} --scenario {label}.toml --out DIR")  # fmt: skip
-                (folder / f"{label}.toml").write_text(scenario_toml(points[j][1], fp,
+                (folder / f"{label}.toml").write_text(scenario_toml(scenarios[j], fp,
                                                                     header=head))  # fmt: skip
             if len(kept) < 3:
                 kept.append((label, fp))

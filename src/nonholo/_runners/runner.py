@@ -93,7 +93,16 @@ def describe(plan, evaluator) -> list[tuple[str, str]]:
             "memory",
             f"~{human_bytes(evaluator.estimated_bytes)} per chunk (XLA temporaries, estimated)",
         ),
+        *([("fastest", _fastest_row(plan))] if getattr(plan, "fastest", False) else []),
     ]
+
+
+def _fastest_row(plan) -> str:
+    from .fastest_grid import distinct_points
+
+    count = len(distinct_points(plan)[0])
+    return (f"{count:,} fastest-profile searches of {plan.fastest_points:,} knots after the "
+            "chunks (runs that differ in profile axes alone share one)")  # fmt: skip
 
 
 @contextlib.contextmanager
