@@ -341,3 +341,51 @@ def test_sweep_outputs_fastest_per_distinct_run(c80):
     assert float(out["fastest_peak_speed"][0, 0, 0]) == pytest.approx(
         float(np.max(fp.profile.v)), rel=1e-12)
     assert set(np.unique(out["fastest_binding_wheel"])) <= {0, 1, 2}  # a wheel binds
+
+
+@pytest.mark.slow  # the search's derivative program and the checks: ~1.5 min per robot
+@pytest.mark.parametrize("kind", ["three_wheel", "two_wheel"])
+def test_design_for_time_finds_a_local_optimum_that_keeps_the_limits(kind):
+    # `nonholo.design.optimise_travel_time` over the gear ratio i_N under a motor torque and
+    # a motor speed limit (a larger ratio accelerates harder, a smaller one reaches a higher
+    # top speed). Checked by the host driver on its own: its T* at the optimum equals the
+    # optimiser's, is no worse a relative 1e-3 either side, and the profile re-simulated
+    # keeps slip, torque and speed limits. Measured: C80 i_N 60 -> 66.86 (T* 18.99 -> 17.49
+    # s, at a kink where the speed limit takes over from the torque limit); Pioneer 38.3 ->
+    # 36.89 (14.27 -> 14.24 s).
+    from nonholo.design import optimise_travel_time
+
+    if kind == "three_wheel":
+        robot, torque, speed = nh.robocar_c80(), [4.0, np.inf], [800.0, np.inf]
+    else:
+        robot, torque, speed = nh.pioneer_2dx(mu=0.2), [0.0107, 0.0107, np.inf], [1000.0,
+                                                                               1000.0, np.inf]
+    sc = nh.paper_scenario()
+    i0 = float(robot.i_N)
+    r = optimise_travel_time(robot, sc, ["robot.i_N"], {"robot.i_N": (0.5 * i0, 2.0 * i0)},
+                             settings=SETTINGS, n=201, motor_torque_limits=torque,
+                             motor_speed_limits=speed)  # fmt: skip
+    print(kind, r.result, r.num_steps, r.theta, r.travel_time0, r.travel_time, r.gradient)
+    assert r.result == "converged" and r.travel_time < r.travel_time0
+    iN = float(r.theta[0])
+    assert 0.5 * i0 < iN < 2.0 * i0
+
+    def driver(i):
+        rb = eqx.tree_at(lambda b: b.i_N, robot, i)
+        return rb, fastest_profile(rb, sc, SETTINGS, n=201, motor_torque_limits=torque,
+                                   motor_speed_limits=speed)  # fmt: skip
+
+    best, fp = driver(iN)
+    assert float(fp.travel_time) == pytest.approx(r.travel_time, rel=1e-9)
+    for side in (1 - 1e-3, 1 + 1e-3):
+        assert float(driver(iN * side)[1].travel_time) >= r.travel_time * (1 - 1e-9)
+    T = float(fp.travel_time)
+    res = eqx.filter_jit(run)(best, eqx.tree_at(lambda s: s.profile, sc, fp.profile),
+                              jnp.linspace(0.0, T, 2001), SETTINGS)  # fmt: skip
+    s = res.summary
+    assert int(s.status) == 0 and float(jnp.max(s.peak_slip_ratio)) <= 1.0 + 1e-6
+    motors = np.asarray(s.peak_motor_torque)
+    assert np.all(motors <= np.asarray(torque) * (1 + 1e-6))
+    qd = res.motion.qd[: res.samples.num_grid]
+    omega = np.max(np.abs(np.asarray((qd @ best.actuation()) * best.gear_ratios())), axis=0)
+    assert np.all(omega <= np.asarray(speed) * (1 + 1e-6)), omega

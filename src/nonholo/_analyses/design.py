@@ -320,3 +320,138 @@ def check(problem: DesignProblem,
     theta = jnp.asarray(list(values.values()))
     J, T, g, ok, _, _ = _figures_and_jacobian(_forward(problem), theta, jnp.zeros_like(theta), n)
     return np.asarray(J), float(T), np.asarray(g), bool(ok)
+
+
+# -- design for time ----------------------------------------------------------------------------
+class TimeDesignResult(eqx.Module):
+    """`optimise_travel_time`'s start and optimum: the design variables, the travel time T*
+    of the fastest slip-safe profile (s) and its gradient dT*/dtheta there (s per unit of
+    each variable), the steps taken, each step's (theta, T*) in `history`, and the verdict
+    ("converged", "stopped after N steps")."""
+
+    theta0: np.ndarray
+    theta: np.ndarray
+    travel_time0: float
+    travel_time: float
+    gradient: np.ndarray
+    num_steps: int
+    history: list
+    result: str
+
+
+def _time_program(robot, scenario, params, settings, n, margin, torque, speed):
+    """theta -> (T*, dT*/dtheta, status): the fastest profile with ``theta`` applied, its
+    derivatives in forward mode (one tangent per variable), compiled once."""
+    from .._programs import path_rows
+    from .fastest import fastest_solution
+
+    rows = path_rows(len(scenario.path.segments))
+    settings = settings_for(settings, "forward")
+    torque = None if torque is None else jnp.asarray(torque, dtype=float)
+    speed = None if speed is None else jnp.asarray(speed, dtype=float)
+
+    def T(theta):
+        r, sc = P.apply(robot, scenario, dict(zip(params, theta, strict=True)))
+        sol = fastest_solution(r, type(sc)(sc.path.table(rows), sc.profile), settings, n,
+                               jnp.asarray(margin), None, jnp.asarray(5.0), torque,
+                               speed)  # fmt: skip
+        return sol.travel_time, sol.status
+
+    @jax.jit
+    def program(theta):
+        def column(e):
+            (value, status), (tangent, _) = jax.jvp(T, (theta,), (e,))
+            return value, tangent, status
+
+        values, tangents, status = jax.lax.map(column, jnp.eye(theta.shape[0]))
+        return values[0], tangents, status[0]
+
+    return program
+
+
+def optimise_travel_time(
+    robot,
+    scenario,
+    params: Sequence[str],
+    bounds: Mapping[str, tuple[float, float]],
+    *,
+    settings: SolverSettings,
+    n: int = 401,
+    margin: float = 1e-3,
+    motor_torque_limits=None,
+    motor_speed_limits=None,
+    max_steps: int = 30,
+    rtol: float = 1e-6,
+) -> TimeDesignResult:
+    r"""Design for time: the design variables ``params`` (dotted names) within ``bounds``
+    (``name -> (low, high)``, each variable's, around its base value) that minimise the
+    travel time T* of the fastest slip-safe profile along ``scenario``'s path
+    (`nonholo.fastest.fastest_solution` on ``n`` knots, with ``margin`` and the motors'
+    torque and speed limits, each per actuator in the order of ``robot.actuator_names``, N m
+    and rad/s, inf for none). The limits live inside the search (every profile it returns
+    keeps them), so the outer problem has box bounds only: projected gradient steps in
+    $u = \ln(\theta/\theta_0)$ with Barzilai-Borwein step lengths and a backtracking line
+    search, from the base values, until a step moves every variable by less than ``rtol``
+    relative (or ``max_steps``). dT*/dtheta comes in forward mode through the search (its
+    bisections' implicit derivatives, docs/models.md), one compiled program for the start,
+    every step and the optimum. T* is piecewise smooth; the optimum is a local one."""
+    params = tuple(params)
+    P.validate_names(params, robot, scenario)
+    theta0 = np.asarray(base_values(robot, scenario, params), dtype=float)
+    missing = [p for p in params if p not in bounds]
+    if missing:
+        raise ValueError(f"bounds: every design variable needs (low, high); missing {missing}")
+    extra = [p for p in bounds if p not in params]
+    if extra:
+        raise ValueError(f"bounds: {extra} are not design variables; variables: {list(params)}")
+    lo, hi = np.empty(len(params)), np.empty(len(params))
+    for j, p in enumerate(params):
+        low, high = (float(x) for x in bounds[p])
+        if not 0 < low <= theta0[j] <= high:
+            raise ValueError(f"bounds: {p} needs 0 < low <= {theta0[j]:g} (its base value) "
+                             f"<= high, got ({low:g}, {high:g})")  # fmt: skip
+        lo[j], hi[j] = np.log(low / theta0[j]), np.log(high / theta0[j])
+    program = _time_program(robot, scenario, params, settings, n, margin,
+                            motor_torque_limits, motor_speed_limits)  # fmt: skip
+
+    def evaluate(u):
+        theta = theta0 * np.exp(u)
+        T, dT, status = program(jnp.asarray(theta))
+        T = float(T)
+        if int(status) != 0 or not np.isfinite(T):
+            return np.inf, np.zeros_like(u)
+        return T, np.asarray(dT) * theta  # dT/du = theta dT/dtheta
+
+    u = np.zeros(len(params))
+    T0, g = evaluate(u)
+    if not np.isfinite(T0):
+        raise ValueError("no fastest profile at the base values (check the limits and mu)")
+    T, history, step = T0, [(theta0.copy(), T0)], 0.1 / max(np.max(np.abs(g)), 1e-12)
+    result = f"stopped after {max_steps} steps"
+    prev = None
+    for _ in range(max_steps):
+        if prev is not None:  # Barzilai-Borwein: the secant's step length
+            s, y = u - prev[0], g - prev[1]
+            sy = float(s @ y)
+            step = float(s @ s) / sy if sy > 0 else step
+        t = step
+        for _ in range(30):  # backtracking (Armijo) along the projected path
+            trial = np.clip(u - t * g, lo, hi)
+            T_new, g_new = evaluate(trial)
+            if T_new <= T - 1e-4 * float(g @ (u - trial)):
+                break
+            t *= 0.5
+        else:
+            result = "converged"  # no descent along the projected gradient
+            break
+        prev = (u, g)
+        moved = np.max(np.abs(trial - u))
+        u, T, g = trial, T_new, g_new
+        history.append((theta0 * np.exp(u), T))
+        if moved < rtol:
+            result = "converged"
+            break
+    theta = theta0 * np.exp(u)
+    return TimeDesignResult(theta0=theta0, theta=theta, travel_time0=T0, travel_time=T,
+                            gradient=g / theta, num_steps=len(history) - 1, history=history,
+                            result=result)  # fmt: skip

@@ -207,7 +207,8 @@ class _Coefficients(eqx.Module):
     cone forces F (3, nc, 2) and loads N (3, nc), the wheels' loads T (3, nw) and the
     actuator moments U (3, nu); the friction Pj (k, nc, 2) and moments Uj (k, nu) of each
     smooth-sign coordinate's saturated resistance, those coordinates' rates per unit speed
-    z1 (k,), and the relative residual of the fit."""
+    z1 (k,), each actuator's coordinate rate per unit speed ``rate`` (nu,: qd B / v), and
+    the relative residual of the fit."""
 
     F: Array
     N: Array
@@ -216,6 +217,7 @@ class _Coefficients(eqx.Module):
     Pj: Array
     Uj: Array
     z1: Array
+    rate: Array
     residual: Array
 
 
@@ -261,7 +263,7 @@ def _coefficients(robot, scenario, y, piece) -> _Coefficients:
                                          zip(fit[:3], g4[:3], strict=True)])) / scale,
                       rel(fit[3], g4[3]))  # fmt: skip
     return _Coefficients(F=F, N=N, T=T, U=U, Pj=Pj, Uj=Uj, z1=d1[jnp.asarray(idx, int)] if idx
-                         else jnp.zeros(0), residual=res)  # fmt: skip
+                         else jnp.zeros(0), rate=d1 @ B, residual=res)  # fmt: skip
 
 
 def _interval(c: _Coefficients, on: Array, mu, limits, u, e) -> tuple[Array, Array]:
@@ -358,10 +360,10 @@ def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
         lo2, hi2 = _interval(cl, onl, mu, limits, u, 0.0)
         return jnp.minimum(hi1, hi2) - jnp.maximum(lo1, lo2)
 
-    def at_knot(cr, cl, onr, onl):
-        return _largest(knot_gap, u_cap, cr, cl, onr, onl, mu, limits)
+    def at_knot(cr, cl, onr, onl, cap):
+        return _largest(knot_gap, cap, cr, cl, onr, onl, mu, limits)
 
-    u_max = jax.vmap(at_knot)(right, left, on_r, on_l)
+    u_max = jax.vmap(at_knot)(right, left, on_r, on_l, u_cap)
     take = lambda tree, sl: jax.tree.map(lambda x: x[sl], tree)  # noqa: E731
     # Each interval's acceleration is required at both of its ends with both one-sided
     # geometries there (the same but at joins): a sample at a knot that is also a join may
@@ -406,12 +408,12 @@ def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
     k = jnp.concatenate([ks, jnp.zeros(1)])
 
     def fwd(u, xs):
-        c_s, c_e, o_s, o_e, hh, k_here, k_next, fl = xs
+        c_s, c_e, o_s, o_e, hh, k_here, k_next, fl, cap = xs
         lo, hi = window(c_s, c_e, o_s, o_e, hh, u, k_next)
         # At u = k_here (the last interval ended on the backward pass's bound, or an ulp
         # below it) the window closes to a single point: k_here is where the bisection of
         # the backward pass found it closing, or the start knot's own maximum speed, where
-        # the knot's interval closes (except k_here = u_cap, the bracket's top). The point
+        # the knot's interval closes (except k_here = its cap, the bracket's top). The point
         # is taken as the middle of the window a relative 2^-40 below k_here, where it is
         # open by about 1e-6 of its scale where it closes as a double root of one cone
         # (its ends centre -+ a square root), far less where two bounds cross:
@@ -421,14 +423,14 @@ def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
         #   total derivative along k_here(theta) is 0 / 0 at the root; the middle's is the
         #   centre's alone.
         below = k_here * (1.0 - 2.0**-40)
-        tested = (k_here > 0) & (u >= below) & (k_here < u_cap)
+        tested = (k_here > 0) & (u >= below) & (k_here < cap)
         lo_in, hi_in = window(c_s, c_e, o_s, o_e, hh, jnp.minimum(u, below), k_next)
         step = jnp.where(tested, 0.5 * (lo_in + hi_in), hi)
         u_next = jnp.where(fl, u, jnp.clip(u + 2.0 * hh * step, 0.0, k_next))
         a = jnp.where(fl, 0.0, (u_next - u) / (2.0 * hh))
         return u_next, (u_next, a, fl | (lo <= hi) | (tested & (lo_in <= hi_in)))
 
-    xs = (starts, ends, on_s, on_e, h, k[:-1], k[1:], flat)
+    xs = (starts, ends, on_s, on_e, h, k[:-1], k[1:], flat, u_cap[:-1])
     _, (u_next, a, ok) = jax.lax.scan(fwd, jnp.zeros(()), xs)
     u = jnp.concatenate([jnp.zeros(1), u_next])
     return u, a, u_max, k, jnp.all(ok)
@@ -556,8 +558,9 @@ def _candidates(robot: AbstractRobot, limited: bool) -> list[bool]:
     return [names.index(c) not in acted for c in robot.smooth_sign_coordinates]
 
 
-def _motor_limits(robot, motor_torque_limits):
-    """Host check of ``motor_torque_limits`` (concrete values only) as an array (nu,)."""
+def _motor_limits(robot, motor_torque_limits, name="motor_torque_limits"):
+    """Host check of per-motor limits (``motor_torque_limits`` or ``motor_speed_limits``;
+    concrete values only) as an array (nu,)."""
     nu = len(robot.actuator_names)
     if motor_torque_limits is None:
         return jnp.full(nu, jnp.inf)
@@ -566,7 +569,7 @@ def _motor_limits(robot, motor_torque_limits):
     limits = np.asarray(motor_torque_limits, dtype=float)
     if limits.shape != (nu,) or np.any(np.isnan(limits)) or np.any(limits <= 0):
         raise ValueError(
-            f"fastest_profile: motor_torque_limits must be {nu} numbers > 0 (inf: none), "
+            f"fastest_profile: {name} must be {nu} numbers > 0 (inf: none), "
             f"one per actuator {robot.actuator_names}, got {motor_torque_limits!r}"
         )
     return jnp.asarray(limits)
@@ -577,7 +580,8 @@ class _Problem(eqx.Module):
     `sigma` (N,), the affine coefficients `coef` at each knot side (leaves (N, 2, ...)), the
     on/off `verts` of the resistances (nv, k), the `active` ones (k,), the initial low-speed
     flags `low` (N, 2, k), the cones' `mu` and the motors' `limits` (margin included), the
-    bracket `u_cap` of v^2, the low-speed `width`, and the checks (`reached`, `within`,
+    bracket `u_cap` of v^2 at each knot (N,: v_cap and the motor speed limits), the
+    low-speed `width`, and the checks (`reached`, `within`,
     `residual`, `leak`), `reach` and `end` (m)."""
 
     sigma: Array
@@ -597,7 +601,8 @@ class _Problem(eqx.Module):
     end: Array
 
 
-def _problem(robot, scenario, settings, n, margin, distance, v_cap, motor_torque_limits):
+def _problem(robot, scenario, settings, n, margin, distance, v_cap, motor_torque_limits,
+             motor_speed_limits=None):  # fmt: skip
     """The grid and the cones of `fastest_solution` (its arguments), before any search."""
     _check_robot(robot)
     limits = _motor_limits(robot, motor_torque_limits)
@@ -652,6 +657,14 @@ def _problem(robot, scenario, settings, n, margin, distance, v_cap, motor_torque
     low = low & active
     mu = robot.mu * (1.0 - margin)
     u_cap = jnp.asarray(v_cap, dtype=float) ** 2
+    if motor_speed_limits is not None:
+        # each motor turns at gear ratio x its coordinate's rate, the rate per unit speed
+        # times v: a largest v^2 at each knot side, the smaller of both sides per knot
+        omega = _motor_limits(robot, motor_speed_limits, "motor_speed_limits") * (1.0 - margin)
+        per_v = jnp.abs(coef.rate * robot.gear_ratios())  # (N, 2, nu)
+        cap = jnp.where(per_v > 0, (omega / jnp.where(per_v > 0, per_v, 1.0)) ** 2, jnp.inf)
+        u_cap = jnp.minimum(u_cap, jnp.min(cap, axis=(1, 2)))
+    u_cap = jnp.broadcast_to(u_cap, sigma.shape)
     return _Problem(sigma=sigma, coef=coef, verts=verts, active=active, low=low, mu=mu,
                     limits=limits, u_cap=u_cap, width=width, reached=reached, within=within,
                     residual=residual, leak=leak, reach=limit, end=end)  # fmt: skip
@@ -666,6 +679,7 @@ def fastest_solution(
     distance=None,
     v_cap=5.0,
     motor_torque_limits=None,
+    motor_speed_limits=None,
 ) -> FastestSolution:
     """The fastest slip-safe profile as a pure function: `fastest_profile`'s method and
     arguments (``n`` static; every other number may be traced), whose failures are a
@@ -673,7 +687,8 @@ def fastest_solution(
     with `jax.vmap` over robots, paths (as tables of a fixed number of rows,
     `nonholo.Path.table`), friction coefficients, margins and limits. The low-speed
     searches run in a `jax.lax.while_loop` of at most `MAX_PASSES`."""
-    pb = _problem(robot, scenario, settings, n, margin, distance, v_cap, motor_torque_limits)
+    pb = _problem(robot, scenario, settings, n, margin, distance, v_cap, motor_torque_limits,
+                  motor_speed_limits)  # fmt: skip
     sigma, coef, verts, active = pb.sigma, pb.coef, pb.verts, pb.active
     mu, limits = pb.mu, pb.limits
     z1, width, low = jnp.abs(coef.z1), pb.width, pb.low
@@ -741,6 +756,7 @@ def fastest_profile(
     distance: float | None = None,
     v_cap: float = 5.0,
     motor_torque_limits=None,
+    motor_speed_limits=None,
 ) -> FastestProfile:
     """The fastest profile of A from rest to rest along ``scenario``'s path on which no
     wheel slips or tips (module docstring); ``scenario.profile`` is not used.
@@ -753,6 +769,9 @@ def fastest_profile(
     - ``motor_torque_limits``: largest |moment| at each actuator's motor (N m; the moment at
       the joint over its gear ratio), in the order of ``robot.actuator_names``; > 0, inf for
       none; None (default): no limit. They are linear in (v^2, a) too, and get the margin
+    - ``motor_speed_limits``: largest speed of each actuator's motor (rad/s: the gear ratio
+      times the rate of its coordinate), same order; > 0, inf for none; None: no limit. A
+      largest speed of A at each knot (the motors' rates are proportional to it there)
 
     Host-side: checks its arguments, runs the compiled `fastest_solution` (one program per
     grid size and path table size) and raises `ValueError` with the reason where it finds
@@ -766,12 +785,14 @@ def fastest_profile(
     if not 0.0 < v_cap <= 100.0:
         raise ValueError(f"fastest_profile: v_cap must lie in (0, 100] m/s, got {v_cap}")
     limits = None if motor_torque_limits is None else _motor_limits(robot, motor_torque_limits)
+    speeds = (None if motor_speed_limits is None
+              else _motor_limits(robot, motor_speed_limits, "motor_speed_limits"))  # fmt: skip
     path = scenario.path
     table = path.table(path_rows(len(path.segments))) if hasattr(path, "segments") else path
     number = lambda x: jnp.asarray(float(x))  # noqa: E731 (an input, not a new program)
     sol = _fastest_solution(robot, Scenario(table, scenario.profile), settings, n,
                             number(margin), None if distance is None else number(distance),
-                            number(v_cap), limits)  # fmt: skip
+                            number(v_cap), limits, speeds)  # fmt: skip
     status = int(sol.status)
     if status == FastestStatus.DISTANCE:
         raise ValueError(
