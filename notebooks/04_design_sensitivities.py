@@ -19,7 +19,8 @@
 # **Question.** Which design parameters move the motor torques, the energy and the wheels'
 # slip ratios most, per percent of change, for both robots on the paper's scenario? And can a
 # gradient-based search shorten the Robocar C80's travel time while every wheel keeps a
-# margin to slipping and the drive motor stays within its torque and speed limits?
+# margin to slipping and the drive motor stays within its torque and speed limits? And which
+# gear ratio gives the C80 the shortest time-optimal slip-safe run under those motor limits?
 #
 # **Equations.** For a metric $J$ and a parameter $\theta$, the gradient
 # $\partial J / \partial \theta$ and the elasticity
@@ -48,6 +49,7 @@ import numpy as np
 import nonholo as nh
 from nonholo import design
 from nonholo import sensitivities as sens
+from nonholo.fastest import fastest_profile
 
 nh.use_compilation_cache()  # compiled programs kept on disk: a second run reads them back
 
@@ -191,6 +193,45 @@ problem2 = design.DesignProblem(
     objective=("rms_motor_torque_2", "rms_motor_torque_3"), bounds={"robot.l2": (0.12, 0.25)},
 )  # fmt: skip
 print(design.constraint_names(problem2))
+
+# %% [markdown]
+# ## Design 3, for time: the C80's gear ratio for its fastest slip-safe profile
+#
+# Design 1 shortens one given profile played faster. Here the profile is the fastest
+# slip-safe one for each design (`nonholo.fastest`: every wheel within mu N, the drive motor
+# within 4 N m and 800 rad/s, found by the search itself), and `design.optimise_travel_time`
+# chooses the gear ratio $i_N$ that minimises its travel time $T^*$ with dT*/di_N by
+# forward-mode differentiation through the search. A larger ratio accelerates harder under
+# the torque limit; a smaller one reaches a higher top speed under the speed limit.
+
+# %%
+limits = dict(motor_torque_limits=[4.0, np.inf], motor_speed_limits=[800.0, np.inf])
+best = design.optimise_travel_time(
+    c80, scenario, ["robot.i_N"], {"robot.i_N": (40.0, 120.0)}, settings=settings, n=201,
+    **limits,
+)  # fmt: skip
+print(f"{best.result} in {best.num_steps} steps: i_N {best.theta0[0]:.2f} -> "
+      f"{best.theta[0]:.2f}, T* {best.travel_time0:.3f} s -> {best.travel_time:.3f} s")  # fmt: skip
+
+# %% [markdown]
+# T* against the gear ratio (each point a fresh search, one compiled program), with the
+# optimiser's steps: the optimum is the kink where the speed limit takes over.
+
+# %%
+def travel_time(i_N):
+    robot = nh.robocar_c80(i_N=float(i_N))
+    return float(fastest_profile(robot, scenario, settings, n=201, **limits).travel_time)
+
+
+ratios = np.linspace(56.0, 90.0, 18)
+fig, ax = plt.subplots(figsize=(6, 3.5))
+ax.plot(ratios, [travel_time(i) for i in ratios], "-", label="T*(i_N)")
+steps = np.array([(th[0], T) for th, T in best.history])
+ax.plot(steps[:, 0], steps[:, 1], "o", ms=4, label="optimiser's steps")
+ax.set_xlabel("gear ratio i_N")
+ax.set_ylabel("T* (s)")
+ax.legend()
+plt.show()
 
 # %%
 print(f"notebook ran in {time.perf_counter() - start:.1f} s")
