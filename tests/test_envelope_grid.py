@@ -172,6 +172,14 @@ def test_fastest_options_have_no_cap_on_points_and_name_a_bad_key():
             "fastest_motor_torque_limits": wrong}})  # fmt: skip
         with pytest.raises(ConfigError, match=r"fastest_motor_torque_limits: must be 2 numbers"):
             envelope_options(bad)
+    fast = sweep_from_dict({**_LOOKUP_CONFIG, "envelope": {
+        "fastest": True, "fastest_motor_speed_limits": [800.0, float("inf")]}})  # fmt: skip
+    assert envelope_options(fast)["fastest_motor_speed_limits"] == [800.0, float("inf")]
+    bad = sweep_from_dict({**_LOOKUP_CONFIG, "envelope": {
+        "fastest_motor_speed_limits": [800.0, -1.0]}})  # fmt: skip
+    with pytest.raises(ConfigError, match=r"fastest_motor_speed_limits: must be 2 numbers > 0 "
+                                          r"\(rad/s"):  # fmt: skip
+        envelope_options(bad)
 
 
 @pytest.mark.heavy  # two compiles (values, then the reverse pass): 5-6 min on 2 cores

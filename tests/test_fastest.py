@@ -239,6 +239,15 @@ def test_envelope_verb_writes_fastest_profiles(tmp_path):
     assert float(got.scenario.profile.duration) == pytest.approx(times[0], rel=1e-9)
 
 
+def _paper_travel_time(base, x, settings, n):
+    """T* on the paper's path of ``base`` with (mu, m1, h_z, R1) = ``x``."""
+    mu, m1, h_z, R1 = x
+    robot = eqx.tree_at(lambda r: (r.mu, r.m1, r.h_z), base, (mu, m1, h_z))
+    sc = nh.paper_scenario(R1=R1)
+    return fastest_solution(robot, nh.Scenario(sc.path.table(8), sc.profile), settings,
+                            n).travel_time  # fmt: skip
+
+
 @pytest.mark.slow  # one compile per robot (~45 s each on 2 cores)
 @pytest.mark.parametrize("kind", ["three_wheel", "two_wheel"])
 def test_travel_time_gradients_against_central_differences(kind):
@@ -254,10 +263,7 @@ def test_travel_time_gradients_against_central_differences(kind):
 
     def travel_time(theta):
         mu, R1, m1, hz = theta
-        robot = eqx.tree_at(lambda r: (r.mu, r.m1, r.h_z), base, (mu, m1, hz))
-        sc = nh.paper_scenario(R1=R1)
-        return fastest_solution(robot, nh.Scenario(sc.path.table(8), sc.profile), settings,
-                                201).travel_time  # fmt: skip
+        return _paper_travel_time(base, (mu, m1, hz, R1), settings, 201)
 
     # one program for the value and the four derivatives, evaluated at theta and beside it
     both = jax.jit(lambda th: jax.vmap(lambda t: jax.jvp(travel_time, (th,), (t,)))(jnp.eye(4)))
@@ -291,13 +297,7 @@ def test_sensitivities_metric_against_central_differences():
                          settings=tight)  # fmt: skip
     assert ds.attrs["mode"] == "forward" and ds.metric_units.values[0] == "s"
 
-    @jax.jit
-    def travel_time(x):
-        mu, m1, h_z, R1 = x
-        r = eqx.tree_at(lambda b: (b.mu, b.m1, b.h_z), robot, (mu, m1, h_z))
-        sc = nh.paper_scenario(R1=R1)
-        return fastest_solution(r, nh.Scenario(sc.path.table(8), sc.profile), tight,
-                                1001).travel_time  # fmt: skip
+    travel_time = jax.jit(lambda x: _paper_travel_time(robot, x, tight, 1001))
 
     x0 = np.array([0.2, 980.0, 0.2, 2.0])
     T = float(travel_time(x0))

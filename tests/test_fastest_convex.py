@@ -52,7 +52,7 @@ def _reference_time(pb, sol, limited: bool) -> float:
     u = cp.Variable(m)
     a = cp.Variable(m - 1)
     root = cp.Variable(m)
-    cons = [u >= 0, u <= float(pb.u_cap), u[0] == 0, u[m - 1] == 0, root >= 0,
+    cons = [u >= 0, u <= np.asarray(pb.u_cap)[:m], u[0] == 0, u[m - 1] == 0, root >= 0,
             root <= cp.sqrt(u), u[1:] == u[:-1] + 2.0 * cp.multiply(h, a)]  # fmt: skip
     # A knot's two sides differ only at joins: elsewhere the right side's constraints would
     # repeat the left's, a degenerate program for the interior-point method.
@@ -142,14 +142,20 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", list(CASES))
-def test_travel_time_is_that_of_the_convex_program(case):
+def _case(case):
+    """The robot, scenario, limits and `fastest_solution` arguments of a case, as
+    fastest_profile calls it (numbers as arrays: inputs of one program)."""
     make_robot, make_scenario, limits = CASES[case]
     robot, sc = make_robot(), make_scenario()
     table = nh.Scenario(sc.path.table(8), sc.profile)
     lim = None if limits is None else jnp.asarray(limits)
-    # as fastest_profile calls it (numbers as arrays: inputs of one program)
-    args = (robot, table, SETTINGS, N, jnp.asarray(1e-3), None, jnp.asarray(5.0), lim)
+    return robot, sc, limits, (robot, table, SETTINGS, N, jnp.asarray(1e-3), None,
+                               jnp.asarray(5.0), lim)  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_travel_time_is_that_of_the_convex_program(case):
+    robot, sc, limits, args = _case(case)
     sol = _fastest_solution(*args)
     assert int(sol.status) == 0
     pb = eqx.filter_jit(_problem)(*args)
@@ -174,13 +180,8 @@ def test_the_profiles_resimulated_never_slip_or_lift(case):
     # peaks refined between 2001 samples and every knot), keeps every wheel at slip ratio
     # <= 1 + 1e-6 with all wheels on the ground. Measured: peaks 0.99904 .. 0.99925 (the
     # margin 1e-3 on mu; tip margins 1: these robots have h_z = 0).
-    make_robot, make_scenario, limits = CASES[case]
-    robot, sc = make_robot(), make_scenario()
-    table = nh.Scenario(sc.path.table(8), sc.profile)
-    lim = None if limits is None else jnp.asarray(limits)
-    sol = _fastest_solution(robot, table, SETTINGS, N, jnp.asarray(1e-3), None,
-                            jnp.asarray(5.0), lim)  # fmt: skip
-    fp = profile_of(sol)
+    robot, sc, limits, args = _case(case)
+    fp = profile_of(_fastest_solution(*args))
     T = float(fp.travel_time)
     played = nh.Scenario(sc.path, fp.profile)
     s = eqx.filter_jit(run)(robot, played, jnp.linspace(0.0, T, 2001), SETTINGS).summary

@@ -91,6 +91,7 @@ ENVELOPE_KEYS = (
     "fastest_margin",
     "fastest_scenarios",
     "fastest_motor_torque_limits",
+    "fastest_motor_speed_limits",
 )
 
 _LABEL = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*$")
@@ -178,6 +179,7 @@ class EnvelopeSection(_Strict):
     fastest_margin: Any = None
     fastest_scenarios: Any = None
     fastest_motor_torque_limits: Any = None
+    fastest_motor_speed_limits: Any = None
 
 
 class SweepSpec(_Strict):
@@ -621,11 +623,13 @@ def sweep_from_dict(
     envelope = None
     if spec.envelope is not None:
         # finite numbers, except the motor limits' inf (no limit on that motor)
-        limits = "fastest_motor_torque_limits"
-        _finite({k: v for k, v in data["envelope"].items() if k != limits}, "envelope", source)
-        for i, x in enumerate(data["envelope"].get(limits) or []):
-            if isinstance(x, float) and math.isnan(x):
-                raise _error(source, f"envelope.{limits}.{i}", "must be a number, got nan")
+        limits = ("fastest_motor_torque_limits", "fastest_motor_speed_limits")
+        _finite({k: v for k, v in data["envelope"].items() if k not in limits}, "envelope",
+                source)  # fmt: skip
+        for key in limits:
+            for i, x in enumerate(data["envelope"].get(key) or []):
+                if isinstance(x, float) and math.isnan(x):
+                    raise _error(source, f"envelope.{key}.{i}", "must be a number, got nan")
         envelope = dict(data["envelope"])
 
     return SweepPlan(

@@ -36,7 +36,8 @@ from .._model.params import SPEED_SCALE, apply, classify, current_value, units, 
 ENVELOPE_DEFAULTS = {"speed": SPEED_SCALE, "lower": 0.05, "upper": 5.0, "rtol": 1e-8,
                      "max_iterations": MAX_ITERATIONS, "derivatives": [], "fastest": False,
                      "fastest_points": 2001, "fastest_margin": 1e-3,
-                     "fastest_scenarios": False, "fastest_motor_torque_limits": None}  # fmt: skip
+                     "fastest_scenarios": False, "fastest_motor_torque_limits": None,
+                     "fastest_motor_speed_limits": None}  # fmt: skip
 
 
 def envelope_options(plan) -> dict:
@@ -87,16 +88,18 @@ def envelope_options(plan) -> dict:
     mg = opts["fastest_margin"]
     if isinstance(mg, bool) or not isinstance(mg, int | float) or not 0 <= mg < 0.5:
         raise bad("fastest_margin", f"must be a number in [0, 0.5), got {mg!r}")
-    lim = opts["fastest_motor_torque_limits"]
-    if lim is not None:
+    for key, unit in (("fastest_motor_torque_limits", "N m"),
+                      ("fastest_motor_speed_limits", "rad/s")):  # fmt: skip
+        lim = opts[key]
+        if lim is None:
+            continue
         names = plan.robot.actuator_names
         number = lambda x: not isinstance(x, bool) and isinstance(x, int | float)  # noqa: E731
         ok = isinstance(lim, list) and len(lim) == len(names)
         ok = ok and all(number(x) and x > 0 for x in lim)
         if not ok:
-            raise bad("fastest_motor_torque_limits",
-                      f"must be {len(names)} numbers > 0 (N m at each motor; inf: none), one "
-                      f"per actuator {list(names)}, got {lim!r}")  # fmt: skip
+            raise bad(key, f"must be {len(names)} numbers > 0 ({unit} at each motor; inf: "
+                      f"none), one per actuator {list(names)}, got {lim!r}")  # fmt: skip
     return opts
 
 
@@ -388,7 +391,8 @@ def compute_fastest(plan, opts, out_dir, *, progress=None):
     kept, failures = [], []
     for idx, sol, scenarios in solve_points(plan, points, opts["fastest_points"],
                                             opts["fastest_margin"],
-                                            opts["fastest_motor_torque_limits"]):  # fmt: skip
+                                            opts["fastest_motor_torque_limits"],
+                                            opts["fastest_motor_speed_limits"]):  # fmt: skip
         for j, r in enumerate(idx):
             label = point_label(plan, r)
             status = int(sol.status[j])

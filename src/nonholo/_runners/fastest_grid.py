@@ -22,7 +22,8 @@ from .compute import VariableInfo
 FASTEST_CHUNK = 16
 
 
-def solve_points(plan, points, n: int, margin: float, motor_torque_limits=None):
+def solve_points(plan, points, n: int, margin: float, motor_torque_limits=None,
+                 motor_speed_limits=None):  # fmt: skip
     """Yield ``(indices, solutions, scenarios)`` for the parameter assignments ``points``
     (a list of ``{dotted name: value}`` applied to ``plan``'s robot and scenario), in
     batches of `FASTEST_CHUNK`: the batched `FastestSolution` (leading axis the batch; the
@@ -34,8 +35,8 @@ def solve_points(plan, points, n: int, margin: float, motor_torque_limits=None):
     rows = path_rows(len(plan.scenario.path.segments))
     settings = plan.settings
     margin, v_cap = jnp.asarray(float(margin)), jnp.asarray(5.0)
-    limits = (None if motor_torque_limits is None
-              else jnp.asarray([float(x) for x in motor_torque_limits]))  # fmt: skip
+    as_array = lambda x: None if x is None else jnp.asarray([float(v) for v in x])  # noqa: E731
+    limits, speeds = as_array(motor_torque_limits), as_array(motor_speed_limits)
 
     def point(values):
         robot, sc = apply(plan.robot, plan.scenario,
@@ -50,7 +51,8 @@ def solve_points(plan, points, n: int, margin: float, motor_torque_limits=None):
     def solve(arrays):
         def one(a):
             robot, sc = eqx.combine(a, static)
-            return fastest_solution(robot, sc, settings, n, margin, None, v_cap, limits)
+            return fastest_solution(robot, sc, settings, n, margin, None, v_cap, limits,
+                                    speeds)  # fmt: skip
 
         return jax.vmap(one)(arrays)
 
