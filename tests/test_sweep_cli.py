@@ -545,3 +545,7 @@ def test_post_variables_are_written_once_after_the_chunks(tmp_path, invoke, monk
     assert list(ds.data_vars)[-2:] == ["fastest_travel_time", "fastest_status"]
     np.testing.assert_array_equal(ds.fastest_travel_time.values, T)
     assert set(np.unique(ds.fastest_status.values)) == {"found", "not_reached"}
+    from nonholo import plotting
+
+    written = plotting.sweep_figures(ds, tmp_path)  # T* against the first non-profile axis
+    assert tmp_path / "fastest_travel_time.png" in written

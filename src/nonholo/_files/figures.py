@@ -400,10 +400,60 @@ def torque_figure(ds, x: str | None = None, by: str | None = None, *, lines: int
     return fig
 
 
+def travel_time_figure(ds, *, lines: int = 6):
+    """``fastest_travel_time`` (``[outputs] fastest``) against the first axis that moves it
+    (not a profile axis), one line per value of the second (up to ``lines``), the others at
+    their middle value; in zip and lhs sweeps a scatter over the first, coloured by the
+    second."""
+    T = ds["fastest_travel_time"]
+    axes = [p for p in _sweep_params(ds) if ds[p].attrs.get("kind") != "profile"] or (
+        _sweep_params(ds))  # fmt: skip
+    x, by = axes[0], (axes[1] if len(axes) > 1 else None)
+    fig, ax = plt.subplots(figsize=(8.5, 5.0), layout="constrained")
+    notes = []
+    if "run" in T.dims:
+        if by is not None:
+            sc = ax.scatter(ds[x].values, T.values, c=ds[by].values, cmap="viridis", s=14)
+            fig.colorbar(sc, ax=ax, label=_axis_label(ds, by))
+        else:
+            ax.plot(ds[x].values, T.values, "o", ms=3)
+    else:
+        sel, notes = _middle(T, {x} | ({by} if by else set()))
+        picks = [None] if by is None else sorted(set(
+            np.linspace(0, sel.sizes[by] - 1, min(lines, sel.sizes[by])).round().astype(int)))
+        cmap = plt.get_cmap("viridis")
+        for k, j in enumerate(picks):
+            line = sel if j is None else sel.isel({by: int(j)})
+            color = "C0" if j is None else cmap(k / max(len(picks) - 1, 1))
+            label = None if j is None else f"{sel[by].values[j]:.3g}"
+            ax.plot(line[x].values, line.values, "o-", ms=3, color=color, label=label)
+        if by is not None:
+            ax.legend(title=_axis_label(ds, by).replace(" (", "\n("), fontsize="small",
+                      title_fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
+        profile = [p for p in _sweep_params(ds) if ds[p].attrs.get("kind") == "profile"]
+        notes = [n for n in notes if n.split(" = ")[0] not in profile]
+        notes = ["at the middle value of " + ", ".join(notes)] if notes else []
+        if profile:  # the fastest profile replaces the run's own
+            notes.append(f"the same for every {', '.join(profile)}")
+    missing = int(np.count_nonzero(~np.isfinite(np.asarray(T.values))))
+    if missing:
+        notes.append(f"{missing} runs without a profile (see fastest_status)")
+    ax.set_xlabel(_axis_label(ds, x))
+    ax.set_ylabel(f"T* [{T.attrs.get('units', 's')}]")
+    ax.grid(alpha=0.3)
+    title = f"Travel time of the fastest slip-safe profile against {x}"
+    kind = ds.attrs.get("robot_kind")
+    if kind:
+        title = f"{kind}: {title}"
+    ax.set_title(title + ("\n" + "; ".join(notes) if notes else ""), fontsize="medium")
+    return fig  # fmt: skip
+
+
 def sweep_figures(ds, out_dir, x: str | None = None, y: str | None = None) -> list:
-    """Write a sweep's figures into ``out_dir``: ``slip_ratio.png`` (`slip_figure`) and
-    ``torque.png`` (`torque_figure`), each where its variable is in ``ds``; nothing for a
-    sweep without axes (one run). Returns the paths."""
+    """Write a sweep's figures into ``out_dir``: ``slip_ratio.png`` (`slip_figure`),
+    ``torque.png`` (`torque_figure`) and, with ``[outputs] fastest``,
+    ``fastest_travel_time.png`` (`travel_time_figure`), each where its variable is in ``ds``;
+    nothing for a sweep without axes (one run). Returns the paths."""
     from pathlib import Path as FsPath
 
     out_dir = FsPath(out_dir)
@@ -416,6 +466,9 @@ def sweep_figures(ds, out_dir, x: str | None = None, y: str | None = None) -> li
     if "peak_drive_motor_torque" in ds:
         written.append(out_dir / "torque.png")
         save(torque_figure(ds, x, y), written[-1])
+    if "fastest_travel_time" in ds and np.any(np.isfinite(ds["fastest_travel_time"].values)):
+        written.append(out_dir / "fastest_travel_time.png")
+        save(travel_time_figure(ds), written[-1])
     return written
 
 
