@@ -110,6 +110,31 @@ def test_affine_rest_to_rest_and_within_the_curve(c80):
     assert np.asarray(fp.low_speed)[[0, -1]].any()
 
 
+def test_a_robot_changed_by_a_python_float_reuses_the_program(c80):
+    # `eqx.tree_at(..., robot, 1200.0)` leaves a Python float in the robot, which
+    # `eqx.filter_jit` would take as static (a new trace and compile per value): the driver
+    # passes it as an input. Counted: traces of the driver's program during the call.
+    from jax._src.dispatch import JAXPR_TRACE_EVENT
+
+    robot, sc, fp = c80
+    traced = []
+
+    def on_duration(event, duration, **kw):
+        if event == JAXPR_TRACE_EVENT:
+            traced.append(kw.get("fun_name", "?"))
+
+    heavier = eqx.tree_at(lambda r: r.m1, robot, 1.2 * float(robot.m1))
+    same = eqx.tree_at(lambda r: r.m1, robot, float(robot.m1))
+    fastest_profile(heavier, sc, SETTINGS, n=401)  # the float's first call (the fixture's
+    jax.monitoring.register_event_duration_secs_listener(on_duration)  # robot holds arrays)
+    try:
+        again = fastest_profile(same, sc, SETTINGS, n=401)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(on_duration)
+    assert "fastest_solution" not in traced, traced
+    assert float(again.travel_time) == float(fp.travel_time)
+
+
 def test_fastest_solution_batches_and_reports_statuses(c80):
     # The pure form under one jax.vmap over (mu, m1, a drive motor limit, the arc radius R1):
     # the same numbers as the host driver's calls for each, and a status where it raises.

@@ -747,6 +747,12 @@ def fastest_solution(
 _fastest_solution = eqx.filter_jit(fastest_solution)
 
 
+def _float_as_array(x):
+    """A Python float leaf as a float64 array (an input of the compiled program, not part
+    of its structure); any other leaf as it is."""
+    return jnp.asarray(x, dtype=float) if isinstance(x, float) else x
+
+
 def fastest_profile(
     robot: AbstractRobot,
     scenario: Scenario,
@@ -790,7 +796,10 @@ def fastest_profile(
     path = scenario.path
     table = path.table(path_rows(len(path.segments))) if hasattr(path, "segments") else path
     number = lambda x: jnp.asarray(float(x))  # noqa: E731 (an input, not a new program)
-    sol = _fastest_solution(robot, Scenario(table, scenario.profile), settings, n,
+    # a robot or profile changed with a Python float (`eqx.tree_at(..., robot, 60.0)`) holds
+    # it as a leaf that `eqx.filter_jit` would take as static: one program per value
+    robot, profile = jax.tree.map(_float_as_array, (robot, scenario.profile))
+    sol = _fastest_solution(robot, Scenario(table, profile), settings, n,
                             number(margin), None if distance is None else number(distance),
                             number(v_cap), limits, speeds)  # fmt: skip
     status = int(sol.status)
