@@ -460,6 +460,16 @@ BAD = [
     ("outputs", {"fastest": True, "fastest_points": 5}, "outputs.fastest_points",
      "greater than or equal to 11"),
     ("outputs", {"fastest": "yes"}, "outputs.fastest", "valid boolean"),
+    ("outputs", {"fastest_motor_torque_limits": [4.0, math.inf]},
+     "outputs.fastest_motor_torque_limits", "needs fastest = true"),
+    ("outputs", {"fastest": True, "fastest_motor_torque_limits": [4.0]},
+     "outputs.fastest_motor_torque_limits", r"2 numbers > 0 \(N m .*'M_n', 'M_s'"),
+    ("outputs", {"fastest": True, "fastest_motor_speed_limits": [800.0, 0.0]},
+     "outputs.fastest_motor_speed_limits", r"2 numbers > 0 \(rad/s"),
+    ("outputs", {"fastest": True, "fastest_motor_speed_limits": [math.nan, 1.0]},
+     "outputs.fastest_motor_speed_limits", "numbers > 0"),
+    ("outputs", {"fastest": True, "fastest_motor_torque_limits": [True, 1.0]},
+     "outputs.fastest_motor_torque_limits", "numbers > 0"),
 ]
 
 
@@ -473,6 +483,29 @@ def test_bad_config_names_the_key(dotted, value, key, word):
     assert msg.startswith("invalid sweep bad.toml:"), msg
     assert f"  {key}" in msg, msg
     assert re.search(word, msg), msg
+
+
+def test_fastest_motor_limits_reach_the_search(monkeypatch):
+    # `[outputs] fastest_motor_*_limits` as the plan holds them and as `sweep_fastest` hands
+    # them to the batched search (the search's limits are tested in test_fastest.py)
+    from nonholo._runners import fastest_grid
+
+    data = _base(outputs={"fastest": True, "fastest_motor_torque_limits": [4.0, math.inf],
+                          "fastest_motor_speed_limits": [800, math.inf]})  # fmt: skip
+    plan = sweep_from_dict(data, "limits.toml")
+    assert plan.fastest_motor_torque_limits == (4.0, math.inf)
+    assert plan.fastest_motor_speed_limits == (800.0, math.inf)
+    assert sweep_from_dict(_base(outputs={"fastest": True})).fastest_motor_torque_limits is None
+    seen = []
+
+    def solve_points(plan, points, n, margin, *limits):
+        seen.append(limits)
+        return iter(())
+
+    monkeypatch.setattr(fastest_grid, "solve_points", solve_points)
+    out = fastest_grid.sweep_fastest(plan)
+    assert seen == [((4.0, math.inf), (800.0, math.inf))]
+    assert np.all(np.isnan(out["fastest_travel_time"]))
 
 
 @pytest.mark.parametrize(

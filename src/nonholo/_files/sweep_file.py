@@ -164,6 +164,9 @@ class OutputsSection(_Strict):
     series_runs: Count | None = None
     fastest: bool = False
     fastest_points: Annotated[int, Field(ge=11, le=100_001)] | None = None
+    # any TOML value: checked against the robot's actuators (`_motor_limits`)
+    fastest_motor_torque_limits: Any = None
+    fastest_motor_speed_limits: Any = None
 
 
 class EnvelopeSection(_Strict):
@@ -222,7 +225,9 @@ class SweepPlan:
     - `series`: time-series names to keep for `series_runs` evenly spread runs (0: none).
     - `envelope`: the ``[envelope]`` table as given, or None.
     - `fastest`: whether each run gets the travel time of its fastest slip-safe profile
-      (``[outputs] fastest``) on `fastest_points` uniform knots.
+      (``[outputs] fastest``) on `fastest_points` uniform knots, under
+      `fastest_motor_torque_limits` (N m) and `fastest_motor_speed_limits` (rad/s) at
+      each motor (None: no limit; inf: none on that motor).
 
     With no axes the plan is one run of the base robot and scenario: ``shape == (1,)``,
     ``dims == ("run",)`` and `run_values` is empty.
@@ -246,6 +251,8 @@ class SweepPlan:
     envelope: dict | None
     fastest: bool = False
     fastest_points: int = 1001
+    fastest_motor_torque_limits: tuple[float, ...] | None = None
+    fastest_motor_speed_limits: tuple[float, ...] | None = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -619,6 +626,11 @@ def sweep_from_dict(
         for r in robots:
             if r.friction_cones_problem() is not None:
                 raise _error(source, "outputs.fastest", r.friction_cones_problem())
+    motor = {}
+    for key, unit in (("fastest_motor_torque_limits", "N m"),
+                      ("fastest_motor_speed_limits", "rad/s")):  # fmt: skip
+        motor[key] = _motor_limits(getattr(spec.outputs, key), robot, fastest,
+                                   f"outputs.{key}", unit, source)  # fmt: skip
 
     envelope = None
     if spec.envelope is not None:
@@ -651,7 +663,25 @@ def sweep_from_dict(
         envelope=envelope,
         fastest=fastest,
         fastest_points=spec.outputs.fastest_points or 1001,
+        **motor,
     )
+
+
+def _motor_limits(value, robot, fastest: bool, key: str, unit: str, source: str):
+    """``[outputs]``'s motor limits of the fastest profile: one number > 0 per actuator of
+    ``robot`` (inf: none on that motor), as a tuple; None where not given."""
+    if value is None:
+        return None
+    if not fastest:
+        raise _error(source, key, "needs fastest = true")
+    names = list(robot.actuator_names)
+    number = lambda x: not isinstance(x, bool) and isinstance(x, int | float)  # noqa: E731
+    ok = isinstance(value, list) and len(value) == len(names)
+    ok = ok and all(number(x) and not math.isnan(x) and x > 0 for x in value)
+    if not ok:
+        raise _error(source, key, f"must be {len(names)} numbers > 0 ({unit} at each motor; "
+                     f"inf: none), one per actuator {names}, got {value!r}")  # fmt: skip
+    return tuple(float(x) for x in value)
 
 
 def load_sweep(path: str | FsPath) -> SweepPlan:

@@ -114,8 +114,9 @@ def distinct_points(plan) -> tuple[list[dict], np.ndarray]:
 def sweep_fastest(plan, *, progress=None) -> dict[str, np.ndarray]:
     """`post_variables` of every run of ``plan`` (arrays of ``plan.shape``): the fastest
     profile of each distinct combination of the non-profile axes, searched once and shared
-    by the runs that differ only in profile axes. ``progress(done, total)`` after each
-    batch."""
+    by the runs that differ only in profile axes, under the plan's motor limits (``[outputs]
+    fastest_motor_torque_limits`` and ``fastest_motor_speed_limits``). ``progress(done,
+    total)`` after each batch."""
     from .._analyses.fastest import FastestStatus
 
     points, inverse = distinct_points(plan)
@@ -124,7 +125,9 @@ def sweep_fastest(plan, *, progress=None) -> dict[str, np.ndarray]:
     peak = np.full(len(points), np.nan)
     wheel = np.full(len(points), nc, dtype=np.int8)
     status = np.zeros(len(points), dtype=np.int8)
-    for idx, sol, _ in solve_points(plan, points, plan.fastest_points, 1e-3):
+    limits = (getattr(plan, "fastest_motor_torque_limits", None),
+              getattr(plan, "fastest_motor_speed_limits", None))  # fmt: skip
+    for idx, sol, _ in solve_points(plan, points, plan.fastest_points, 1e-3, *limits):
         m = len(idx)
         st = np.asarray(sol.status)[:m]
         ok = (st == FastestStatus.FOUND) | (st == FastestStatus.NOT_CONVERGED)
