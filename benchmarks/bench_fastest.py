@@ -6,7 +6,13 @@ against the host driver `nonholo.fastest.fastest_profile` called once per combin
 (its program compiled once, then a cache hit per call), on the same combinations; the
 travel times of the two compared. Median of ``--repeats``.
 
-Run: ``python benchmarks/bench_fastest.py [--b 64] [--chunk 64] [--n 1001] [--calls 8]``.
+With ``--breakdown``, also where the batch's time goes, each part compiled on its own for
+the first chunk: the problem (geometry and the affine coefficients at every knot), one
+search pass (maximum-velocity curve, backward and forward pass) and the curve alone; the
+whole search runs `FastestSolution.passes` such passes.
+
+Run: ``python benchmarks/bench_fastest.py [--b 64] [--chunk 64] [--n 1001] [--calls 8]
+[--breakdown]``.
 """
 
 from __future__ import annotations
@@ -28,6 +34,8 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=1001, help="uniform grid knots per profile")
     ap.add_argument("--calls", type=int, default=8, help="host-driver calls to time")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--breakdown", action="store_true",
+                    help="also time the problem, one search pass and the curve alone")
     args = ap.parse_args()
 
     import equinox as eqx
@@ -50,7 +58,7 @@ def main() -> None:
     def one(table, mu, m1):
         r = eqx.tree_at(lambda r: (r.mu, r.m1), robot, (mu, m1))
         sol = fastest_solution(r, nh.Scenario(table, base.profile), settings, args.n)
-        return sol.travel_time, sol.status
+        return sol.travel_time, sol.status, sol.passes
 
     batched = jax.jit(jax.vmap(one))
     c = args.chunk
@@ -109,6 +117,48 @@ def main() -> None:
         f"call; travel times agree to {diff:.1e} relative; the same runs "
         f"without a profile: {same}"
     )
+    if args.breakdown:
+        passes = np.concatenate([np.asarray(o[2]) for o in out])
+        parts = breakdown(robot, base, settings, args.n, chunks[0], args.repeats)
+        per = {k: 1e3 * v / len(chunks[0][1]) for k, v in parts.items()}
+        print(f"breakdown (ms per profile, first chunk): problem {per['problem']:.2f}, one "
+              f"search pass {per['pass']:.2f} (of it the maximum-velocity curve "
+              f"{per['curve']:.2f}); passes per profile {np.mean(passes):.2f} "
+              f"(max {int(np.max(passes))})")  # fmt: skip
+
+
+def breakdown(robot, base, settings, n, chunk, repeats) -> dict[str, float]:
+    """Median seconds of the problem, one search pass and the maximum-velocity curve alone
+    for one chunk (each its own compiled program, compile excluded)."""
+    import equinox as eqx
+    import jax
+
+    import nonholo as nh
+    from nonholo._analyses import fastest as F
+
+    def problem(table, mu, m1):
+        r = eqx.tree_at(lambda r: (r.mu, r.m1), robot, (mu, m1))
+        return F._problem(r, nh.Scenario(table, base.profile), settings, n, 1e-3, None, 5.0,
+                          None)  # fmt: skip
+
+    def search(pb):
+        return F._search(pb.coef, F._vertices(pb.low, pb.verts), pb.mu, pb.limits, pb.sigma,
+                         pb.u_cap)  # fmt: skip
+
+    def timed(fn, *a):
+        compiled = jax.jit(jax.vmap(fn)).lower(*a).compile()
+        out = jax.block_until_ready(compiled(*a))
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            jax.block_until_ready(compiled(*a))
+            times.append(time.perf_counter() - start)
+        return out, statistics.median(times)
+
+    pb, problem_s = timed(problem, *chunk)
+    _, pass_s = timed(lambda p: search(p)[0], pb)  # the speeds: every part of the pass
+    _, curve_s = timed(lambda p: search(p)[2], pb)  # u_max alone (the rest is not computed)
+    return {"problem": problem_s, "pass": pass_s, "curve": curve_s}
 
 
 if __name__ == "__main__":
