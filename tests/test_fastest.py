@@ -110,6 +110,39 @@ def test_affine_rest_to_rest_and_within_the_curve(c80):
     assert np.asarray(fp.low_speed)[[0, -1]].any()
 
 
+@pytest.mark.slow  # the problem and one search compiled on their own (~30 s on 2 cores)
+def test_the_first_search_starts_inside_the_growths_fixed_point(c80):
+    """The first search's low-speed knots (at rest, slow even at the speed cap, sign changes)
+    lie inside the set that growing from the sign changes alone ends at, and they reach the
+    same set and the same profile in one search instead of two."""
+    from nonholo._analyses import fastest as F
+
+    robot, sc, fp = c80
+    assert fp.passes == 1
+    pb = eqx.filter_jit(F._problem)(robot, sc, SETTINGS, 401, 1e-3, None, 5.0, None)
+    search = eqx.filter_jit(lambda low: F._search(pb.coef, F._vertices(low, pb.verts), pb.mu,
+                                                  pb.limits, pb.sigma, pb.u_cap)[0])
+    z1, active, width = np.asarray(pb.coef.z1), np.asarray(pb.active), float(pb.width)
+    # the start before: the sign changes of the rates between knots alone
+    flip = np.sign(z1[1:, 0]) != np.sign(z1[:-1, 1])
+    low = np.zeros(z1.shape, bool)
+    low[:-1, 1] |= flip
+    low[1:, 0] |= flip
+    low &= active
+    assert np.sum(np.asarray(pb.low)) > np.sum(low)  # the new start flags more
+    for passes in range(1, F.MAX_PASSES + 1):
+        v = np.sqrt(np.maximum(np.asarray(search(jnp.asarray(low))), 0.0))
+        grown = low | ((np.abs(z1) * v[:, None, None] < width) & active)
+        if np.array_equal(grown, low):
+            break
+        low = grown
+    assert passes == 2
+    assert np.all(low[np.asarray(pb.low)])  # the new start lies inside the fixed point
+    m = len(fp.profile.v)
+    np.testing.assert_array_equal(low[:m], np.asarray(fp.low_speed))
+    np.testing.assert_allclose(v[:m], np.asarray(fp.profile.v), rtol=1e-12, atol=1e-12)
+
+
 def test_a_robot_changed_by_a_python_float_reuses_the_program(c80):
     # `eqx.tree_at(..., robot, 1200.0)` leaves a Python float in the robot, which
     # `eqx.filter_jit` would take as static (a new trace and compile per value): the driver

@@ -47,7 +47,9 @@ the loads are affine in each resistance's factor, and the cone is convex, so the
 is made safe for the whole range by requiring both ends (passive force on and off) at
 every knot where a rate may be that small (at rest, and at the first and last knots of the
 profile). The set of such knots follows from the speeds, so the search is repeated with
-the set of the previous profile until it no longer grows (`FastestProfile.passes`).
+the set of the previous profile until it no longer grows (`FastestProfile.passes`). The
+first search starts from the knots that every search flags (at rest, and where a rate stays
+that small even at the knot's speed cap): on the paper's path one search suffices.
 
 **One program.** `fastest_solution` is the whole method as a pure function: the grid (the
 uniform knots, then one slot per join of the path's table; unused slots repeat the last
@@ -649,12 +651,6 @@ def _problem(robot, scenario, settings, n, margin, distance, v_cap, motor_torque
     verts = jnp.asarray(verts)
     z1 = jnp.abs(coef.z1)  # (N, 2, k)
     width = jnp.asarray(SATURATED_WIDTHS * robot.sign_width, dtype=float)
-    # a rate that changes sign between two knots passes through zero: both knots flagged
-    sgn = jnp.sign(coef.z1)
-    flip = sgn[1:, 0] != sgn[:-1, 1]
-    low = jnp.zeros(z1.shape, bool)
-    low = low.at[:-1, 1].set(flip).at[1:, 0].set(low[1:, 0] | flip)
-    low = low & active
     mu = robot.mu * (1.0 - margin)
     u_cap = jnp.asarray(v_cap, dtype=float) ** 2
     if motor_speed_limits is not None:
@@ -665,6 +661,20 @@ def _problem(robot, scenario, settings, n, margin, distance, v_cap, motor_torque
         cap = jnp.where(per_v > 0, (omega / jnp.where(per_v > 0, per_v, 1.0)) ** 2, jnp.inf)
         u_cap = jnp.minimum(u_cap, jnp.min(cap, axis=(1, 2)))
     u_cap = jnp.broadcast_to(u_cap, sigma.shape)
+    # The first search's low-speed knots. A rate that changes sign between two knots passes
+    # through zero: both knots flagged. So are the knots that every search flags whatever
+    # speeds it finds (`fastest_solution`'s growth, v <= sqrt(u_cap) at every knot): those
+    # at rest (the first, the end and the padding that repeats it) and those whose rate
+    # stays within the saturation width even at the knot's cap. Starting from them instead
+    # of growing into them saves a search (the final set, and the profile, are the same:
+    # the growth is monotone and they lie in its fixed point).
+    sgn = jnp.sign(coef.z1)
+    flip = sgn[1:, 0] != sgn[:-1, 1]
+    low = jnp.zeros(z1.shape, bool)
+    low = low.at[:-1, 1].set(flip).at[1:, 0].set(low[1:, 0] | flip)
+    at_rest = (sigma <= 0.0) | (sigma >= end)
+    low = low | at_rest[:, None, None] | (z1 * _root(u_cap)[:, None, None] < width)
+    low = low & active
     return _Problem(sigma=sigma, coef=coef, verts=verts, active=active, low=low, mu=mu,
                     limits=limits, u_cap=u_cap, width=width, reached=reached, within=within,
                     residual=residual, leak=leak, reach=limit, end=end)  # fmt: skip
