@@ -193,19 +193,37 @@ def _solve_at(robot, motion: Motion):
     return jnp.concatenate([u, lam], axis=1), results
 
 
-def _series(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]):
+def _series(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"],
+            points: Points | None = None):  # fmt: skip
     """The run's series: samples on the grid ``t`` plus both sides of every event, the motion
     and the loads there, with the energy since ``t[0]`` by Gauss-Lobatto quadrature on every
-    interval between consecutive samples (`sampling.quadrature_nodes`)."""
+    interval between consecutive samples (`sampling.quadrature_nodes`).
+
+    With ``points`` (the summary rule's, `sampling.summary_points`), they are evaluated in the
+    same batch (one motion and one solve in the program instead of two) and returned as well,
+    with the motion and the reaction systems' solutions there (`_points_run`'s)."""
     samples = event_samples(scenario, geometry, t)
     nodes, node_w, end_w, order = quadrature_nodes(samples)
     nq, ns = nodes.shape[0], samples.t.shape[0]
+    ps = [] if points is None else [points.samples]
     motion_all = motion_at(
-        robot, scenario, geometry, jnp.concatenate([samples.t, nodes]),
-        jnp.concatenate([samples.left, jnp.zeros(nq, bool)]),
-        jnp.concatenate([samples.piece, -jnp.ones(nq, int)]),
+        robot, scenario, geometry, jnp.concatenate([samples.t, nodes, *(p.t for p in ps)]),
+        jnp.concatenate([samples.left, jnp.zeros(nq, bool), *(p.left for p in ps)]),
+        jnp.concatenate([samples.piece, -jnp.ones(nq, int), *(p.piece for p in ps)]),
     )  # fmt: skip
-    x, results = _solve_at(robot, motion_all)
+    x_all, results_all = _solve_at(robot, motion_all)
+    n_all = motion_all.t.shape[0]
+    split = lambda tree, sl: jax.tree.map(
+        lambda a: a[sl] if eqx.is_array(a) and a.ndim >= 1 and a.shape[0] == n_all else a, tree
+    )
+    at_points = None
+    if points is not None:
+        rest = slice(ns + nq, None)
+        at_points = (split(motion_all, rest), (x_all[rest], split(results_all, rest)))
+        keep = slice(0, ns + nq)
+        motion_all, x, results = split(motion_all, keep), x_all[keep], split(results_all, keep)
+    else:
+        x, results = x_all, results_all
     split = lambda tree, sl: jax.tree.map(
         lambda a: a[sl] if eqx.is_array(a) and a.ndim >= 1 and a.shape[0] == ns + nq else a, tree
     )
@@ -221,7 +239,9 @@ def _series(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]
     nodes_ok = jnp.all(tail(results) == lx.RESULTS.successful) & jnp.all(jnp.isfinite(x[ns:]))
     L = loads_from_solution(robot, motion, x[:ns], head(results), also_ok=nodes_ok,
                             energy=cum[position])  # fmt: skip
-    return samples, motion, L
+    if points is None:
+        return samples, motion, L
+    return (samples, motion, L), at_points
 
 
 def _points_run(robot, scenario, geometry, t0, t1):
@@ -254,8 +274,10 @@ def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Arra
     (`sampling.refine_max`): the same values to about 1e-10 (the instants within 1e-7
     of their brackets, any instant of a plateau) from a smaller program (what sweeps
     compute); differentiating such a run raises."""
-    samples, motion, L = _series(robot, scenario, geometry, t)
-    summary = summarise_on_geometry(robot, scenario, geometry, t[0], t[-1], polish=polish)
+    points = summary_points(robot, scenario, geometry, t[0], t[-1])
+    (samples, motion, L), (p_motion, at) = _series(robot, scenario, geometry, t, points)
+    summary = _summarise(robot, scenario, geometry, t[0], t[-1], points, p_motion, at,
+                         polish).summary  # fmt: skip
     return Run(samples=samples, motion=motion, loads=L, summary=summary)
 
 
