@@ -310,14 +310,18 @@ def _largest(gap, hi, *args) -> Array:
     fixed = jax.lax.stop_gradient(args)
     hi_c = jax.lax.stop_gradient(hi)
 
-    def body(_, lohi):
-        lo, hi_ = lohi
+    def body(state):
+        i, lo, hi_ = state
         mid = 0.5 * (lo + hi_)
         ok = gap(mid, *fixed) >= 0.0
-        return jnp.where(ok, mid, lo), jnp.where(ok, hi_, mid)
+        return i + 1, jnp.where(ok, mid, lo), jnp.where(ok, hi_, mid)
 
     top = gap(hi_c, *fixed) >= 0.0
-    lo, _ = jax.lax.fori_loop(0, BISECTIONS, body, (jnp.zeros_like(hi_c), hi_c))
+    # The bisection only where the top is not admissible (its result is unused there): the
+    # backward pass of one profile skips it along its maximum-velocity curve (a loop vmapped
+    # over profiles runs while one of them bisects).
+    _, lo, _ = jax.lax.while_loop(lambda s: (s[0] < BISECTIONS) & ~top, body,
+                                  (jnp.asarray(0), jnp.zeros_like(hi_c), hi_c))  # fmt: skip
     # The slope is read a relative 2^-30 inside the root: where the interval closes as a
     # double root of one cone (its width a square root of the discriminant) the last
     # value may round onto the root itself, where the square root has no derivative; a
