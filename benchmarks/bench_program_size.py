@@ -48,7 +48,7 @@ def _simulate_program():
 
     def program(leaves, t):  # as `nonholo._runners.programs.recorded_run` builds it
         r, sc, st = eqx.combine(jax.tree.unflatten(treedef, leaves), static)
-        return run_record(run(r, sc, t, st))
+        return run_record(run(r, sc, t, st, polish=False))
 
     return program, (leaves, t)
 

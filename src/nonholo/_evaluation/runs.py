@@ -519,13 +519,16 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t0, t1, points: Po
     return Run(samples=samples, motion=motion, loads=L, summary=summary)
 
 
-def run(robot, scenario: Scenario, t: Float[Array, " n"], settings: SolverSettings) -> Run:
+def run(robot, scenario: Scenario, t: Float[Array, " n"], settings: SolverSettings, *,
+        polish: bool = True) -> Run:  # fmt: skip
     """Solve the geometry of ``scenario`` for ``robot`` and evaluate the run on the grid
-    ``t`` (s) plus events (`run_on_geometry`). Pure, jittable, vmappable."""
+    ``t`` (s) plus events (`run_on_geometry`). Pure, jittable, vmappable. ``polish=False``:
+    the peaks without the polish their derivatives need, from a smaller program
+    (`run_on_geometry`)."""
     t = check_times(t, "run")
     geometry = solve_path_geometry(robot, scenario.path, scenario.profile.distance(t[-1]),
                                    settings)  # fmt: skip
-    return run_on_geometry(robot, scenario, geometry, t)
+    return run_on_geometry(robot, scenario, geometry, t, polish=polish)
 
 
 def _num_multipliers(robot) -> int:

@@ -23,8 +23,10 @@ GUIDE_POINTS = 800
 
 
 def recorded_run(robot, scenario, t, settings) -> tuple[dict, str]:
-    """`nonholo.run` of ``robot`` on ``scenario`` at the instants ``t`` with ``settings``, as
-    its `run_record` (host arrays) with the guide path's points (``guide_path``, (n, 2), m),
+    """`nonholo.run` of ``robot`` on ``scenario`` at the instants ``t`` with ``settings``
+    (without the polish of its peaks, which only their derivatives need: the values to about
+    1e-10, the instants within 1e-7 of their brackets), as its `run_record` (host arrays)
+    with the guide path's points (``guide_path``, (n, 2), m),
     from a program kept on disk (`cached_program`), and where the program came from. The
     robot's, scenario's and settings' arrays and ``t`` are the program's inputs, the path as
     its table (`path_rows` rows): a run that differs from a kept one in values alone
@@ -43,7 +45,7 @@ def recorded_run(robot, scenario, t, settings) -> tuple[dict, str]:
 
     def program(leaves, t):
         r, sc, st = eqx.combine(jax.tree.unflatten(treedef, leaves), static)
-        out = run_record(run(r, sc, t, st))
+        out = run_record(run(r, sc, t, st, polish=False))  # nothing is differentiated
         # The guide path for the path figure, GUIDE_POINTS points along it (x, y in m).
         s = jax.numpy.linspace(0.0, sc.path.length, GUIDE_POINTS)
         out["guide_path"] = jax.vmap(sc.path.position)(s)
