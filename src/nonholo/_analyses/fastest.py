@@ -177,10 +177,16 @@ def cone_interval(P, D, m0, m1) -> tuple[Array, Array]:
 
     Roots in the stable form $q = -(B + \mathrm{sign}(B)\sqrt{B^2 - 4AC})/2$, $q/A$, $C/q$.
     """
-    inf = jnp.inf
     A = jnp.sum(D * D, -1) - m1**2
     B = 2.0 * (jnp.sum(P * D, -1) - m0 * m1)
     C = jnp.sum(P * P, -1) - m0**2
+    return _quadratic_interval(A, B, C, m0, m1)
+
+
+def _quadratic_interval(A, B, C, m0, m1) -> tuple[Array, Array]:
+    r"""`cone_interval` from its quadratic $A a^2 + B a + C \le 0$ and the side
+    $m_0 + a m_1 \ge 0$."""
+    inf = jnp.inf
     disc = B**2 - 4.0 * A * C
     sq = _root(disc)
     qq = -0.5 * (B + jnp.where(B >= 0, sq, -sq))
@@ -268,32 +274,86 @@ def _coefficients(robot, scenario, y, piece) -> _Coefficients:
                          else jnp.zeros(0), rate=d1 @ B, residual=res)  # fmt: skip
 
 
-def _interval(c: _Coefficients, on: Array, mu, limits, u, e) -> tuple[Array, Array]:
-    """Admissible accelerations at one knot side for speed squared ``u`` at the start of the
-    interval and ``e`` = 0 (the interval's start) or 2 h (its end, where u + e a applies).
-    ``on`` (nv, k): the factors of the resistances at each vertex that is required (NaN
-    rows: not required); ``limits`` (nu,): largest |moment| of each actuator (inf: none)."""
+class _Prepared(eqx.Module):
+    r"""The admissible accelerations of one knot side (`_interval`) as polynomials in u, for a
+    fixed ``e``: each cone's quadratic in a, $A a^2 + (B_0 + u B_1) a + C_0 + u C_1 + u^2
+    C_2 \le 0$ on the side $m_{00} + u m_{01} + a m_1 \ge 0$ (nv, nc); each motor's two
+    half-planes ``lim0 + u lim1 + a lim2 >= 0`` (2, nv, nu); the wheels' loads ``T0 + u T1 +
+    a T2 >= 0`` (nw); ``need`` (nv,): the vertices required. A search evaluates a knot side
+    at many u; the coefficients are formed once."""
+
+    A: Array
+    B0: Array
+    B1: Array
+    C0: Array
+    C1: Array
+    C2: Array
+    m00: Array
+    m01: Array
+    m1: Array
+    lim0: Array
+    lim1: Array
+    lim2: Array
+    T0: Array
+    T1: Array
+    T2: Array
+    need: Array
+
+
+def _prepare(c: _Coefficients, on: Array, mu, limits, e, limited: bool = True) -> _Prepared:
+    """`_Prepared` of one knot side: ``on`` (nv, k) the factors of the resistances at each
+    vertex that is required (NaN rows: not required); ``limits`` (nu,): largest |moment| of
+    each actuator (inf: none); ``e`` = 0 (the interval's start) or 2 h (its end, where u + e a
+    applies). ``limited=False``: no motor has a limit (no half-planes for them)."""
     F, N, T, U = c.F, c.N, c.T, c.U
     need = ~jnp.any(jnp.isnan(on), axis=1)  # (nv,)
     fac = jnp.nan_to_num(on)
     F0 = F[0][None] + jnp.einsum("vk,knc->vnc", fac, c.Pj)  # (nv, nc, 2)
-    P = F0 + u * F[1][None]
-    D = jnp.broadcast_to(F[2] + e * F[1], P.shape)
-    m0 = mu * (N[0] + u * N[1])
+    F1 = jnp.broadcast_to(F[1][None], F0.shape)
+    D = jnp.broadcast_to(F[2] + e * F[1], F0.shape)
+    m00, m01 = mu * N[0], mu * N[1]
     m1 = mu * (N[2] + e * N[1])
-    lo, hi = cone_interval(P, D, jnp.broadcast_to(m0, P.shape[:-1]),
-                           jnp.broadcast_to(m1, P.shape[:-1]))  # fmt: skip
+    dot = lambda x, y: jnp.sum(x * y, -1)  # noqa: E731
+    A = dot(D, D) - m1**2
+    B0 = 2.0 * (dot(F0, D) - m00 * m1)
+    B1 = 2.0 * (dot(F1, D) - m01 * m1)
+    C0 = dot(F0, F0) - m00**2
+    C1 = 2.0 * (dot(F0, F1) - m00 * m01)
+    C2 = dot(F1, F1) - m01**2
     # |U| <= limit: two half-planes per actuator and vertex
-    U0 = U[0][None] + fac @ c.Uj + u * U[1][None]  # (nv, nu)
-    U1 = jnp.broadcast_to(U[2] + e * U[1], U0.shape)
-    lo_p, hi_p = linear_interval(limits - U0, -U1)
-    lo_m, hi_m = linear_interval(limits + U0, U1)
-    lo = jnp.concatenate([lo, lo_p, lo_m], axis=1)
-    hi = jnp.concatenate([hi, hi_p, hi_m], axis=1)
-    lo = jnp.max(jnp.where(need[:, None], lo, -jnp.inf))
-    hi = jnp.min(jnp.where(need[:, None], hi, jnp.inf))
-    tlo, thi = linear_interval(T[0] + u * T[1], T[2] + e * T[1])
+    U0 = U[0][None] + fac @ c.Uj  # (nv, nu)
+    U1 = jnp.broadcast_to(U[1][None], U0.shape)
+    Ue = jnp.broadcast_to(U[2] + e * U[1], U0.shape)
+    lim0 = jnp.stack([limits - U0, limits + U0])
+    lim1 = jnp.stack([-U1, U1])
+    lim2 = jnp.stack([-Ue, Ue])
+    if not limited:
+        lim0, lim1, lim2 = (x[..., :0] for x in (lim0, lim1, lim2))
+    b = lambda x: jnp.broadcast_to(x, A.shape)  # noqa: E731
+    return _Prepared(A=A, B0=B0, B1=B1, C0=C0, C1=C1, C2=C2, m00=b(m00), m01=b(m01), m1=b(m1),
+                     lim0=lim0, lim1=lim1, lim2=lim2, T0=T[0], T1=T[1], T2=T[2] + e * T[1],
+                     need=need)  # fmt: skip
+
+
+def _interval_at(p: _Prepared, u) -> tuple[Array, Array]:
+    """The admissible accelerations of a `_Prepared` knot side at speed squared ``u`` (at the
+    interval's start), as (lo, hi); empty as lo > hi."""
+    lo, hi = _quadratic_interval(p.A, p.B0 + u * p.B1, p.C0 + u * (p.C1 + u * p.C2),
+                                 p.m00 + u * p.m01, p.m1)  # fmt: skip
+    lo_l, hi_l = linear_interval(p.lim0 + u * p.lim1, p.lim2)  # (2, nv, nu)
+    lo = jnp.concatenate([lo, lo_l[0], lo_l[1]], axis=1)
+    hi = jnp.concatenate([hi, hi_l[0], hi_l[1]], axis=1)
+    lo = jnp.max(jnp.where(p.need[:, None], lo, -jnp.inf))
+    hi = jnp.min(jnp.where(p.need[:, None], hi, jnp.inf))
+    tlo, thi = linear_interval(p.T0 + u * p.T1, p.T2)
     return _bound(jnp.maximum(lo, jnp.max(tlo))), _bound(jnp.minimum(hi, jnp.min(thi)))
+
+
+def _interval(c: _Coefficients, on: Array, mu, limits, u, e) -> tuple[Array, Array]:
+    """Admissible accelerations at one knot side for speed squared ``u`` at the start of the
+    interval and ``e`` = 0 (the interval's start) or 2 h (its end, where u + e a applies)
+    (`_prepare`, `_interval_at`)."""
+    return _interval_at(_prepare(c, on, mu, limits, e), u)
 
 
 def _largest(gap, hi, *args) -> Array:
@@ -350,10 +410,11 @@ def _vertices(on_mask, verts):
     return jnp.where(need[..., None], verts[None, None], jnp.nan)
 
 
-def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
+def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap, limited: bool = True):
     """Max-velocity curve, backward and forward pass for one set of required vertices.
     Intervals of zero length (the padding of `fastest_solution`'s grid, repeated knots at
-    the end, where the robot is at rest) hold the speed and are always admissible."""
+    the end, where the robot is at rest) hold the speed and are always admissible.
+    ``limited=False``: no motor torque limits (``limits`` all inf; static)."""
     h = jnp.diff(sigma)
     flat = h <= 0.0
     h = jnp.where(flat, 1.0, h)
@@ -361,61 +422,61 @@ def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
     left = jax.tree.map(lambda x: x[:, 0], coef)
     on_r, on_l = on[:, 1], on[:, 0]
 
-    def knot_gap(u, cr, cl, onr, onl, mu, limits):
-        lo1, hi1 = _interval(cr, onr, mu, limits, u, 0.0)
-        lo2, hi2 = _interval(cl, onl, mu, limits, u, 0.0)
-        return jnp.minimum(hi1, hi2) - jnp.maximum(lo1, lo2)
-
-    def at_knot(cr, cl, onr, onl, cap):
-        return _largest(knot_gap, cap, cr, cl, onr, onl, mu, limits)
-
-    u_max = jax.vmap(at_knot)(right, left, on_r, on_l, u_cap)
+    # every knot side's intervals as polynomials in u, formed once for all the bisections:
+    # at the start of an interval (e = 0; also the maximum-velocity curve's) and at its end
+    # (e = 2h), side 0 the right one, 1 the left one
+    both = jax.tree.map(lambda r, l: jnp.stack([r, l], 1), right, left)
+    on_both = jnp.stack([on_r, on_l], 1)
+    prep = lambda c, o, e: _prepare(c, o, mu, limits, e, limited)  # noqa: E731
+    sides = lambda f: jax.vmap(f, in_axes=(0, 0, None))  # noqa: E731
+    at_start = jax.vmap(sides(prep), in_axes=(0, 0, None))(both, on_both, 0.0)
     take = lambda tree, sl: jax.tree.map(lambda x: x[sl], tree)  # noqa: E731
+    at_end = jax.vmap(sides(prep))(take(both, slice(1, None)), on_both[1:], 2.0 * h)
+
+    def knot_gap(u, p):
+        lo, hi = jax.vmap(_interval_at, in_axes=(0, None))(p, u)
+        return jnp.min(hi) - jnp.max(lo)
+
+    u_max = jax.vmap(lambda p, cap: _largest(knot_gap, cap, p))(at_start, u_cap)
     # Each interval's acceleration is required at both of its ends with both one-sided
     # geometries there (the same but at joins): a sample at a knot that is also a join may
     # pair either side's acceleration with either side's geometry (`sampling`).
-    both = jax.tree.map(lambda r, l: jnp.stack([r, l], 1), right, left)
-    on_both = jnp.stack([on_r, on_l], 1)
-    starts, ends = take(both, slice(0, -1)), take(both, slice(1, None))
-    on_s, on_e = on_both[:-1], on_both[1:]
+    starts, ends = take(at_start, slice(0, -1)), at_end
 
-    def parts(c_s, c_e, o_s, o_e, hh, u, mu, limits):
-        lo1, hi1 = jax.vmap(lambda c, o: _interval(c, o, mu, limits, u, 0.0))(c_s, o_s)
-        lo2, hi2 = jax.vmap(lambda c, o: _interval(c, o, mu, limits, u, 2.0 * hh))(c_e, o_e)
+    def parts(p_s, p_e, u):
+        lo1, hi1 = jax.vmap(_interval_at, in_axes=(0, None))(p_s, u)
+        lo2, hi2 = jax.vmap(_interval_at, in_axes=(0, None))(p_e, u)
         return jnp.maximum(jnp.max(lo1), jnp.max(lo2)), jnp.minimum(jnp.min(hi1), jnp.min(hi2))
 
-    def window(c_s, c_e, o_s, o_e, hh, u, k_next, mu=mu, limits=limits):
-        lo, hi = parts(c_s, c_e, o_s, o_e, hh, u, mu, limits)
+    def window(p_s, p_e, hh, u, k_next):
+        lo, hi = parts(p_s, p_e, u)
         lo = jnp.maximum(lo, -u / (2.0 * hh))  # the speed stays real
         hi = jnp.minimum(hi, (k_next - u) / (2.0 * hh))  # the next knot can still stop
         return lo, hi
 
-    def window_gap(u, c_s, c_e, o_s, o_e, hh, k_next, mu, limits):
+    def window_gap(u, p_s, p_e, hh, k_next):
         # The window is nonempty when every upper bound is above every lower bound. The
         # pair (next knot's bound, speed stays real) differs by k_next / 2h >= 0 whatever u
         # is, so it is left out: with k_next = 0 (the last interval) those two bounds
         # coincide, the window is the single point -u / 2h for every admissible u, and its
         # width would be flat 0, which gives the root no slope to differentiate. The
         # pairs kept close at the root with a slope.
-        lo, hi = parts(c_s, c_e, o_s, o_e, hh, u, mu, limits)
+        lo, hi = parts(p_s, p_e, u)
         return jnp.minimum(hi - jnp.maximum(lo, -u / (2.0 * hh)), (k_next - u) / (2.0 * hh) - lo)
 
     def back(k_next, xs):
-        c_s, c_e, o_s, o_e, hh, um, fl = xs
-        k = jnp.where(
-            fl,
-            jnp.minimum(k_next, um),
-            _largest(window_gap, um, c_s, c_e, o_s, o_e, hh, k_next, mu, limits),
-        )
+        p_s, p_e, hh, um, fl = xs
+        k = jnp.where(fl, jnp.minimum(k_next, um),
+                      _largest(window_gap, um, p_s, p_e, hh, k_next))  # fmt: skip
         return k, k
 
-    _, ks = jax.lax.scan(back, jnp.zeros(()), (starts, ends, on_s, on_e, h, u_max[:-1], flat),
+    _, ks = jax.lax.scan(back, jnp.zeros(()), (starts, ends, h, u_max[:-1], flat),
                          reverse=True)  # fmt: skip
     k = jnp.concatenate([ks, jnp.zeros(1)])
 
     def fwd(u, xs):
-        c_s, c_e, o_s, o_e, hh, k_here, k_next, fl, cap = xs
-        lo, hi = window(c_s, c_e, o_s, o_e, hh, u, k_next)
+        p_s, p_e, hh, k_here, k_next, fl, cap = xs
+        lo, hi = window(p_s, p_e, hh, u, k_next)
         # At u = k_here (the last interval ended on the backward pass's bound, or an ulp
         # below it) the window closes to a single point: k_here is where the bisection of
         # the backward pass found it closing, or the start knot's own maximum speed, where
@@ -430,13 +491,13 @@ def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap):
         #   centre's alone.
         below = k_here * (1.0 - 2.0**-40)
         tested = (k_here > 0) & (u >= below) & (k_here < cap)
-        lo_in, hi_in = window(c_s, c_e, o_s, o_e, hh, jnp.minimum(u, below), k_next)
+        lo_in, hi_in = window(p_s, p_e, hh, jnp.minimum(u, below), k_next)
         step = jnp.where(tested, 0.5 * (lo_in + hi_in), hi)
         u_next = jnp.where(fl, u, jnp.clip(u + 2.0 * hh * step, 0.0, k_next))
         a = jnp.where(fl, 0.0, (u_next - u) / (2.0 * hh))
         return u_next, (u_next, a, fl | (lo <= hi) | (tested & (lo_in <= hi_in)))
 
-    xs = (starts, ends, on_s, on_e, h, k[:-1], k[1:], flat, u_cap[:-1])
+    xs = (starts, ends, h, k[:-1], k[1:], flat, u_cap[:-1])
     _, (u_next, a, ok) = jax.lax.scan(fwd, jnp.zeros(()), xs)
     u = jnp.concatenate([jnp.zeros(1), u_next])
     return u, a, u_max, k, jnp.all(ok)
@@ -708,7 +769,8 @@ def fastest_solution(
     z1, width, low = jnp.abs(coef.z1), pb.width, pb.low
 
     def search(low):
-        return _search(coef, _vertices(low, verts), mu, limits, sigma, pb.u_cap)
+        return _search(coef, _vertices(low, verts), mu, limits, sigma, pb.u_cap,
+                       limited=motor_torque_limits is not None)
 
     def cond(state):
         return ~state[2]
