@@ -143,7 +143,7 @@ def breakdown(robot, base, settings, n, chunk, repeats) -> dict[str, float]:
 
     def search(pb):
         return F._search(pb.coef, F._vertices(pb.low, pb.verts), pb.mu, pb.limits, pb.sigma,
-                         pb.u_cap)  # fmt: skip
+                         pb.u_cap, limited=False)  # fmt: skip
 
     def timed(fn, *a):
         compiled = jax.jit(jax.vmap(fn)).lower(*a).compile()
