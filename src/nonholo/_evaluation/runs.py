@@ -194,43 +194,33 @@ def _solve_at(robot, motion: Motion):
 
 
 def _series(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"],
-            points: Points | None = None):  # fmt: skip
+            points: Points):  # fmt: skip
     """The run's series: samples on the grid ``t`` plus both sides of every event, the motion
     and the loads there, with the energy since ``t[0]`` by Gauss-Lobatto quadrature on every
-    interval between consecutive samples (`sampling.quadrature_nodes`).
-
-    With ``points`` (the summary rule's, `sampling.summary_points`), they are evaluated in the
-    same batch (one motion and one solve in the program instead of two) and returned as well,
-    with the motion and the reaction systems' solutions there (`_points_run`'s)."""
+    interval between consecutive samples (`sampling.quadrature_nodes`); and the motion and the
+    reaction systems' solutions at the summary rule's ``points`` (`sampling.summary_points`),
+    evaluated in the same batch (one motion and one solve in the program)."""
     samples = event_samples(scenario, geometry, t)
     nodes, node_w, end_w, order = quadrature_nodes(samples)
     nq, ns = nodes.shape[0], samples.t.shape[0]
-    ps = [] if points is None else [points.samples]
+    p = points.samples
     motion_all = motion_at(
-        robot, scenario, geometry, jnp.concatenate([samples.t, nodes, *(p.t for p in ps)]),
-        jnp.concatenate([samples.left, jnp.zeros(nq, bool), *(p.left for p in ps)]),
-        jnp.concatenate([samples.piece, -jnp.ones(nq, int), *(p.piece for p in ps)]),
+        robot, scenario, geometry, jnp.concatenate([samples.t, nodes, p.t]),
+        jnp.concatenate([samples.left, jnp.zeros(nq, bool), p.left]),
+        jnp.concatenate([samples.piece, -jnp.ones(nq, int), p.piece]),
     )  # fmt: skip
     x_all, results_all = _solve_at(robot, motion_all)
     n_all = motion_all.t.shape[0]
     split = lambda tree, sl: jax.tree.map(
         lambda a: a[sl] if eqx.is_array(a) and a.ndim >= 1 and a.shape[0] == n_all else a, tree
     )
-    at_points = None
-    if points is not None:
-        rest = slice(ns + nq, None)
-        at_points = (split(motion_all, rest), (x_all[rest], split(results_all, rest)))
-        keep = slice(0, ns + nq)
-        motion_all, x, results = split(motion_all, keep), x_all[keep], split(results_all, keep)
-    else:
-        x, results = x_all, results_all
-    split = lambda tree, sl: jax.tree.map(
-        lambda a: a[sl] if eqx.is_array(a) and a.ndim >= 1 and a.shape[0] == ns + nq else a, tree
-    )
+    at_points = split((motion_all, (x_all, results_all)), slice(ns + nq, None))
     motion = split(motion_all, slice(0, ns))
+    x, results = split((x_all, results_all), slice(0, ns + nq))
+    qd = motion_all.qd[: ns + nq]
     B = robot.actuation()
     nu = B.shape[1]
-    power = jnp.sum(x[:, :nu] * (motion_all.qd @ B), axis=-1)
+    power = jnp.sum(x[:, :nu] * (qd @ B), axis=-1)
     per_interval = integrate(power[:ns], power[ns:], node_w, end_w, order)
     cum = jnp.concatenate([jnp.zeros(1), jnp.cumsum(per_interval)])
     position = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0]))
@@ -239,8 +229,6 @@ def _series(robot, scenario: Scenario, geometry: Geometry, t: Float[Array, " n"]
     nodes_ok = jnp.all(tail(results) == lx.RESULTS.successful) & jnp.all(jnp.isfinite(x[ns:]))
     L = loads_from_solution(robot, motion, x[:ns], head(results), also_ok=nodes_ok,
                             energy=cum[position])  # fmt: skip
-    if points is None:
-        return samples, motion, L
     return (samples, motion, L), at_points
 
 
