@@ -165,8 +165,9 @@ def _point(robot, scenario, geometry: Geometry, tt):
     sig = jnp.clip(sig0, 0.0, jnp.minimum(geometry.sigma_end, geometry.sigma_stop))
     i = geometry.piece(sig)
     y0 = geometry.state(sig)
-    y = y0 + robot.geometry_rhs(y0, path.piece_heading(i, y0[0])) * (sigma - sig0)
-    z, zd, zdd = kinematics_at(robot, scenario, y, v, a, i)
+    pieces = path.pieces()
+    y = y0 + robot.geometry_rhs(y0, pieces.heading(y0[0], i)) * (sigma - sig0)
+    z, zd, zdd = kinematics_at(robot, scenario, y, v, a, i, pieces)
     q, qd, qdd = z[1:], zd[1:], zdd[1:]
     u, _, friction, normal, _ = loads_at(robot, q, qd, qdd)
     ratio = slip_ratio(friction, robot.mu * normal)

@@ -314,6 +314,35 @@ def _gauss_rule(k: int) -> tuple[np.ndarray, np.ndarray]:
     return 0.5 * (x + 1.0), 0.5 * w
 
 
+@eqx.filter_custom_jvp
+def _moving_root(root, slope, coord, inputs):
+    r"""``root``, the instants where the rates ``coord`` of the run of ``inputs`` = (robot,
+    scenario, geometry) pass a level (their slopes there ``slope``), with the derivative of a
+    root that moves with the inputs: by the implicit function theorem
+    $dt_c = -(\partial g / \partial\theta)\,d\theta / \dot g$, one evaluation of the rates
+    with the inputs' tangents. Only a derivative evaluates anything: a program that takes
+    none carries no copy of the motion for it."""
+    del slope, coord, inputs
+    return root
+
+
+@_moving_root.def_jvp
+def _moving_root_jvp(primals, tangents):
+    from .._model.motion import motion_at
+
+    root, slope, coord, inputs = primals
+
+    def rate(inputs):
+        robot, scenario, geometry = inputs
+        m = motion_at(robot, scenario, geometry, root, jnp.zeros_like(root, bool),
+                      -jnp.ones(root.shape, int))  # fmt: skip
+        return jnp.take_along_axis(m.qd, coord[:, None], axis=1)[:, 0]
+
+    _, dg = eqx.filter_jvp(rate, (inputs,), (tangents[3],))
+    dg = jnp.zeros_like(root) if dg is None else dg
+    return root, -dg / jnp.where(slope != 0, slope, 1.0)
+
+
 def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Points:
     r"""The points of the summary rule over ``[t0, t1]`` (docs/models.md, "Sampling policy").
 
@@ -478,13 +507,8 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
                        jnp.where((group == 0) | (group == 4), -1.0, 1.0))  # fmt: skip
         # the anchors and the piece's ends with the events' derivatives: a mesh at an event
         # moves with it rigidly, and a cut clipped to an event is the event
-        # (a crossing moves with the parameters as -g_theta / g_t: the implicit function
-        # theorem, one evaluation with their derivatives, zero in value)
-        live = motion_at(robot, scenario, geometry, root, jnp.zeros_like(root, bool),
-                         -jnp.ones_like(ci))  # fmt: skip
-        g_live = jnp.take_along_axis(live.qd, coord_s[:, None], axis=1)[:, 0]
-        moved = root - (g_live - jax.lax.stop_gradient(g_live)) / jnp.where(
-            slope != 0, slope, 1.0)
+        # (a crossing moves with the parameters as -g_theta / g_t: `_moving_root`)
+        moved = _moving_root(root, slope, coord_s, (robot, scenario, geometry))
         tl = jnp.where(is_end, jnp.where(is_left, sc_tm[:-1][ci], sc_tm[1:][ci]), moved)
         lol, hil = e_tm[i_lo][ci], e_tm[i_hi][ci]
         used = jnp.sum(okl)

@@ -225,9 +225,10 @@ def solve_path_geometry(
     # A solve of zero length is ill-posed for diffrax; stretch it to a micrometre.
     sigma_end = jnp.maximum(jnp.asarray(sigma_end, dtype=float), 1e-6)
     ends = path.boundaries[1:]  # E's arc length at each segment's end (the joins, the end)
+    pieces = path.pieces()  # (formed once, outside the solve)
 
     def heading(s):
-        return path.piece_heading(jnp.sum(s >= ends), s)
+        return pieces.heading(s, jnp.sum(s >= ends))
 
     def rhs(s, Y, args):
         f = robot.geometry_rhs(Y.at[0].set(s), heading(s))

@@ -138,18 +138,21 @@ def motion_series_specs(robot_type) -> list[tuple]:
     return specs
 
 
-def kinematics_at(robot: AbstractRobot, scenario: Scenario, y, v, a, piece=None):
+def kinematics_at(robot: AbstractRobot, scenario: Scenario, y, v, a, piece=None, pieces=None):
     """Observables z = (s_E, q) at geometry state y and their first and second time
     derivatives, for speed v and acceleration a of A (one sample).
 
     ``piece`` (may be traced) names the path piece whose heading formula applies, as the
     geometry solve chose it; at a join it decides which one-sided derivative a sample gets.
-    Without it the piece follows from E's arc length (right-continuous)."""
+    Without it the piece follows from E's arc length (right-continuous). ``pieces``: the
+    path's `PieceHeadings` where the caller formed them (default: formed here)."""
     path = scenario.path
     if piece is None:
         heading = lambda y: path.heading(y[0])
     else:
-        heading = lambda y: path.piece_heading(piece, y[0])
+        # the piece's formula gathered once, outside the derivatives (`PieceHeadings`)
+        row = (path.pieces() if pieces is None else pieces).at(piece)
+        heading = lambda y: row.heading(y[0])
     rhs = lambda y: robot.geometry_rhs(y, heading(y))
     obs = lambda y: jnp.concatenate([y[:1], robot.coordinates(y, heading(y))])
     first = lambda y: jax.jvp(obs, (y,), (rhs(y),))[1]
@@ -193,11 +196,12 @@ def motion_at(
     piece = jnp.where(piece >= 0, piece, geometry.piece(sig0, left))
     sig_eval = jnp.clip(sig0, 0.0, jnp.minimum(geometry.sigma_end, geometry.sigma_stop))
     y0 = jax.vmap(geometry.state)(sig_eval)
-    f = jax.vmap(lambda y, i: robot.geometry_rhs(y, path.piece_heading(i, y[0])))(y0, piece)
+    pieces = path.pieces()
+    f = jax.vmap(lambda y, i: robot.geometry_rhs(y, pieces.heading(y[0], i)))(y0, piece)
     y = y0 + f * (sigma - sig0)[:, None]
-    z, zd, zdd = jax.vmap(lambda y, v, a, i: kinematics_at(robot, scenario, y, v, a, i))(
-        y, v, a, piece
-    )
+    z, zd, zdd = jax.vmap(
+        lambda y, v, a, i: kinematics_at(robot, scenario, y, v, a, i, pieces)
+    )(y, v, a, piece)
     q, qd, qdd = z[:, 1:], zd[:, 1:], zdd[:, 1:]
     omega = jax.vmap(robot.wheel_speeds)(q, qd)
     pts = jax.vmap(robot.points)(q)

@@ -297,14 +297,20 @@ class PathTable(eqx.Module):
     def _safe_lengths(self):
         return jnp.where(self.lengths > 0, self.lengths, 1.0)  # padding: no division by 0
 
+    def _polynomials(self):
+        """Each row's heading change as a polynomial in its local arc length u (`PieceHeadings`):
+        (dkappa, c2, c3, c4), each (n,)."""
+        L = self._safe_lengths()
+        zero = jnp.zeros(self.num_segments)
+        clothoid, bloss = self.kind == CLOTHOID, self.kind == BLOSS
+        c2 = jnp.where(clothoid, 0.5 / L, zero)
+        c3, c4 = jnp.where(bloss, 1.0 / L**2, zero), jnp.where(bloss, -0.5 / L**3, zero)
+        return self.kappa1 - self.kappa0, c2, c3, c4
+
     def _heading_change(self, u):
         """Heading change of each row from its start to its local arc length ``u`` (n,)."""
-        k0, k1, L = self.kappa0, self.kappa1, self._safe_lengths()
-        return jnp.where(
-            self.kind == CONSTANT, k0 * u,
-            jnp.where(self.kind == CLOTHOID, _clothoid_heading(k0, k1, L, u),
-                      _bloss_heading(k0, k1, L, u)),
-        )  # fmt: skip
+        d, c2, c3, c4 = self._polynomials()
+        return u * (self.kappa0 + d * u * (c2 + u * (c3 + u * c4)))
 
     def _curvature(self, u):
         k0, k1, L = self.kappa0, self.kappa1, self._safe_lengths()
@@ -394,15 +400,23 @@ class PathTable(eqx.Module):
                                   (theta_end + jnp.zeros_like(s))[None]])  # fmt: skip
         return values[self._region(s, left)]
 
+    def pieces(self) -> PieceHeadings:
+        """The heading formula of every piece, with each row's start heading, formed once
+        (`PieceHeadings`): hoist it out of loops that query `piece_heading` many times."""
+        thetas, theta_end = self._start_headings()
+        starts, _ = self._starts()
+        d, c2, c3, c4 = self._polynomials()
+        ext = lambda x: jnp.concatenate([x, jnp.zeros(1)])  # the extension: a line
+        return PieceHeadings(jnp.stack([
+            jnp.concatenate([starts, self.boundaries[-1:]]),
+            jnp.concatenate([thetas, theta_end[None]]),
+            ext(self.kappa0), ext(d), ext(c2), ext(c3), ext(c4),
+        ], axis=-1))  # fmt: skip
+
     def piece_heading(self, i, s) -> Scalar:
         """As `Path.piece_heading`: row ``i``'s formula, or the extension for ``i`` =
         ``num_segments``."""
-        s = as_float(s)
-        thetas, theta_end = self._start_headings()
-        starts, _ = self._starts()
-        values = jnp.concatenate([thetas + self._heading_change(s - starts),
-                                  (theta_end + jnp.zeros_like(s))[None]])  # fmt: skip
-        return values[i]
+        return self.pieces().heading(s, i)
 
     def curvature(self, s: ScalarLike, left: BoolLike = False) -> Scalar:
         """Curvature at arc length ``s`` (1/m); zero on the straight extensions."""
@@ -425,6 +439,33 @@ class PathTable(eqx.Module):
             (p_end + (s - self.boundaries[-1]) * _e(theta_end))[None],
         ])  # fmt: skip
         return values[self._region(s, left)]
+
+
+class PieceHeadings(eqx.Module):
+    """The heading formula of each smooth piece of a `PathTable` (its rows, then the straight
+    extension past the end) as one polynomial in the arc length u from the piece's start,
+    formed once: theta = theta0 + u (kappa0 + dkappa u (c2 + u (c3 + u c4))), dkappa =
+    kappa1 - kappa0. A line or an arc has c = 0; a clothoid c2 = 1 / (2 L) (curvature linear
+    in u); a Bloss transition c3 = 1 / L^2, c4 = -1 / (2 L^3) (curvature
+    kappa0 + dkappa x^2 (3 - 2 x), x = u / L). `at` gathers one piece's numbers (do it once,
+    outside derivatives), `heading` evaluates its polynomial; the table's own queries
+    evaluate every row and select one."""
+
+    #: per piece (last axis): start, theta0, kappa0, dkappa, c2, c3, c4 (one array, so that
+    #: `at` is one gather)
+    numbers: Float[Array, "*p 7"]
+
+    def at(self, i) -> PieceHeadings:
+        """Piece ``i``'s numbers alone."""
+        return PieceHeadings(jnp.take(self.numbers, i, axis=0, mode="clip"))
+
+    def heading(self, s, i=None) -> Scalar:
+        """Heading at arc length ``s`` by the formula of piece ``i`` (default: the piece of
+        `at`), continued past its ends."""
+        start, theta0, k0, d, c2, c3, c4 = jnp.moveaxis(
+            (self if i is None else self.at(i)).numbers, -1, 0)
+        u = as_float(s) - start
+        return theta0 + u * (k0 + d * u * (c2 + u * (c3 + u * c4)))
 
 
 class Path(eqx.Module):
@@ -525,6 +566,10 @@ class Path(eqx.Module):
     def num_pieces(self) -> int:
         """Number of smooth pieces: the segments and the straight extension past the end."""
         return len(self.segments) + 1
+
+    def pieces(self) -> PieceHeadings:
+        """As `PathTable.pieces`."""
+        return self.table().pieces()
 
     def piece_heading(self, i, s) -> Scalar:
         """Heading at ``s`` by the formula of piece ``i`` alone (``i`` may be traced), continued
