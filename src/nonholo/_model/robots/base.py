@@ -358,26 +358,42 @@ def _selection(B: np.ndarray) -> tuple[int, ...] | None:
     return tuple(rows) if len(set(rows)) == len(rows) else None
 
 
+def _probe_program(probe, nu: int):
+    """One compiled program giving a probe's `actuation`, its `drive_torque` at each unit
+    moment and at a moment ``u``: ``program(arrays, u)``, ``arrays`` the probe's array leaves
+    (`eqx.partition`). Compiled apart from any trace in progress (its operations evaluated
+    one by one compiled about twenty programs, 0.7 s of a command's start)."""
+    arrays, static = eqx.partition(probe, eqx.is_array)
+
+    def values(arrays, u):
+        robot = eqx.combine(arrays, static)
+        eye = jnp.eye(nu)
+        unit = jnp.stack([jnp.asarray(robot.drive_torque(eye[j]), float) for j in range(nu)])
+        return jnp.asarray(robot.actuation()), unit, jnp.asarray(robot.drive_torque(u), float)
+
+    return jax.jit(values).lower(arrays, np.zeros(nu)).compile()
+
+
 def _read_structure(robot) -> Structure:
     rng = np.random.default_rng(PROBE_SEED)
     name = type(robot).__name__
     nu = len(robot.actuators)
     selections, drive_coef, drive_is = set(), set(), set()
-    with jax.ensure_compile_time_eval():
-        for probe in _probes(robot, rng):
-            B = np.asarray(probe.actuation(), dtype=float)
-            if B.shape != (len(robot.coordinate_names), nu):
-                raise TypeError(
-                    f"{name}.actuation() has shape {B.shape}; the robot declares "
-                    f"{len(robot.coordinate_names)} coordinates and {nu} actuators"
-                )
-            selections.add(_selection(B))
-            eye = jnp.eye(nu)
-            coef = [float(np.asarray(probe.drive_torque(eye[j]))) for j in range(nu)]
-            drive_coef.update(j for j in range(nu) if coef[j] != 0.0)
-            u = jnp.asarray(rng.normal(size=nu))
-            drive = np.asarray(probe.drive_torque(u))
-            drive_is.add(tuple(j for j in range(nu) if drive == np.asarray(u[j])))
+    program = None
+    for probe in _probes(robot, rng):
+        program = program or _probe_program(probe, nu)
+        u = rng.normal(size=nu)
+        B, unit, drive = (np.asarray(x) for x in program(eqx.filter(probe, eqx.is_array), u))
+        B = B.astype(float)
+        if B.shape != (len(robot.coordinate_names), nu):
+            raise TypeError(
+                f"{name}.actuation() has shape {B.shape}; the robot declares "
+                f"{len(robot.coordinate_names)} coordinates and {nu} actuators"
+            )
+        selections.add(_selection(B))
+        coef = [float(unit[j]) for j in range(nu)]
+        drive_coef.update(j for j in range(nu) if coef[j] != 0.0)
+        drive_is.add(tuple(j for j in range(nu) if drive == u[j]))
     if not drive_coef:
         raise TypeError(f"{name}.drive_torque depends on no actuator")
     drive_actuators = tuple(sorted(drive_coef))
@@ -390,8 +406,8 @@ def _read_structure(robot) -> Structure:
 
 
 def derive_structure(robot) -> Structure:
-    """The `Structure` of ``robot``, read off its declarations by evaluating them eagerly (no
-    jit: numpy and JAX on concrete values, also while ``robot`` is being traced) at `PROBES`
+    """The `Structure` of ``robot``, read off its declarations by evaluating them on concrete
+    values (one small program of their own, also while ``robot`` is being traced) at `PROBES`
     probes: `actuation`, and `drive_torque` at unit and at random moments. Each probe takes
     the robot's concrete parameters as they are and its traced ones at generic random values,
     so a structure that holds only at special values of a traced parameter is not seen (the
