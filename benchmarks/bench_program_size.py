@@ -10,11 +10,20 @@ optimisations).
   paper run at 10 ms, rtol = atol = 1e-10).
 
     python benchmarks/bench_program_size.py [--verbs sweep,simulate] [--config CONFIG]
+        [--by-function N]
+
+``--by-function N``: instead of compiling, the N nonholo functions whose calls hold the most
+StableHLO operations of each lowered program (inclusive: an operation counts for every
+nonholo function on its call stack, from the locations JAX records), and for each of the
+largest the call sites they are reached from: where a program repeats work.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
+import collections
+import functools
 import os
 import platform
 import re
@@ -75,11 +84,96 @@ def measure(fn, args) -> dict:
                 hlo_instructions=instructions)  # fmt: skip
 
 
+def _function_of(path: str, line: int) -> str:
+    """``file:Qualified.name`` of the innermost function or class of ``path`` holding ``line``."""
+    best = None
+    for first, last, name in _functions(path):
+        if first <= line <= last and (best is None or first >= best[0]):
+            best = (first, name)
+    return f"{os.path.basename(path)}:{best[1] if best else '?'}"
+
+
+@functools.lru_cache(None)
+def _functions(path: str) -> tuple:
+    try:
+        tree = ast.parse(open(path).read())
+    except (OSError, SyntaxError):
+        return ()
+    found = []
+
+    def walk(node, prefix):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.ClassDef)):
+                name = prefix + child.name
+                found.append((child.lineno, child.end_lineno, name))
+                walk(child, name + ".")
+            else:
+                walk(child, prefix)
+
+    walk(tree, "")
+    return tuple(found)
+
+
+def by_function(fn, args, top: int) -> None:
+    """Print the ``top`` nonholo functions by the StableHLO operations under their calls, and
+    the call sites of the five largest (see the module docstring)."""
+    import jax
+
+    text = jax.jit(fn).trace(*args).lower().as_text(debug_info=True)
+    locs = dict(re.findall(r"^#(loc\d*) = loc\((.*)\)$", text, re.M))
+
+    @functools.lru_cache(None)
+    def stack(loc: str) -> tuple:  # (file, line) frames, outermost first
+        return _parse(locs.get(loc, ""))
+
+    @functools.lru_cache(None)
+    def _parse(s: str) -> tuple:
+        s = s.strip()
+        if m := re.match(r'^"([^"]+\.py)":(\d+)', s):
+            return ((m.group(1), int(m.group(2))),)
+        if m := re.match(r"^callsite\(#(loc\d*) at #(loc\d*)\)$", s):
+            return stack(m.group(2)) + stack(m.group(1))
+        if m := re.match(r'^"[^"]*"\((.*)\)$', s):
+            return _parse(m.group(1))
+        if m := re.match(r"^#(loc\d*)$", s):
+            return stack(m.group(1))
+        if m := re.match(r"^fused\[(.*)\]$", s):
+            return next((r for p in m.group(1).split(",") if (r := _parse(p))), ())
+        return ()
+
+    inclusive, callers, total = collections.Counter(), collections.defaultdict(
+        collections.Counter), 0  # fmt: skip
+    for line in text.splitlines():
+        if line.startswith("#") or not re.search(r"\bstablehlo\.", line):
+            continue
+        total += 1
+        m = re.search(r"loc\(#(loc\d*)\)\s*$", line)
+        frames = [(p, n) for p, n in (stack(m.group(1)) if m else ()) if "/nonholo/" in p]
+        seen = []
+        for k, (p, n) in enumerate(frames):
+            name = _function_of(p, n)
+            if name in seen:
+                continue
+            seen.append(name)
+            if k:
+                callers[name][f"{_function_of(*frames[k - 1])} line {frames[k - 1][1]}"] += 1
+        inclusive.update(seen)
+    print(f"  {total} StableHLO operations; by nonholo function (inclusive):")
+    for name, count in inclusive.most_common(top):
+        print(f"  {count:7d}  {name}")
+    for name, _ in inclusive.most_common(top)[:5]:
+        if callers[name]:
+            sites = ", ".join(f"{site} ({c})" for site, c in callers[name].most_common(4))
+            print(f"  {name} from: {sites}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--verbs", default="sweep,simulate")
     ap.add_argument("--config", default="sweeps/radius_speed_friction.toml",
                     help="the sweep config of the sweep program")  # fmt: skip
+    ap.add_argument("--by-function", type=int, default=0, metavar="N",
+                    help="the N functions holding the most operations")  # fmt: skip
     args = ap.parse_args()
     import jax
 
@@ -87,6 +181,10 @@ def main() -> None:
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs; jax {jax.__version__}")
     for verb in args.verbs.split(","):
         fn, inputs = _sweep_program(args.config) if verb == "sweep" else PROGRAMS[verb]()
+        if args.by_function:
+            print(verb)
+            by_function(fn, inputs, args.by_function)
+            continue
         m = measure(fn, inputs)
         print(f"{verb:9s} trace {m['trace']:5.1f} s  lower {m['lower']:5.1f} s  compile "
               f"{m['compile']:5.1f} s  StableHLO ops {m['stablehlo_ops']:7d}  HLO instructions "
