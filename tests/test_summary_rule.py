@@ -1,14 +1,14 @@
 """The summary rule (Gauss nodes per smooth piece, graded cuts at the switching layers of the
-smooth sign) against an independent reference: adaptive quadrature of the same integrands
-(Gauss-Kronrod 7-15 with bisection to 1e-13, written here) on every smooth piece between
-events, started from cuts at every instant where a resisted rate comes within a few hundred
-sign widths of zero, found on a 0.1 ms scan.
+smooth sign, the rule mapped by asinh there) against an independent reference: adaptive
+quadrature of the same integrands (Gauss-Kronrod 7-15 with bisection to 1e-13, written here)
+on every smooth piece between events, started from cuts at every instant where a resisted
+rate comes within a few hundred sign widths of zero, found on a 0.1 ms scan.
 
-The summary does not depend on the user's grid at all. Measured (GAUSS_NODES = 8, per
-interval against composite Gauss-Kronrod; docs/models.md, "Sampling policy"): energy within
-2.2e-11 relative in every case; the integrals of the squared motor moments within 6.8e-9
-(the C80's steering after a clothoid's start; the wheels and drives within 5.1e-10), the
-Pioneer's caster swivel moment (1e-4 of the wheels') within 1.4e-8."""
+The summary does not depend on the user's grid at all. Measured against this reference
+(docs/models.md, "Sampling policy"): energy within 1.5e-11 relative in every case; the
+integrals of the squared motor moments within 1.1e-9 (RMS 5.5e-10: the Pioneer's wheel on the
+paper path; the C80's steering within 7.5e-10), the Pioneer's caster swivel moment (1e-4 of
+the wheels', known only to the geometry solve's accuracy) within 1.8e-8."""
 
 import equinox as eqx
 import jax
@@ -210,10 +210,11 @@ def test_integrals_meet_an_adaptive_reference(case):
     assert int(coarse.status) == 0
     ref, peaks = _reference(robot, scenario, T)
     assert_close(coarse.energy, ref[0], rtol=1e-9, name=f"{case}: energy", unit="J")
-    # RMS: half the relative error of the integral of the square
-    rtol = np.full(len(robot.actuator_names), 1e-7)
+    # RMS: half the relative error of the integral of the square; 1e-9 (the caster swivel's
+    # moment, 1e-4 of the wheels', to the solve's accuracy: 1e-7)
+    rtol = np.full(len(robot.actuator_names), 1e-9)
     if "tau_beta" in robot.actuator_names:
-        rtol[robot.actuator_names.index("tau_beta")] = 3e-7
+        rtol[robot.actuator_names.index("tau_beta")] = 1e-7
     for k, name in enumerate(robot.actuator_names):
         assert_close(coarse.rms_motor_torque[k], np.sqrt(ref[1 + k] / T), rtol=rtol[k],
                      name=f"{case}: RMS motor moment {name}", unit="N m")  # fmt: skip
@@ -226,3 +227,45 @@ def test_integrals_meet_an_adaptive_reference(case):
     # the user's grid does not enter the summary at all
     for name in ("energy", "rms_motor_torque", "peak_torque", "peak_slip_ratio", "tip_margin"):
         np.testing.assert_array_equal(getattr(coarse, name), getattr(other, name), err_msg=name)
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_the_mapped_rule_resolves_a_switching_layer_on_three_cells(side):
+    """The Gauss rule in asinh((t - t_c) / W) on the layer cells t_c +- W (0, 1, 4, 36)
+    integrates a switch that starts linearly (a crossing) and one that starts with zero slope
+    (a rate setting off after a clothoid's start) against scipy's adaptive quadrature.
+    Measured 3e-11 to 6e-11; the plain rule on the same cells is 2e-8 to 2e-7 off."""
+    from scipy.integrate import quad
+
+    from nonholo._evaluation.sampling import LAYER_MESH, _mapped_nodes
+
+    W, c = 1.3e-3, 2.0
+    cuts = np.sort(c + side * W * np.array((0.0,) + LAYER_MESH))
+    t, w = jax.jit(_mapped_nodes)(jnp.asarray(cuts[:-1]), jnp.asarray(cuts[1:]), jnp.array([c]),
+                                  jnp.array([W]), jnp.array([side]), jnp.array([True]))  # fmt: skip
+    t, w = np.asarray(t), np.asarray(w)
+    switches = {
+        "linear": lambda t: np.tanh(side * (t - c) / W) * (1.0 + 0.3 * (t - c) / W),
+        "zero slope": lambda t: np.tanh(((t - c) / W) ** 2),
+    }
+    for name, f in switches.items():
+        ref = sum(quad(f, a, b, epsabs=0.0, epsrel=2e-14, limit=200)[0]
+                  for a, b in zip(cuts[:-1], cuts[1:], strict=True))  # fmt: skip
+        assert_close(np.sum(w * f(t)), ref, rtol=1e-9, name=f"{name} switch, side {side:+.0f}")
+
+
+def test_even_splits_bound_every_interval_in_time_and_distance():
+    """The 32 splits of the summary rule leave no interval longer than 2/33 of the run's time
+    or of its distance (the paper's profile, with its rest at both ends)."""
+    from nonholo._evaluation.sampling import SPLITS, _even_splits
+
+    profile = nh.paper_scenario().profile
+    T = float(profile.duration)
+    fr = jnp.arange(1, SPLITS + 1) / (SPLITS + 1)
+    ts = np.asarray(jax.jit(lambda p, t1: _even_splits(p, 0.0 * t1, t1, fr))(profile, T))
+    t = np.concatenate([[0.0], ts, [T]])
+    s = np.asarray(jax.vmap(profile.distance)(jnp.asarray(t)))
+    bound = 2.0 / (SPLITS + 1) * (1.0 + 1e-9)
+    assert np.all(np.diff(t) >= 0.0)
+    assert np.max(np.diff(t)) <= bound * T
+    assert np.max(np.diff(s)) <= bound * s[-1]

@@ -49,13 +49,13 @@ REFINE_STEPS = 16
 REFINE_XTOL = 1e-7
 
 #: The summary rule (`summary_points`): Gauss-Legendre nodes per interval, the interior
-#: split points of a run uniform in distance and in time, the layer mesh around an instant
-#: where a smoothed sign switches (multiples of the layer's width), and the number of
-#: layer sides the rule resolves (a switch inside a piece has two, one at an event one).
+#: split points of a run (evenly apart in half its time plus half its distance), the layer
+#: mesh around an instant where a smoothed sign switches (multiples of the layer's width;
+#: the rule on each cell is mapped by asinh, `_mapped_nodes`), and the number of layer
+#: sides the rule resolves (a switch inside a piece has two, one at an event one).
 GAUSS_NODES = 8
-DISTANCE_SPLITS = 16
-TIME_SPLITS = 16
-LAYER_MESH = (1.0, 4.0, 12.0, 36.0)
+SPLITS = 32
+LAYER_MESH = (1.0, 4.0, 36.0)
 LAYER_SLOTS = 14
 #: A rate within this many sign widths of zero at an event's side, moving away from zero,
 #: starts a layer there (beyond it tanh is saturated to 2 exp(-24)).
@@ -352,20 +352,21 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
     cut at:
 
     - the events (`event_samples`) and the run's ends;
-    - `DISTANCE_SPLITS` instants uniform in the distance travelled and `TIME_SPLITS` uniform
-      in time (a piece never spans more than a sixteenth of either);
+    - `SPLITS` instants evenly apart in half the run's time plus half its distance
+      (`_even_splits`: no interval spans more than 2 / 33 of either);
     - **layers**: where a rate that enters a resistance through the smooth sign
       tanh(rate / w) (`robot.smooth_sign_coordinates`) passes through zero with slope g', the
       sign switches within w / |g'| (milliseconds), a near-jump inside a smooth piece. Each
       side of such an instant t_c gets the graded cuts t_c +- (w / |g'|) `LAYER_MESH`, within
-      its piece. The instants are: a sign change of the rate between consecutive scouts (the
+      its piece, and the Gauss rule of each cell is taken in asinh((t - t_c) / W)
+      (`_mapped_nodes`). The instants are: a sign change of the rate between consecutive scouts (the
       events and the splits), placed by safeguarded Newton steps; a rate within
       `END_WIDTHS` widths of zero at one side of an event, moving away from it (a start
       from rest, a steering rate that sets off at a join), at the zero of its tangent; and
       a rate that passes one width from zero between consecutive scouts without crossing
       it (it decays into the layer or leaves it), where |rate| = w.
-      Layers wider than their piece over ``LAYER_MESH[-1]`` are smooth enough for the rule and
-      are left out; at most `LAYER_SLOTS` sides are used, the narrowest first
+      A layer whose cut at ``LAYER_MESH[1]`` widths would not fit in its piece is smooth enough
+      for the rule and is left out; at most `LAYER_SLOTS` sides are used, the narrowest first
       (`Points.layers_missed` counts the sides left out).
 
     The cuts other than the events carry no derivative (the integral does not depend on them
@@ -380,12 +381,7 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
     frozen = jax.lax.stop_gradient((robot, scenario, geometry, t0, t1))
     f_robot, f_sc, f_geo, f_t0, f_t1 = frozen
     f_prof = f_sc.profile
-    s0, s1 = f_prof.distance(f_t0), f_prof.distance(f_t1)
-    frac_d = jnp.arange(1, DISTANCE_SPLITS + 1) / (DISTANCE_SPLITS + 1)
-    frac_t = jnp.arange(1, TIME_SPLITS + 1) / (TIME_SPLITS + 1)
-    t_dist = jax.vmap(f_prof.time_at_distance)(s0 + (s1 - s0) * frac_d)
-    t_dist = jnp.where(jnp.isfinite(t_dist), jnp.clip(t_dist, f_t0, f_t1), f_t1)
-    t_split = jnp.concatenate([t_dist, f_t0 + (f_t1 - f_t0) * frac_t])
+    t_split = _even_splits(f_prof, f_t0, f_t1, jnp.arange(1, SPLITS + 1) / (SPLITS + 1))
     ns = t_split.shape[0]
     boundary = jnp.concatenate([jnp.ones(ne, bool), jnp.zeros(ns, bool)])
     sc_t = jnp.concatenate([jax.lax.stop_gradient(ev.t), t_split])
@@ -527,18 +523,18 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
     nk, nj = profile.knots()[0].shape[0], geometry.joins.shape[0]
     one_side = np.r_[0:2 + nk, 2 + 2 * nk:2 + 2 * nk + nj]
     t_ev = jnp.where(ev.valid, ev.t, t1)[one_side]
-    # spare layer cuts (slots left unused) refine the uniform time splits instead
+    # spare layer cuts (slots left unused) refine the even splits instead
     if cuts.shape[0]:
         k = jnp.arange(cuts.shape[0], dtype=float)
-        spare = f_t0 + (f_t1 - f_t0) * (k + 0.5) / cuts.shape[0]
+        spare = _even_splits(f_prof, f_t0, f_t1, (k + 0.5) / cuts.shape[0])
         cuts = jnp.where(jnp.repeat(okl, len(LAYER_MESH) + 1), cuts, spare)
     bp = jnp.concatenate([t_ev, t_split, cuts])
     bp = jnp.sort(jnp.clip(bp, t0, t1))
-    xi, wi = _gauss_rule(GAUSS_NODES)
-    lo_b, hi_b = bp[:-1], bp[1:]
-    h = hi_b - lo_b
-    nodes = (lo_b[:, None] + h[:, None] * jnp.asarray(xi)[None, :]).reshape(-1)
-    node_w = (h[:, None] * jnp.asarray(wi)[None, :]).reshape(-1)
+    nodes, node_w = _mapped_nodes(bp[:-1], bp[1:], tl, wl, sl, okl)
+    # (formed once: without the barrier XLA fuses the mapping, its gathers and transcendental
+    # functions, into every consumer of the nodes in the point evaluation, and recomputes it
+    # there: the two-wheeled design sweep ran ~20% slower)
+    nodes, node_w = jax.lax.optimization_barrier((nodes, node_w))
     nn = nodes.shape[0]
     samples = Samples(
         t=jnp.concatenate([ev.t, nodes]),
@@ -553,6 +549,72 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
                   layer_t=tl, layer_width=wl, layer_side=sl, layer_used=okl)
 
 
+def _even_splits(profile, t0, t1, fractions):
+    r"""The instants t in [t0, t1] at which the measure $m(t) = ((t - t_0) / (t_1 - t_0) +
+    (s(t) - s(t_0)) / (s(t_1) - s(t_0))) / 2$ (half time, half distance travelled) takes the
+    values ``fractions``, by bisection (m is increasing): cuts n of them evenly apart leave no
+    interval longer than 2 / (n + 1) of the run's time or of its distance. Without motion,
+    the measure is time alone."""
+    s0, s1 = profile.distance(t0), profile.distance(t1)
+    moved = s1 > s0
+    span_t = jnp.where(t1 > t0, t1 - t0, 1.0)
+    span_s = jnp.where(moved, s1 - s0, 1.0)
+
+    def measure(t):
+        m_t = (t - t0) / span_t
+        s = jax.vmap(profile.distance)(t)
+        return jnp.where(moved, 0.5 * (m_t + (s - s0) / span_s), m_t)
+
+    def body(_, carry):
+        lo, hi = carry
+        mid = 0.5 * (lo + hi)
+        below = measure(mid) < fractions
+        return jnp.where(below, mid, lo), jnp.where(below, hi, mid)
+
+    lo = jnp.full(fractions.shape, t0)
+    lo, hi = jax.lax.fori_loop(0, 52, body, (lo, jnp.full(fractions.shape, t1)))
+    return 0.5 * (lo + hi)
+
+
+def _mapped_nodes(lo, hi, anchor, width, side, used):
+    r"""`GAUSS_NODES` Gauss-Legendre nodes and weights on each interval [lo, hi] (k,), flat
+    (k * GAUSS_NODES,). An interval inside one side of a layer (between its anchor $t_c$ and
+    $t_c \pm W$ `LAYER_MESH[-1]`, on the layer's ``side``) takes the rule in
+    $x = \operatorname{asinh}((t - t_c) / (\pm W))$: $t = t_c \pm W \sinh x$ spreads the
+    nodes geometrically away from the anchor, and the smooth sign's switch
+    $\tanh(\sinh x)$ is analytic in a strip of half-width $\pi/2$ about the real axis in
+    $x$, whatever $W$ is, where in $t$ it is $\pi W / 2$: a rule in $x$ converges as fast on
+    the layer as on any smooth piece. Where layers overlap the narrowest is used."""
+    xi, wi = _gauss_rule(GAUSS_NODES)
+    xi, wi = jnp.asarray(xi), jnp.asarray(wi)
+    h = hi - lo
+    plain_t = lo[:, None] + h[:, None] * xi[None, :]
+    plain_w = h[:, None] * wi[None, :]
+    if anchor.shape[0] == 0:
+        return plain_t.reshape(-1), plain_w.reshape(-1)
+    w = jax.lax.stop_gradient(width)
+    span = LAYER_MESH[-1] * w
+    # (k, slots): the interval lies on the slot's side of its anchor, within its span
+    da = side[None, :] * (lo[:, None] - anchor[None, :])
+    db = side[None, :] * (hi[:, None] - anchor[None, :])
+    slack = 1e-9 * span[None, :]
+    inside = (used[None, :] & (jnp.minimum(da, db) >= -slack)
+              & (jnp.maximum(da, db) <= span[None, :] + slack))  # fmt: skip
+    j = jnp.argmin(jnp.where(inside, w[None, :], jnp.inf), axis=1)
+    mapped = jnp.any(inside, axis=1) & (h > 0)
+    # (finite stand-ins where the plain rule applies: a NaN in the branch not taken would
+    # give NaN derivatives in reverse mode)
+    c = jnp.where(mapped, anchor[j], lo)
+    ww = jnp.where(mapped, w[j], 1.0)
+    s = jnp.where(mapped, side[j], 1.0)
+    xa, xb = jnp.arcsinh(s * (lo - c) / ww), jnp.arcsinh(s * (hi - c) / ww)
+    x = xa[:, None] + (xb - xa)[:, None] * xi[None, :]
+    map_t = c[:, None] + (s * ww)[:, None] * jnp.sinh(x)
+    map_w = jnp.abs((xb - xa)[:, None] * ww[:, None] * jnp.cosh(x)) * wi[None, :]
+    m = mapped[:, None]
+    return (jnp.where(m, map_t, plain_t).reshape(-1), jnp.where(m, map_w, plain_w).reshape(-1))
+
+
 def num_points(robot, scenario: Scenario, path_rows: int | None = None) -> int:
     """The number of points of `summary_points` for ``robot`` on ``scenario`` (static: from
     the profile's knots, the path's rows and the rule's constants). ``path_rows``: the rows
@@ -563,5 +625,5 @@ def num_points(robot, scenario: Scenario, path_rows: int | None = None) -> int:
         path.num_segments if hasattr(path, "num_segments") else len(path.segments)))
     ne = 2 + 2 * (nk + nj)
     slots = LAYER_SLOTS if robot.smooth_sign_coordinates else 0
-    breakpoints = 2 + nk + nj + DISTANCE_SPLITS + TIME_SPLITS + slots * (len(LAYER_MESH) + 1)
+    breakpoints = 2 + nk + nj + SPLITS + slots * (len(LAYER_MESH) + 1)
     return ne + GAUSS_NODES * (breakpoints - 1)
