@@ -381,7 +381,15 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
     frozen = jax.lax.stop_gradient((robot, scenario, geometry, t0, t1))
     f_robot, f_sc, f_geo, f_t0, f_t1 = frozen
     f_prof = f_sc.profile
-    t_split = _even_splits(f_prof, f_t0, f_t1, jnp.arange(1, SPLITS + 1) / (SPLITS + 1))
+    idx = np.array([robot.coordinate_names.index(c) for c in robot.smooth_sign_coordinates],
+                   dtype=int)  # fmt: skip
+    # the splits, and the spare cuts that refine them where layer slots stay unused, in one
+    # search (`_even_splits`)
+    n_spare = LAYER_SLOTS * (len(LAYER_MESH) + 1) if idx.size else 0
+    fractions = np.concatenate([np.arange(1, SPLITS + 1) / (SPLITS + 1),
+                                (np.arange(n_spare) + 0.5) / max(n_spare, 1)])  # fmt: skip
+    t_even = _even_splits(f_prof, f_t0, f_t1, jnp.asarray(fractions))
+    t_split, spare = t_even[:SPLITS], t_even[SPLITS:]
     ns = t_split.shape[0]
     boundary = jnp.concatenate([jnp.ones(ne, bool), jnp.zeros(ns, bool)])
     sc_t = jnp.concatenate([jax.lax.stop_gradient(ev.t), t_split])
@@ -394,8 +402,6 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
     order = jnp.lexsort((sc_rank, jnp.where(sc_valid, sc_t, jnp.inf)))
     sc_t, sc_tm, sc_left, sc_piece, boundary, sc_valid = (
         x[order] for x in (sc_t, sc_tm, sc_left, sc_piece, boundary, sc_valid))
-    idx = np.array([robot.coordinate_names.index(c) for c in robot.smooth_sign_coordinates],
-                   dtype=int)  # fmt: skip
     width = f_robot.sign_width
     # the events' times in order, bounding the smooth pieces
     e_order = jnp.argsort(jnp.where(ev.valid, jax.lax.stop_gradient(ev.t), jnp.inf))
@@ -525,8 +531,6 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
     t_ev = jnp.where(ev.valid, ev.t, t1)[one_side]
     # spare layer cuts (slots left unused) refine the even splits instead
     if cuts.shape[0]:
-        k = jnp.arange(cuts.shape[0], dtype=float)
-        spare = _even_splits(f_prof, f_t0, f_t1, (k + 0.5) / cuts.shape[0])
         cuts = jnp.where(jnp.repeat(okl, len(LAYER_MESH) + 1), cuts, spare)
     bp = jnp.concatenate([t_ev, t_split, cuts])
     bp = jnp.sort(jnp.clip(bp, t0, t1))
