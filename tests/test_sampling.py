@@ -201,6 +201,28 @@ def test_refine_max_without_polish_returns_the_value_found(name, f, lo, hi, t_st
     assert np.all(np.asarray(pair) == np.array([float(t), float(v)]))
 
 
+@pytest.mark.parametrize("name, f, lo, hi, t_star", REFINE_CASES)
+def test_refine_max_started_from_samples(name, f, lo, hi, t_star):
+    """Started from the best of 9 even samples and its two neighbours (what a run's peaks
+    start from), `WARM_STEPS` steps place the maximum as the cold search does: the location
+    to 1e-11 of the bracket with the polish, the value within 1e-12 without it (measured 4e-13
+    and 5e-14 for the spike, six times narrower than its bracket; 0 to 2e-16 for the rest)."""
+    from nonholo._evaluation.sampling import refine_max
+
+    grid = np.linspace(lo, hi, 9)
+    values = np.asarray(jax.vmap(f)(jnp.asarray(grid)))
+    i = int(np.argmax(values))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, 8)]
+    fa, fb = values[max(i - 1, 0)], values[min(i + 1, 8)]
+    w, v = ((a, fa), (b, fb)) if fa >= fb else ((b, fb), (a, fa))
+    start = tuple(jnp.asarray(x) for x in (grid[i], values[i], *w, *v))
+    t = float(refine_max(f, jnp.asarray(a), jnp.asarray(b), start=start))
+    assert abs(t - t_star) <= 1e-11 * (hi - lo), (name, t - t_star)
+    _, value, _ = refine_max(lambda t: (f(t), None), jnp.asarray(a), jnp.asarray(b),
+                             polish=False, start=start)  # fmt: skip
+    assert abs(float(value) - float(f(t_star))) <= 1e-12 * abs(float(f(t_star))), name
+
+
 def test_a_run_without_polish_refuses_derivatives():
     """A run evaluated with ``polish=False`` has peaks found on stopped copies: differentiating
     it raises instead of returning a zero derivative (traced only: nothing compiles)."""

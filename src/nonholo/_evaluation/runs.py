@@ -426,6 +426,20 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t0, t1, points: Po
     lo = jnp.where(rank == RANK_RIGHT, t_best, prev_t)  # a right limit starts its piece
     hi = jnp.where(rank == RANK_LEFT, t_best, next_t)  # a left limit ends it
     lo, hi = jax.lax.stop_gradient(lo), jax.lax.stop_gradient(hi)
+    # The values at the bracket's ends (the neighbouring samples, one-sided limits of the
+    # same smooth piece): the search starts from them and the best sample.
+    g_s = jax.lax.stop_gradient(g)
+    cols = jnp.arange(g.shape[1])
+    g_prev = g_s[order[jnp.maximum(pos - 1, 0)], cols]
+    g_next = g_s[order[jnp.minimum(pos + 1, order.shape[0] - 1)], cols]
+    g_lo = jnp.where(lo == t_best, g_next, g_prev)  # one neighbour: it is w and v
+    g_hi = jnp.where(hi == t_best, g_prev, g_next)
+    t_lo = jnp.where(lo == t_best, hi, lo)
+    t_hi = jnp.where(hi == t_best, lo, hi)
+    lo_better = g_lo >= g_hi
+    t_w, g_w = jnp.where(lo_better, t_lo, t_hi), jnp.where(lo_better, g_lo, g_hi)
+    t_v, g_v = jnp.where(lo_better, t_hi, t_lo), jnp.where(lo_better, g_hi, g_lo)
+    start = (jax.lax.stop_gradient(t_best), jax.lax.stop_gradient(g_best), t_w, g_w, t_v, g_v)
 
     # The search only places the instants: it runs on stopped copies, so that a derivative
     # of the run does not carry tangents through its loop (half the compile and work).
@@ -443,25 +457,27 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t0, t1, points: Po
     usable = hi > lo
     if polish:
 
-        def refine(k, lo, hi):
-            return refine_max(lambda tt: _point(*frozen, tt)[0][k], lo, hi)
+        def refine(k, lo, hi, start):
+            return refine_max(lambda tt: _point(*frozen, tt)[0][k], lo, hi, start=start)
 
-        t_ref = jax.vmap(refine)(jnp.asarray(idx), lo[idx], hi[idx])[where]
+        sel = lambda tree: jax.tree.map(lambda x: x[idx], tree)
+        t_ref = jax.vmap(refine)(jnp.asarray(idx), lo[idx], hi[idx], sel(start))[where]
         # The refined values, with their gradients (at a smooth maximum its location drops
         # out).
         g_ref, fr_ref, s_ref = jax.vmap(lambda tt: _point(robot, scenario, geometry, tt))(t_ref)
         g_ref = jnp.diagonal(g_ref)
     else:  # the values where the search ended, from its own evaluations
 
-        def refine(k, lo, hi):
+        def refine(k, lo, hi, start):
             def value(tt):
                 gk, fr, s_E = _point(*frozen, tt)
                 return gk[k], (fr, s_E)
 
-            return refine_max(value, lo, hi, polish=False)
+            return refine_max(value, lo, hi, polish=False, start=start)
 
+        sel = lambda tree: jax.tree.map(lambda x: x[idx], tree)
         t_ref, g_ref, (fr_ref, s_ref) = jax.tree.map(
-            lambda x: x[where], jax.vmap(refine)(jnp.asarray(idx), lo[idx], hi[idx])
+            lambda x: x[where], jax.vmap(refine)(jnp.asarray(idx), lo[idx], hi[idx], sel(start))
         )
         inputs = eqx.filter((robot, scenario, geometry), eqx.is_inexact_array)
         g_ref, s_ref = _no_derivatives((g_ref, s_ref), inputs)

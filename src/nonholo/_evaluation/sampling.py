@@ -11,8 +11,9 @@ decay. A uniform grid only catches a spike if a sample lands on it. So:
    event is sampled twice, with the limits from the left and from the right (the profile's
    interval and the path piece that end there, and those that start there).
 2. **Peaks.** The largest value over grid and events is refined inside its smooth piece,
-   between the neighbouring samples, by Brent's method (`refine_max`: `REFINE_STEPS`
-   parabolic or golden-section steps to `REFINE_XTOL` of the bracket), then polished by a
+   between the neighbouring samples, by Brent's method (`refine_max`: started from the best
+   sample and its two neighbours, `WARM_STEPS` parabolic or golden-section steps to
+   `REFINE_XTOL` of the bracket), then polished by a
    secant step on the slope, so that the location is stationary to ~1e-13 s: the peak's
    derivative with respect to a parameter is the value's partial derivative there, and a
    location off by delta would add the slope times how fast the parameter moves the peak in
@@ -47,6 +48,9 @@ QUAD_NODES = 2
 #: the location tolerance at which it stops, as a fraction of the bracket.
 REFINE_STEPS = 16
 REFINE_XTOL = 1e-7
+#: Steps of the search started from known points (the best sample and its neighbours):
+#: each run's peaks start there (`refine_max`'s ``start``).
+WARM_STEPS = 10
 
 #: The summary rule (`summary_points`): Gauss-Legendre nodes per interval, the interior
 #: split points of a run (evenly apart in half its time plus half its distance), the layer
@@ -180,7 +184,7 @@ def sample_weights(end_weights, order) -> Array:
     return jnp.zeros(n).at[order[:-1]].add(end_weights).at[order[1:]].add(end_weights)
 
 
-def refine_max(value, lo, hi, steps: int = REFINE_STEPS, polish: bool = True):
+def refine_max(value, lo, hi, steps: int | None = None, polish: bool = True, start=None):
     r"""Maximise ``value(t)``, smooth and unimodal on ``[lo, hi]``, by Brent's method
     (R. P. Brent, *Algorithms for Minimization without Derivatives*, 1973, ch. 5): parabolic
     steps through the three best points where they are safe, golden-section steps where
@@ -191,6 +195,12 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS, polish: bool = True):
     bracket). Returned with the gradient stopped: the value there is differentiated by the
     caller (at a smooth interior maximum the location drops out of the peak's derivative).
     A bracket of zero length returns ``lo``.
+
+    ``start`` = (x, f(x), w, f(w), v, f(v)): points already evaluated, x the best of them
+    and w, v the bracket's ends (w the better; one neighbour may serve as both), whose values
+    start the search instead of a golden-section point, so that its first step can be a
+    parabola; ``steps`` (default `WARM_STEPS`) evaluations follow. Without it ``steps``
+    (default `REFINE_STEPS`) follow the first.
 
     ``polish=False`` skips the secant step, for callers that want the peak's value and not
     its derivative: ``value`` then returns ``(f, aux)`` and the result is ``(t, f, aux)``
@@ -206,6 +216,9 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS, polish: bool = True):
     golden = 0.5 * (3.0 - np.sqrt(5.0))
     width = hi - lo
     a0, b0 = lo + 1e-9 * width, hi - 1e-9 * width
+    warm = start is not None
+    if steps is None:
+        steps = WARM_STEPS if warm else REFINE_STEPS
     tol1 = REFINE_XTOL * width
     tol2 = 2.0 * tol1
     x0 = a0 + golden * (b0 - a0)
@@ -237,7 +250,7 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS, polish: bool = True):
         d_new = jnp.where(para, d_para, golden * e_gold)
         e_new = jnp.where(para, d, e_gold)
         u = jnp.where(jnp.abs(d_new) >= tol1, x + d_new, x + signed(tol1, d_new))
-        first = i == 0
+        first = (i == 0) & (not warm)
         fu, aux_u = f_aux(jnp.where(first, x0, u))
         fu = -fu
         better = fu <= fx
@@ -269,9 +282,19 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS, polish: bool = True):
     aux0 = None if polish else jax.tree.map(
         lambda sd: jnp.zeros(sd.shape, sd.dtype) + z.astype(sd.dtype),
         jax.eval_shape(lambda tt: f_aux(tt)[1], a0))  # fmt: skip
-    (a, b, x, w, _, fx, _, _, _, _), aux = jax.lax.fori_loop(
-        0, steps + 1, body, ((a0, b0, x0, x0, x0, z, z, z, z, z), aux0)
-    )
+    if warm:
+        # The search starts from known points: the best sample ``x`` and its neighbours at
+        # the bracket's ends (``w`` the better of them), values given (of ``value``); the
+        # first step may then be parabolic (d and e as after steps the bracket's size).
+        xs, fxs, ws, fws, vs, fvs = start
+        init = (lo + z, hi + z, xs + z, ws + z, vs + z, -fxs + z, -fws + z, -fvs + z,
+                width + z, width + z)  # fmt: skip
+        (a, b, x, w, _, fx, _, _, _, _), aux = jax.lax.fori_loop(
+            0, steps, body, (init, aux0))
+    else:
+        (a, b, x, w, _, fx, _, _, _, _), aux = jax.lax.fori_loop(
+            0, steps + 1, body, ((a0, b0, x0, x0, x0, z, z, z, z, z), aux0)
+        )
     if not polish:
         found = hi > lo
         return jax.lax.stop_gradient((jnp.where(found, x, lo), -fx, aux))
@@ -281,7 +304,9 @@ def refine_max(value, lo, hi, steps: int = REFINE_STEPS, polish: bool = True):
     # point by delta, d peak / d theta is off by f_tt delta times the rate at which theta
     # moves the peak in time (a spike 4 ms after a join, delayed by an arc's radius).
     slope = lambda tt: jax.jvp(value, (tt,), (jnp.ones_like(tt),))[1]
-    t0 = jnp.where(w != x, w, jnp.where(x + tol1 < b, x + tol1, x - tol1))
+    # (w evaluated by the search: strictly inside the bracket, not a given end point)
+    t0 = jnp.where((w != x) & (w > a0) & (w < b0), w,
+                   jnp.where(x + tol1 < b, x + tol1, x - tol1))  # fmt: skip
     s0, s1 = jax.vmap(slope)(jnp.stack([t0, x]))  # one traced copy of the slope
     den = s1 - s0
     t2 = x - s1 * (x - t0) / jnp.where(den != 0, den, 1.0)
