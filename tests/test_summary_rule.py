@@ -269,3 +269,26 @@ def test_even_splits_bound_every_interval_in_time_and_distance():
     assert np.all(np.diff(t) >= 0.0)
     assert np.max(np.diff(t)) <= bound * T
     assert np.max(np.diff(s)) <= bound * s[-1]
+
+
+@pytest.mark.parametrize("case", ["three_wheel-paper", "two_wheel-clothoid-late-start"])
+def test_the_points_merge_into_the_time_order_of_a_sort(case):
+    """`Points.time_order` (the Gauss nodes are in time order already; only the event values
+    are placed among them) gives the permutation of `Samples.order`'s sort, and its inverse,
+    on the points of a run with layers at its events and inside its pieces."""
+    from nonholo._evaluation.sampling import summary_points
+
+    make_robot, make_scenario, T = CASES[case]
+    robot, scenario = make_robot(), make_scenario()
+
+    @eqx.filter_jit
+    def orders(robot, scenario):
+        geo = solve_path_geometry(robot, scenario.path, scenario.profile.distance(T), SETTINGS)
+        points = summary_points(robot, scenario, geo, 0.0, T)
+        return (*points.time_order(), points.samples.order(), points.layers,
+                points.samples.t[points.num_events:])  # fmt: skip
+
+    order, position, sort, layers, nodes = map(np.asarray, orders(robot, scenario))
+    assert int(layers) > 0 and np.all(np.diff(nodes) >= 0.0)
+    np.testing.assert_array_equal(order, sort)
+    np.testing.assert_array_equal(position[sort], np.arange(sort.size))

@@ -389,8 +389,7 @@ def _summarise(robot, scenario: Scenario, geometry: Geometry, t0, t1, points: Po
     ratios = robot.gear_ratios()
     valid = samples.valid
     weights = points.weights
-    order = samples.order()
-    position = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0]))
+    order, position = points.time_order()
 
     # -- integrals: the Gauss nodes' weighted sums -------------------------------------------
     B = robot.actuation()

@@ -332,6 +332,36 @@ class Points(eqx.Module):
     layer_width: Float[Array, " k"]
     layer_side: Float[Array, " k"]
     layer_used: Bool[Array, " k"]
+    num_events: int = eqx.field(static=True, default=0)  # the samples' leading event values
+
+    def time_order(self) -> tuple[Array, Array]:
+        """`Samples.order` of the points, and its inverse (each point's place in it), by a
+        merge instead of a sort: the points after the first `num_events` (the Gauss nodes)
+        are in time order already, all of rank `RANK_GRID`, and only the few event values
+        are placed among them (a sort of ~900 points took ~2.5% of a design sweep). The same
+        permutation: at equal times left limits, then grid ranks (events before nodes, by
+        index), then right limits; unused events last."""
+        s, ne = self.samples, self.num_events
+        n = s.t.shape[0]
+        te = jnp.where(s.valid[:ne], s.t[:ne], jnp.inf)
+        re = s.rank[:ne]
+        tn = s.t[ne:]
+        e_order = jnp.lexsort((re, te))
+        e_place = jnp.zeros(ne, int).at[e_order].set(jnp.arange(ne))
+        right = re == RANK_RIGHT
+        # nodes before each event: those earlier, and those at its time if it is a right limit
+        nodes_before = jnp.where(right, jnp.searchsorted(tn, te, side="right"),
+                                 jnp.searchsorted(tn, te, side="left"))  # fmt: skip
+        # events before each node: left limits and grid values at or before its time, right
+        # limits before it (unused ones sit at infinity)
+        at_or_before = jnp.sort(jnp.where(right, jnp.inf, te))
+        before = jnp.sort(jnp.where(right, te, jnp.inf))
+        events_before = (jnp.searchsorted(at_or_before, tn, side="right")
+                         + jnp.searchsorted(before, tn, side="left"))  # fmt: skip
+        position = jnp.concatenate([e_place + nodes_before.astype(int),
+                                    jnp.arange(n - ne) + events_before.astype(int)])  # fmt: skip
+        order = jnp.zeros(n, int).at[position].set(jnp.arange(n))
+        return order, position
 
 
 def _gauss_rule(k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -490,8 +520,9 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
         c_est = flat(width * (b - a)[:, None] / jnp.maximum(jnp.abs(gb - ga), 1e-300))
         pool_ok = jnp.concatenate([c_ok, c_ok, e_ok, n_ok, n_ok])
         pool_est = jnp.concatenate([c_est, c_est, e_est, n_est, n_est])
-        pick = jnp.lexsort((jnp.arange(pool_ok.shape[0]), jnp.where(pool_ok, pool_est, jnp.inf),
-                            ~pool_ok))[:LAYER_SLOTS]  # fmt: skip
+        # (top_k, ties to the lower index: the order of a sort by (not ok, estimate, index),
+        # without sorting the whole pool, which cost ~5% of a two-wheeled design sweep)
+        pick = jax.lax.top_k(-jnp.where(pool_ok, pool_est, jnp.inf), LAYER_SLOTS)[1].astype(int)
         # 0, 1: a crossing's sides; 2, 3: left, right ends; 4, 5: an entry's sides
         group, fi = pick // npj, pick % npj
         ci = fi // J
@@ -575,7 +606,7 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
     )
     weights = jnp.concatenate([jnp.zeros(ne), node_w])
     return Points(samples=samples, weights=weights, layers=used, layers_missed=missed,
-                  layer_t=tl, layer_width=wl, layer_side=sl, layer_used=okl)
+                  layer_t=tl, layer_width=wl, layer_side=sl, layer_used=okl, num_events=ne)
 
 
 def _even_splits(profile, t0, t1, fractions):
