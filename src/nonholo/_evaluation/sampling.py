@@ -494,16 +494,23 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
         chord = width * (b - a)[:, None] / jnp.maximum(jnp.abs(jnp.abs(gb) - jnp.abs(ga)), width)
         est_l = flat(jnp.minimum(width / jnp.abs(gd[:-1]), chord))
         est_r = flat(jnp.minimum(width / jnp.abs(gd[1:]), chord))
-        e_ok = jnp.concatenate([l_ok, r_ok])
-        e_anchor = jnp.concatenate([flat(a[:, None]), flat(b[:, None])])
-        e_side = jnp.concatenate([jnp.ones_like(l_ok, float), -jnp.ones_like(r_ok, float)])
+        # An end is a duplicate where the next smaller estimate among the same anchor's and
+        # side's ends is at least half its own. One pair of scouts holds each anchor and side
+        # (scouts at one time form no pair), so the comparison runs over a pair's J rates
+        # (J x J; a sort of all ends by anchor, side and estimate cost ~5% of a design sweep).
+        def unique(ok, est):
+            ok, est = ok.reshape(-1, J), est.reshape(-1, J)
+            k = jnp.arange(J)
+            # below[p, i, m]: rate m of pair p is ok and comes before rate i (estimate, index)
+            below = ok[:, None, :] & ((est[:, None, :] < est[:, :, None])
+                                      | ((est[:, None, :] == est[:, :, None])
+                                         & (k[None, None, :] < k[None, :, None])))  # fmt: skip
+            prev = jnp.max(jnp.where(below, est[:, None, :], -jnp.inf), axis=2)
+            dup = jnp.any(below, axis=2) & (est <= 2.0 * prev)
+            return (ok & ~dup).reshape(-1)
+
+        e_ok = jnp.concatenate([unique(l_ok, est_l), unique(r_ok, est_r)])
         e_est = jnp.concatenate([est_l, est_r])
-        key_t = jnp.where(e_ok, e_anchor, jnp.inf)
-        o = jnp.lexsort((e_est, e_side, key_t))
-        dup = jnp.concatenate([jnp.zeros(1, bool), (key_t[o][1:] == key_t[o][:-1])
-                               & (e_side[o][1:] == e_side[o][:-1])
-                               & (e_est[o][1:] <= 2.0 * e_est[o][:-1])])  # fmt: skip
-        e_ok = e_ok.at[o].set(e_ok[o] & ~dup)
         # entries: a rate that passes one sign width from zero between the pair without
         # crossing it (it decays into the layer, as a steering rate on a final straight, or
         # leaves it): the layer is centred where |rate| = w (a pair with an end's layer has
