@@ -289,8 +289,7 @@ def refine_max(value, lo, hi, steps: int | None = None, polish: bool = True, sta
         xs, fxs, ws, fws, vs, fvs = start
         init = (lo + z, hi + z, xs + z, ws + z, vs + z, -fxs + z, -fws + z, -fvs + z,
                 width + z, width + z)  # fmt: skip
-        (a, b, x, w, _, fx, _, _, _, _), aux = jax.lax.fori_loop(
-            0, steps, body, (init, aux0))
+        (a, b, x, w, _, fx, _, _, _, _), aux = jax.lax.fori_loop(0, steps, body, (init, aux0))
     else:
         (a, b, x, w, _, fx, _, _, _, _), aux = jax.lax.fori_loop(
             0, steps + 1, body, ((a0, b0, x0, x0, x0, z, z, z, z, z), aux0)
@@ -494,6 +493,7 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
         chord = width * (b - a)[:, None] / jnp.maximum(jnp.abs(jnp.abs(gb) - jnp.abs(ga)), width)
         est_l = flat(jnp.minimum(width / jnp.abs(gd[:-1]), chord))
         est_r = flat(jnp.minimum(width / jnp.abs(gd[1:]), chord))
+
         # An end is a duplicate where the next smaller estimate among the same anchor's and
         # side's ends is at least half its own. One pair of scouts holds each anchor and side
         # (scouts at one time form no pair), so the comparison runs over a pair's J rates
