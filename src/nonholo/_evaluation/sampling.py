@@ -303,6 +303,11 @@ def refine_max(value, lo, hi, steps: int | None = None, polish: bool = True, sta
     # point by delta, d peak / d theta is off by f_tt delta times the rate at which theta
     # moves the peak in time (a spike 4 ms after a join, delayed by an arc's radius).
     slope = lambda tt: jax.jvp(value, (tt,), (jnp.ones_like(tt),))[1]
+    # A warm start's best point may be a given end of the bracket (a peak on an event): the
+    # polish and the result stay strictly inside it, as a cold search's points do, so that a
+    # value taken there is the piece's own (its caller then keeps the event's value, whose
+    # instant carries the event's derivatives) and a slope is not taken across a join.
+    x = jnp.clip(x, a0, b0)
     # (w evaluated by the search: strictly inside the bracket, not a given end point)
     t0 = jnp.where((w != x) & (w > a0) & (w < b0), w,
                    jnp.where(x + tol1 < b, x + tol1, x - tol1))  # fmt: skip
@@ -312,7 +317,7 @@ def refine_max(value, lo, hi, steps: int | None = None, polish: bool = True, sta
     secant_ok = (
         (den != 0) & jnp.isfinite(t2) & (t2 >= a - tol2) & (t2 <= b + tol2) & (t2 > lo) & (t2 < hi)
     )
-    best = jnp.where(secant_ok, t2, x)
+    best = jnp.clip(jnp.where(secant_ok, t2, x), a0, b0)
     return jax.lax.stop_gradient(jnp.where(hi > lo, best, lo))
 
 
