@@ -693,7 +693,7 @@ def _problem(robot, scenario, settings, n, margin, distance, v_cap, motor_torque
     piece_r = geometry.piece(sigma, False)
     piece_l = jnp.where(is_join, geometry.piece(sigma, True), piece_r)
     pieces = jnp.stack([piece_l, piece_r], 1)
-    y = jax.vmap(geometry.state)(sigma)
+    y = jax.vmap(geometry.with_polynomials().state)(sigma)
     one = lambda y, p: _coefficients(robot, scenario, y, p)
     coef = jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, 0))(y, pieces)
     residual = jnp.max(coef.residual)

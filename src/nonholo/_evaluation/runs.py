@@ -247,6 +247,7 @@ def summarise_on_geometry(robot, scenario: Scenario, geometry: Geometry, t0, t1,
     """The `Summary` of the run over ``[t0, t1]`` on a solved `Geometry`, by the summary rule
     alone (`sampling.summary_points`): what `run_on_geometry` returns as its summary,
     without the series on a grid."""
+    geometry = geometry.with_polynomials()
     points, motion, at = _points_run(robot, scenario, geometry, t0, t1)
     return _summarise(robot, scenario, geometry, t0, t1, points, motion, at, polish).summary
 
@@ -263,6 +264,7 @@ def run_on_geometry(robot, scenario: Scenario, geometry: Geometry, t: Float[Arra
     (`sampling.refine_max`): the same values to about 1e-10 (the instants within 1e-7
     of their brackets, any instant of a plateau) from a smaller program (what sweeps
     compute); differentiating such a run raises."""
+    geometry = geometry.with_polynomials()
     points = summary_points(robot, scenario, geometry, t[0], t[-1])
     (samples, motion, L), (p_motion, at) = _series(robot, scenario, geometry, t, points)
     summary = _summarise(robot, scenario, geometry, t[0], t[-1], points, p_motion, at,
@@ -310,6 +312,7 @@ def speed_family(robot, scenario: Scenario, geometry: Geometry,
     span of ``t`` matters), on a solved `Geometry`. Only the robot's kinematic parameters
     matter here."""
     t0, t1 = t[0], t[-1]
+    geometry = geometry.with_polynomials()
     points = summary_points(robot, scenario, geometry, t0, t1)
     s = points.samples
     motion = motion_at(robot, scenario, geometry, s.t, s.left, s.piece)
@@ -330,6 +333,7 @@ def run_scaled(robot, scenario: Scenario, geometry: Geometry, family: SpeedFamil
     from .._model.profiles import TimeScaledProfile
 
     scale = jnp.asarray(scale, float)
+    geometry = geometry.with_polynomials()
     inv = 1.0 / scale
     sc = eqx.tree_at(lambda x: x.profile, scenario, TimeScaledProfile(scenario.profile, scale))
     points = eqx.tree_at(lambda p: (p.samples.t, p.weights), family.points,

@@ -433,6 +433,7 @@ def summary_points(robot, scenario: Scenario, geometry: Geometry, t0, t1) -> Poi
     from .._model.motion import motion_at
 
     profile = scenario.profile
+    geometry = geometry.with_polynomials()
     t0, t1 = jnp.asarray(t0, float), jnp.asarray(t1, float)
     ev = event_samples(scenario, geometry, jnp.stack([t0, t1]))
     ne = ev.t.shape[0]

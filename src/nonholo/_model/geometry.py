@@ -111,6 +111,11 @@ class Geometry(eqx.Module):
       `sigma_end`; otherwise the solve stopped at `sigma_stop`, where E was at `s_E_stop`.
     - `interpolation`: the dense solution in E's arc length $s$ (`solve_path_geometry`), of
       the state with its first component replaced by $\sigma(s)$.
+    - `polynomials`: ``None`` as solved; `with_polynomials` forms it (Dopri8, the default
+      solver): each step's dense polynomial in the step fraction $u$ as monomial
+      coefficients (steps, 7, ny), highest power first, the step's start state last. A
+      query (`state`) then gathers 49 numbers and evaluates one polynomial, instead of
+      gathering the step's 14 stages and two end states and forming the polynomial again.
     - `result`: the ODE solver's verdict (`successful` also for an infeasible stop, which
       `feasible` reports), `num_steps` its steps.
     """
@@ -123,6 +128,19 @@ class Geometry(eqx.Module):
     interpolation: dfx.DenseInterpolation
     result: dfx.RESULTS
     num_steps: Array
+    polynomials: Array | None = None
+
+    def with_polynomials(self) -> Geometry:
+        """This geometry with `polynomials` formed (itself where they are, or where the
+        solver is not Dopri8). The evaluations that query many states (`motion_at`, the
+        summary rule, the fastest profile's knots) call it once at their start: the table
+        covers the whole step budget, so forming it costs about as much as 200 queries (2.7
+        ms for 64 paper-path geometries of 384 steps each), and it holds 7 / 16 of the
+        dense solution's memory beside it."""
+        if self.polynomials is not None or not keeps_polynomials(self.interpolation):
+            return self
+        return eqx.tree_at(lambda g: g.polynomials, self, dense_polynomials(self.interpolation),
+                           is_leaf=lambda x: x is None)  # fmt: skip
 
     def state(self, sigma) -> Array:
         r"""Geometry state at distance ``sigma`` (m): the dense solution at the arc length
@@ -136,39 +154,49 @@ class Geometry(eqx.Module):
         value, carries $ds/d\theta = (d\sigma_{query} - \partial_\theta \sigma(s)) / \sigma'(s)$
         (the implicit function theorem), so the state moves with the solution and the query."""
         interp = self.interpolation
-        infos = interp.infos
-        starts = jax.lax.stop_gradient(infos["y0"][:, 0])  # sigma at each step's start
         last = jnp.maximum(interp.ts_size - 2, 0)
-        i = jnp.clip(jnp.searchsorted(starts, sigma, side="right") - 1, 0, last)
+        target = jax.lax.stop_gradient(sigma)
+        if self.polynomials is not None:  # one gather of the step's polynomial
+            table = self.polynomials
+            starts = jax.lax.stop_gradient(table[:, -1, 0])  # sigma at each step's start
+            i = jnp.clip(jnp.searchsorted(starts, sigma, side="right") - 1, 0, last)
+            rows = table[i]  # (7, ny): highest power first
+            first = rows[:, 0]
+            sigma_at = evaluate = _horner
+            lo = jax.lax.stop_gradient(first[-1])
+            hi = jax.lax.stop_gradient(jnp.sum(first))
+        else:  # the solver's dense information of the step
+            infos = interp.infos
+            starts = jax.lax.stop_gradient(infos["y0"][:, 0])
+            i = jnp.clip(jnp.searchsorted(starts, sigma, side="right") - 1, 0, last)
+            rows = jax.tree.map(lambda x: x[i], infos)
+            # sigma alone: the step's interpolation restricted to the first component
+            # (diffrax's Runge-Kutta dense infos hold the state along their last axis)
+            first = jax.tree.map(lambda x: x[..., 0], rows)
+            lo, hi = jax.lax.stop_gradient((first["y0"], first["y1"]))
+            if keeps_polynomials(interp):  # y(u) = y0 + sum_j k_j u p_j(u)
+                coeffs = jnp.asarray(_DOPRI8_INTERPOLATION.eval_coeffs)
+
+                def sigma_at(u, first):
+                    poly = jnp.concatenate([coeffs.T @ first["k"], jnp.zeros(1)])
+                    return first["y0"] + jnp.polyval(poly, u)
+            else:  # any other solver: through its own interpolation of the first component
+
+                def sigma_at(u, first):
+                    part = interp.interpolation_cls(t0=t0, t1=t1, **jax.tree.map(
+                        lambda x: x[..., None], first))  # fmt: skip
+                    return part.evaluate(t0 + u * (t1 - t0))[0]
+
+            def evaluate(u, step):
+                local = interp.interpolation_cls(t0=t0, t1=t1, **step)
+                return local.evaluate(t0 + u * (t1 - t0))
+
         t0, t1 = jax.lax.stop_gradient((interp.ts[i], interp.ts[i + 1]))
-        step = jax.tree.map(lambda x: x[i], infos)
-        local = interp.interpolation_cls(t0=t0, t1=t1, **step)
-        # sigma alone, as a function of the step fraction u: the step's polynomial restricted
-        # to the first component (diffrax's Runge-Kutta dense infos hold the state along their
-        # last axis).
-        first = jax.tree.map(lambda x: x[..., 0], step)
-        if interp.interpolation_cls is _DOPRI8_INTERPOLATION:
-            # Dopri8: y(u) = y0 + sum_j k_j u p_j(u), one polynomial p_j per stage.
-            coeffs = jnp.asarray(_DOPRI8_INTERPOLATION.eval_coeffs)
-
-            def sigma_at(u, first):
-                poly = jnp.concatenate([coeffs.T @ first["k"], jnp.zeros(1)])
-                return first["y0"] + jnp.polyval(poly, u)
-        else:  # any other solver: through its own interpolation of the first component
-            h = t1 - t0
-
-            def sigma_at(u, first):
-                part = interp.interpolation_cls(t0=t0, t1=t1, **jax.tree.map(
-                    lambda x: x[..., None], first))  # fmt: skip
-                return part.evaluate(t0 + u * h)[0]
-
         fixed = jax.lax.stop_gradient(first)
 
         def value_and_slope(u):
             return jax.jvp(lambda u: sigma_at(u, fixed), (u,), (jnp.ones_like(u),))
 
-        lo, hi = jax.lax.stop_gradient((first["y0"], first["y1"]))
-        target = jax.lax.stop_gradient(sigma)
         u = jnp.clip((target - lo) / jnp.where(hi > lo, hi - lo, 1.0), 0.0, 1.0)
         for _ in range(INVERT_STEPS):
             value, slope = value_and_slope(u)
@@ -176,7 +204,7 @@ class Geometry(eqx.Module):
         _, slope = value_and_slope(u)
         u = u + (sigma - sigma_at(u, first)) / slope  # zero in value; carries du/dtheta
         s = t0 + u * (t1 - t0)
-        return local.evaluate(s).at[0].set(s)
+        return evaluate(u, rows).at[0].set(s)
 
     def piece(self, sigma, left=False) -> Array:
         """Index of the path piece that E is on after A travelled ``sigma``: the number of
@@ -185,6 +213,33 @@ class Geometry(eqx.Module):
         return jnp.where(
             left, jnp.sum(sigma > self.joins, axis=-1), jnp.sum(sigma >= self.joins, axis=-1)
         )
+
+
+def _horner(u, rows):
+    """The polynomial with coefficients ``rows`` (highest power first, along the first axis)
+    at ``u``."""
+    out = rows[0]
+    for r in rows[1:]:
+        out = out * u + r
+    return out
+
+
+def keeps_polynomials(interp: dfx.DenseInterpolation) -> bool:
+    """Whether `Geometry.with_polynomials` forms a table for this dense solution (Dopri8's)."""
+    return interp.interpolation_cls is _DOPRI8_INTERPOLATION
+
+
+def dense_polynomials(interp: dfx.DenseInterpolation) -> Array:
+    """Each step's Dopri8 dense polynomial in the step fraction u as monomial coefficients,
+    (steps, 7, ny), highest power first and the step's start state last (diffrax's form:
+    y(u) = y0 + u sum_j k_j p_j(u), one degree-5 polynomial p_j per stage)."""
+    coeffs = _DOPRI8_INTERPOLATION.eval_coeffs  # (stages, 6), constants
+    k = interp.infos["k"]  # (steps, stages, ny)
+    # stage by stage: one elementwise pass over k in its own layout (a contraction made XLA
+    # copy k into another layout first)
+    powers = sum(jnp.asarray(coeffs[j])[None, :, None] * k[:, j, None, :]
+                 for j in range(coeffs.shape[0]))  # (steps, 6, ny): u^6 .. u^1
+    return jnp.concatenate([powers, interp.infos["y0"][:, None, :]], axis=1)
 
 
 def _ok(result):
@@ -283,7 +338,7 @@ def solve_geometry(
     """The geometry (`solve_path_geometry`) sampled at the non-decreasing distances ``sigma``
     (m). A run that turns infeasible reports ``RESULTS.event_occurred`` and NaN beyond the
     stop."""
-    geo = solve_path_geometry(robot, scenario.path, sigma[-1], settings)
+    geo = solve_path_geometry(robot, scenario.path, sigma[-1], settings).with_polynomials()
     y = jax.vmap(geo.state)(jnp.minimum(sigma, geo.sigma_stop))
     y = jnp.where((sigma <= geo.sigma_stop)[:, None], y, jnp.nan)
     result = dfx.RESULTS.where(geo.feasible, geo.result, dfx.RESULTS.event_occurred)

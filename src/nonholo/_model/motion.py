@@ -186,6 +186,7 @@ def motion_at(
     vector field rather than the interpolant's.
     """
     n = t.shape[0]
+    geometry = geometry.with_polynomials()
     left = jnp.zeros(n, dtype=bool) if left is None else left
     piece = -jnp.ones(n, dtype=int) if piece is None else piece
     path = scenario.path
