@@ -111,8 +111,9 @@ def _reference_time(pb, sol, limited: bool) -> float:
     # Clarabel through cvxpy's reduction chain, keeping its own solution: its primal and dual
     # objectives bound the optimum from both sides, whatever status it ends with (the
     # canonical objective is the travel time itself: no constant offset, checked below)
-    data, chain, _ = problem.get_problem_data(cp.CLARABEL)
-    raw = chain.solver.solve_via_data(data, False, VERBOSE, {"max_iter": 400})
+    options = {"max_iter": 400}
+    data, chain, inverse = problem.get_problem_data(cp.CLARABEL, solver_opts=options)
+    raw = chain.solver.solve_via_data(data, False, VERBOSE, options)
     value = float(raw.obj_val)
     gap = abs(raw.obj_val - raw.obj_val_dual) / value
     print(
@@ -120,10 +121,14 @@ def _reference_time(pb, sol, limited: bool) -> float:
         f"{raw.r_prim:.1e}, relative gap {gap:.1e}"
     )
     assert gap < 1e-6 and raw.r_prim < 1e-6
+    # the travel time at that solution is its canonical objective: no constant offset (which
+    # would show at the scale of the time itself). At an "almost solved" end the two differ
+    # by the epigraph's slack and the primal residual: measured up to 1.05e-6 (drive-limited
+    # case), so held to 1e-5
     with warnings.catch_warnings():  # "may be inaccurate": the gap above says how much
         warnings.simplefilter("ignore", UserWarning)
-        problem.solve(solver="CLARABEL", max_iter=400)
-    assert problem.value == pytest.approx(value, rel=1e-6)  # the same optimum, no offset
+        problem.unpack_results(raw, chain, inverse)
+    assert float(time.value) == pytest.approx(value, rel=1e-5)
     return value
 
 
