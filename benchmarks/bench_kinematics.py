@@ -5,7 +5,7 @@ Python loop of scipy.integrate.solve_ivp on the same model at the same tolerance
 Workload: the three-wheeled robot (``robocar_c80``) along the paper path with N distinct
 (R1, R2, speed factor) combinations, R1 ~ U[1.5, 4] m, R2 ~ U[2, 5] m, speed factor
 ~ U[0.5, 1.5] scaling the speeds of the paper profile (knot times kept), sampled at
-ts = linspace(0, 40, 401) s with a fixed seed. Each run produces the full kinematics: the
+ts = linspace(0, 40, 401) s (``--samples``) with a fixed seed. Each run produces the full kinematics: the
 geometry ODE in the distance sigma travelled by A, then per sample v, a, sigma, the
 generalised coordinates q, their first and second time derivatives, wheel speeds and the
 points A, E and wheel 4.
@@ -25,7 +25,7 @@ points A, E and wheel 4.
   phi, their rates, phi_ddot and the wheel speeds), and the first 4 runs of both against
   a scipy DOP853 solve at rtol = atol = 1e-12 (each solver's own error).
 
-Run: ``python benchmarks/bench_kinematics.py [--n 4096] [--chunk N] [--rtol 1e-8]``.
+Run: ``python benchmarks/bench_kinematics.py [--n 4096] [--chunk N] [--rtol 1e-8] [--samples 401]``.
 """
 
 from __future__ import annotations
@@ -255,7 +255,13 @@ def main() -> None:
         "--scipy-repeats", type=int, default=3, help="passes over the scipy subset (median)"
     )
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--samples", type=int, default=401,
+                    help="samples per run on 0 .. 40 s (401; a time series at 10 ms: 4001)")
     args = ap.parse_args()
+    if args.samples < 2:
+        ap.error("--samples must be at least 2")
+    global TS
+    TS = np.linspace(0.0, 40.0, args.samples)
     if min(args.n, args.repeats, args.scipy_runs, args.scipy_repeats) < 1 or (
         args.chunk is not None and args.chunk < 1
     ):
@@ -450,7 +456,7 @@ def main() -> None:
     print("       run time excludes it. JAX (XLA CPU) may use every core; the scipy loop is")
     print("       single-threaded Python. Under vmap all runs of a chunk step in lockstep until")
     print("       the slowest is done (max steps). Both produce the same per-sample outputs")
-    print("       (v, a, sigma, s_E, q, qd, qdd, wheel speeds, points A/E/4) at 401 samples.")
+    print(f"       (v, a, sigma, s_E, q, qd, qdd, wheel speeds, points A/E/4) at {TS.size} samples.")
 
 
 if __name__ == "__main__":
