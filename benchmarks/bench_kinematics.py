@@ -5,10 +5,10 @@ Python loop of scipy.integrate.solve_ivp on the same model at the same tolerance
 Workload: the three-wheeled robot (``robocar_c80``) along the paper path with N distinct
 (R1, R2, speed factor) combinations, R1 ~ U[1.5, 4] m, R2 ~ U[2, 5] m, speed factor
 ~ U[0.5, 1.5] scaling the speeds of the paper profile (knot times kept), sampled at
-ts = linspace(0, 40, 401) s (``--samples``) with a fixed seed. Each run produces the full kinematics: the
-geometry ODE in the distance sigma travelled by A, then per sample v, a, sigma, the
-generalised coordinates q, their first and second time derivatives, wheel speeds and the
-points A, E and wheel 4.
+ts = linspace(0, 40, 401) s (``--samples``) with a fixed seed. Each run produces the full
+kinematics: the geometry ODE in the distance sigma travelled by A, then per sample v, a,
+sigma, the generalised coordinates q, their first and second time derivatives, wheel speeds
+and the points A, E and wheel 4.
 
 - JAX: ``eqx.filter_jit(jax.vmap(nh.simulate ...))`` with diffrax Dopri8 and a PID
   controller; all N runs in one call by default, or in fixed-size chunks (``--chunk``; the
@@ -456,7 +456,8 @@ def main() -> None:
     print("       run time excludes it. JAX (XLA CPU) may use every core; the scipy loop is")
     print("       single-threaded Python. Under vmap all runs of a chunk step in lockstep until")
     print("       the slowest is done (max steps). Both produce the same per-sample outputs")
-    print(f"       (v, a, sigma, s_E, q, qd, qdd, wheel speeds, points A/E/4) at {TS.size} samples.")
+    print("       (v, a, sigma, s_E, q, qd, qdd, wheel speeds, points A/E/4) at "
+          f"{TS.size} samples.")
 
 
 if __name__ == "__main__":
