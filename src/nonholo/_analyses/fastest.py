@@ -22,8 +22,10 @@ the tip condition $N_w \ge 0$ a half-plane. This module
    model and checks affinity at a fourth (`FastestProfile.affinity_residual`),
 3. computes the maximum-velocity curve $u_{max}(\sigma)$ (bisection on $u$ with the
    closed-form admissible interval of $a$, `cone_interval`),
-4. runs a backward pass for the largest stoppable $u_i$ and a forward pass that takes the
-   largest admissible acceleration on each interval (`jax.lax.scan`), the acceleration of
+4. runs a backward pass for the largest stoppable $u_i$ (in closed form where braking
+   into the next knot's bound binds: the cones along the line $u = k_{i+1} - 2 h a$,
+   `_line_interval_at`; else bisection) and a forward pass that takes the largest
+   admissible acceleration on each interval (`jax.lax.scan`), the acceleration of
    interval $i$ admissible at both of its ends,
 
 optionally with limits on the motor moments (affine in $(u, a)$ as well: half-planes),
@@ -349,6 +351,27 @@ def _interval_at(p: _Prepared, u) -> tuple[Array, Array]:
     return _bound(jnp.maximum(lo, jnp.max(tlo))), _bound(jnp.minimum(hi, jnp.min(thi)))
 
 
+def _line_interval_at(p: _Prepared, k, gamma) -> tuple[Array, Array]:
+    r"""The accelerations ``a`` admissible at a `_Prepared` knot side together with the
+    speed squared $u = k + \gamma a$ (at the interval's start), as (lo, hi); empty as
+    lo > hi. Along that line each cone's force and load are affine in a, so its condition
+    is again a second-order cone cut by a line (`_quadratic_interval`), and the motors' and
+    wheels' half-planes are half-lines. (Parametrised by a, not u: the line is steep in u
+    for a short interval, $\gamma = -2h$.)"""
+    # A a^2 + (B0 + u B1) a + C0 + u C1 + u^2 C2 with u = k + gamma a, in powers of a
+    A2 = p.A + gamma * (p.B1 + gamma * p.C2)
+    B2 = p.B0 + k * p.B1 + gamma * (p.C1 + 2.0 * k * p.C2)
+    C2 = p.C0 + k * (p.C1 + k * p.C2)
+    lo, hi = _quadratic_interval(A2, B2, C2, p.m00 + k * p.m01, p.m1 + gamma * p.m01)
+    lo_l, hi_l = linear_interval(p.lim0 + k * p.lim1, p.lim2 + gamma * p.lim1)
+    lo = jnp.concatenate([lo, lo_l[0], lo_l[1]], axis=1)
+    hi = jnp.concatenate([hi, hi_l[0], hi_l[1]], axis=1)
+    lo = jnp.max(jnp.where(p.need[:, None], lo, -jnp.inf))
+    hi = jnp.min(jnp.where(p.need[:, None], hi, jnp.inf))
+    tlo, thi = linear_interval(p.T0 + k * p.T1, p.T2 + gamma * p.T1)
+    return _bound(jnp.maximum(lo, jnp.max(tlo))), _bound(jnp.minimum(hi, jnp.min(thi)))
+
+
 def _interval(c: _Coefficients, on: Array, mu, limits, u, e) -> tuple[Array, Array]:
     """Admissible accelerations at one knot side for speed squared ``u`` at the start of the
     interval and ``e`` = 0 (the interval's start) or 2 h (its end, where u + e a applies)
@@ -356,7 +379,7 @@ def _interval(c: _Coefficients, on: Array, mu, limits, u, e) -> tuple[Array, Arr
     return _interval_at(_prepare(c, on, mu, limits, e), u)
 
 
-def _largest(gap, hi, *args) -> Array:
+def _largest(gap, hi, *args, known=None) -> Array:
     """Largest u in [0, hi] with ``gap(u, *args) >= 0`` (the width of an admissible interval
     of the acceleration; admissible at 0 assumed, the admissible u an interval from 0), by
     bisection on values with their derivatives stopped: the result is always a tested
@@ -366,7 +389,10 @@ def _largest(gap, hi, *args) -> Array:
     is admissible, ``hi``'s; else that of the root of ``gap(u) = 0``, ``-gap_args / gap_u``
     at the bisection's value (one Newton step whose value is discarded), so that the search
     differentiates in forward mode (`jax.jvp`, `jax.jacfwd`) without differentiating its
-    loop. A root at 0, or one where ``gap`` does not fall, has none."""
+    loop. A root at 0, or one where ``gap`` does not fall, has none.
+
+    ``known`` (bool, optional): where True the caller has the answer otherwise and the
+    bisection is skipped (its result is then unused)."""
     fixed = jax.lax.stop_gradient(args)
     hi_c = jax.lax.stop_gradient(hi)
 
@@ -377,11 +403,12 @@ def _largest(gap, hi, *args) -> Array:
         return i + 1, jnp.where(ok, mid, lo), jnp.where(ok, hi_, mid)
 
     top = gap(hi_c, *fixed) >= 0.0
+    skip = top if known is None else top | known
     # The bisection only where the top is not admissible (its result is unused there): the
     # backward pass of one profile skips it along its maximum-velocity curve (a loop vmapped
     # over profiles runs while one of them bisects).
-    _, lo, _ = jax.lax.while_loop(lambda s: (s[0] < BISECTIONS) & ~top, body,
-                                  (jnp.asarray(0), jnp.zeros_like(hi_c), hi_c))  # fmt: skip
+    start = (jnp.asarray(0), jnp.zeros_like(hi_c), hi_c)
+    _, lo, _ = jax.lax.while_loop(lambda s: (s[0] < BISECTIONS) & ~skip, body, start)
     # The slope is read a relative 2^-30 inside the root: where the interval closes as a
     # double root of one cone (its width a square root of the discriminant) the last
     # value may round onto the root itself, where the square root has no derivative; a
@@ -464,10 +491,31 @@ def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap, limited: b
         lo, hi = parts(p_s, p_e, u)
         return jnp.minimum(hi - jnp.maximum(lo, -u / (2.0 * hh)), (k_next - u) / (2.0 * hh) - lo)
 
+    line = jax.vmap(_line_interval_at, in_axes=(0, None, None))
+
     def back(k_next, xs):
         p_s, p_e, hh, um, fl = xs
-        k = jnp.where(fl, jnp.minimum(k_next, um),
-                      _largest(window_gap, um, p_s, p_e, hh, k_next))  # fmt: skip
+        # Where the window closes on its bound "the next knot can still stop" (braking into
+        # k_next), the largest u is that of the line a = (k_next - u) / 2h inside every
+        # constraint: a closed form (`_line_interval_at`). That is the answer unless the
+        # window is still open just above it (then another pair of bounds closes it, found
+        # by bisection) or its top, u_max, is admissible.
+        gamma = -2.0 * hh
+        lo1, hi1 = line(p_s, k_next, gamma)
+        lo2, hi2 = line(p_e, k_next, gamma)
+        a_lo = jnp.maximum(jnp.max(lo1), jnp.max(lo2))
+        a_hi = jnp.minimum(jnp.min(hi1), jnp.min(hi2))
+        # the largest u on the line is that of its smallest admissible a; where that point
+        # (admissible: on the line, inside every constraint) has the window closed just
+        # above it, it is the answer to a relative 2^-30 at worst (exact but where another
+        # pair of bounds crosses within that)
+        u_line = k_next + gamma * a_lo
+        above = jax.lax.stop_gradient(u_line) * (1.0 + 2.0**-30)
+        closed = window_gap(above, *jax.lax.stop_gradient((p_s, p_e, hh, k_next))) < 0.0
+        binds = (a_lo <= a_hi) & (u_line > 0.0) & (u_line <= um) & closed
+        k = _largest(window_gap, um, p_s, p_e, hh, k_next, known=binds | fl)
+        top = k == um  # `_largest` found u_max admissible (the result is then u_max)
+        k = jnp.where(fl, jnp.minimum(k_next, um), jnp.where(binds & ~top, u_line, k))
         return k, k
 
     _, ks = jax.lax.scan(back, jnp.zeros(()), (starts, ends, h, u_max[:-1], flat),
