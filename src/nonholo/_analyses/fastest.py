@@ -24,7 +24,7 @@ the tip condition $N_w \ge 0$ a half-plane. This module
    closed-form admissible interval of $a$, `cone_interval`),
 4. runs a backward pass for the largest stoppable $u_i$ (in closed form where braking
    into the next knot's bound binds: the cones along the line $u = k_{i+1} - 2 h a$,
-   `_line_interval_at`; else bisection) and a forward pass that takes the largest
+   `_interval_at`; else bisection) and a forward pass that takes the largest
    admissible acceleration on each interval (`jax.lax.scan`), the acceleration of
    interval $i$ admissible at both of its ends,
 
@@ -337,38 +337,31 @@ def _prepare(c: _Coefficients, on: Array, mu, limits, e, limited: bool = True) -
                      need=need)  # fmt: skip
 
 
-def _interval_at(p: _Prepared, u) -> tuple[Array, Array]:
-    """The admissible accelerations of a `_Prepared` knot side at speed squared ``u`` (at the
-    interval's start), as (lo, hi); empty as lo > hi."""
-    lo, hi = _quadratic_interval(p.A, p.B0 + u * p.B1, p.C0 + u * (p.C1 + u * p.C2),
-                                 p.m00 + u * p.m01, p.m1)  # fmt: skip
-    lo_l, hi_l = linear_interval(p.lim0 + u * p.lim1, p.lim2)  # (2, nv, nu)
+def _interval_at(p: _Prepared, u, gamma=None) -> tuple[Array, Array]:
+    r"""The admissible accelerations of a `_Prepared` knot side at speed squared ``u`` (at the
+    interval's start), as (lo, hi); empty as lo > hi.
+
+    With ``gamma``: the accelerations ``a`` admissible together with the speed squared
+    $u + \gamma a$, a line in (u, a) (the backward pass's, $\gamma = -2h$). Along it each
+    cone's force and load are affine in a, so its condition is again a second-order cone
+    cut by a line, and the half-planes are half-lines: the same intervals with the
+    coefficients taken along the line (parametrised by a, not u: the line is steep in u for
+    a short interval)."""
+    # A a^2 + (B0 + u B1) a + C0 + u C1 + u^2 C2 (with u + gamma a for u), in powers of a
+    A, B = p.A, p.B0 + u * p.B1
+    C = p.C0 + u * (p.C1 + u * p.C2)
+    m1, lim2, T2 = p.m1, p.lim2, p.T2
+    if gamma is not None:
+        A = A + gamma * (p.B1 + gamma * p.C2)
+        B = B + gamma * (p.C1 + 2.0 * u * p.C2)
+        m1, lim2, T2 = m1 + gamma * p.m01, lim2 + gamma * p.lim1, T2 + gamma * p.T1
+    lo, hi = _quadratic_interval(A, B, C, p.m00 + u * p.m01, m1)
+    lo_l, hi_l = linear_interval(p.lim0 + u * p.lim1, lim2)  # (2, nv, nu)
     lo = jnp.concatenate([lo, lo_l[0], lo_l[1]], axis=1)
     hi = jnp.concatenate([hi, hi_l[0], hi_l[1]], axis=1)
     lo = jnp.max(jnp.where(p.need[:, None], lo, -jnp.inf))
     hi = jnp.min(jnp.where(p.need[:, None], hi, jnp.inf))
-    tlo, thi = linear_interval(p.T0 + u * p.T1, p.T2)
-    return _bound(jnp.maximum(lo, jnp.max(tlo))), _bound(jnp.minimum(hi, jnp.min(thi)))
-
-
-def _line_interval_at(p: _Prepared, k, gamma) -> tuple[Array, Array]:
-    r"""The accelerations ``a`` admissible at a `_Prepared` knot side together with the
-    speed squared $u = k + \gamma a$ (at the interval's start), as (lo, hi); empty as
-    lo > hi. Along that line each cone's force and load are affine in a, so its condition
-    is again a second-order cone cut by a line (`_quadratic_interval`), and the motors' and
-    wheels' half-planes are half-lines. (Parametrised by a, not u: the line is steep in u
-    for a short interval, $\gamma = -2h$.)"""
-    # A a^2 + (B0 + u B1) a + C0 + u C1 + u^2 C2 with u = k + gamma a, in powers of a
-    A2 = p.A + gamma * (p.B1 + gamma * p.C2)
-    B2 = p.B0 + k * p.B1 + gamma * (p.C1 + 2.0 * k * p.C2)
-    C2 = p.C0 + k * (p.C1 + k * p.C2)
-    lo, hi = _quadratic_interval(A2, B2, C2, p.m00 + k * p.m01, p.m1 + gamma * p.m01)
-    lo_l, hi_l = linear_interval(p.lim0 + k * p.lim1, p.lim2 + gamma * p.lim1)
-    lo = jnp.concatenate([lo, lo_l[0], lo_l[1]], axis=1)
-    hi = jnp.concatenate([hi, hi_l[0], hi_l[1]], axis=1)
-    lo = jnp.max(jnp.where(p.need[:, None], lo, -jnp.inf))
-    hi = jnp.min(jnp.where(p.need[:, None], hi, jnp.inf))
-    tlo, thi = linear_interval(p.T0 + k * p.T1, p.T2 + gamma * p.T1)
+    tlo, thi = linear_interval(p.T0 + u * p.T1, T2)
     return _bound(jnp.maximum(lo, jnp.max(tlo))), _bound(jnp.minimum(hi, jnp.min(thi)))
 
 
@@ -491,13 +484,13 @@ def _search(coef: _Coefficients, on: Array, mu, limits, sigma, u_cap, limited: b
         lo, hi = parts(p_s, p_e, u)
         return jnp.minimum(hi - jnp.maximum(lo, -u / (2.0 * hh)), (k_next - u) / (2.0 * hh) - lo)
 
-    line = jax.vmap(_line_interval_at, in_axes=(0, None, None))
+    line = jax.vmap(_interval_at, in_axes=(0, None, None))
 
     def back(k_next, xs):
         p_s, p_e, hh, um, fl = xs
         # Where the window closes on its bound "the next knot can still stop" (braking into
         # k_next), the largest u is that of the line a = (k_next - u) / 2h inside every
-        # constraint: a closed form (`_line_interval_at`). That is the answer unless the
+        # constraint: a closed form (`_interval_at` along the line). That is the answer unless the
         # window is still open just above it (then another pair of bounds closes it, found
         # by bisection) or its top, u_max, is admissible.
         gamma = -2.0 * hh
