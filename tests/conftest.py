@@ -21,6 +21,8 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 # against 0.03 s). No level uses fast-math; the roundings differ (fused multiply-adds), which
 # the adaptive solvers' step choices carry to about 1e-10 relative (the RMS moments of the
 # Pioneer on the clothoid S-curve: 1.3e-10). A user's XLA_FLAGS that choose a level are kept.
+# `import nonholo` below adds XLA's CPU loop emitters (src/nonholo/__init__.py), which halve
+# the compile time again.
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (
         os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"

@@ -52,10 +52,14 @@ def test_simulate_writes_timeseries_with_units(paper_out, paper_three):
         assert ds[name].attrs["units"] == unit, f"{name} units {ds[name].attrs['units']}"
         assert ds[name].dims == ("t",)
     assert ds.sizes["t"] == 4001
+    # Two programs (the command's recorded run, the API's simulate) that XLA rounds apart:
+    # the adaptive solves take other steps, within their tolerance (PRECISE: ~1e-10 along
+    # the run). Measured 1.4e-10 rad with XLA's CPU loop emitters (1e-12 with its fusion
+    # emitters, where both programs happened to round alike).
     assert_close(
         ds.phi.values,
         np.asarray(paper_three.coord("phi")),
-        atol=1e-12,
+        atol=2e-9,
         name="phi in timeseries.nc vs the Python API",
         unit="rad",
     )

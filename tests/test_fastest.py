@@ -140,7 +140,9 @@ def test_the_first_search_starts_inside_the_growths_fixed_point(c80):
     assert np.all(low[np.asarray(pb.low)])  # the new start lies inside the fixed point
     m = len(fp.profile.v)
     np.testing.assert_array_equal(low[:m], np.asarray(fp.low_speed))
-    np.testing.assert_allclose(v[:m], np.asarray(fp.profile.v), rtol=1e-12, atol=1e-12)
+    # the problem compiled on its own and inside the driver's program: XLA rounds the two
+    # geometry solves apart (other steps within rtol 1e-10); measured 4.6e-11 relative
+    np.testing.assert_allclose(v[:m], np.asarray(fp.profile.v), rtol=1e-9, atol=1e-12)
 
 
 def test_a_robot_changed_by_a_python_float_reuses_the_program(c80):

@@ -5,6 +5,7 @@ command-line library (no JAX computation)."""
 
 import ast
 import importlib
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -144,3 +145,25 @@ def test_import_after_jax_enables_float64():
     proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                           timeout=120, check=True)  # fmt: skip
     assert proc.stdout.split() == ["float64"], proc.stdout
+
+
+def test_import_chooses_xlas_cpu_loop_emitters_unless_told_or_too_late():
+    """``import nonholo`` adds ``--xla_cpu_use_fusion_emitters=false`` to ``XLA_FLAGS``
+    (kept flags first), leaves a flag list that names the option alone, and changes nothing
+    once JAX has started its backends (XLA has read its flags then)."""
+    probe = (
+        "import os, sys; import jax; mode = sys.argv[1]\n"
+        "if mode == 'started': jax.numpy.ones(1)\n"
+        "import nonholo; print(repr(os.environ.get('XLA_FLAGS')))"
+    )
+    cases = {"fresh": ("--xla_cpu_enable_fast_math=false",
+                       "'--xla_cpu_enable_fast_math=false --xla_cpu_use_fusion_emitters=false'"),
+             "told": ("--xla_cpu_use_fusion_emitters=true",
+                      "'--xla_cpu_use_fusion_emitters=true'"),
+             "started": ("--xla_cpu_enable_fast_math=false",
+                         "'--xla_cpu_enable_fast_math=false'")}  # fmt: skip
+    for mode, (flags, want) in cases.items():
+        env = {**os.environ, "XLA_FLAGS": flags}
+        proc = subprocess.run([sys.executable, "-c", probe, mode], capture_output=True,
+                              text=True, timeout=120, check=True, env=env)  # fmt: skip
+        assert proc.stdout.strip() == want, (mode, proc.stdout, proc.stderr)

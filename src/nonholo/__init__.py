@@ -23,8 +23,16 @@ Importing nonholo enables float64 in JAX (``jax_enable_x64``) unless the environ
 importing JAX: where JAX is not imported yet, it sets ``JAX_ENABLE_X64=1``, which JAX reads
 when it is imported (so arrays a script creates afterwards are float64, whether or not it
 uses nonholo first; the variable is inherited by subprocesses); where JAX is imported already,
-it updates JAX's configuration. It changes nothing else in the process; `keep_freed_memory`
-(which the ``nonholo`` command calls) tunes glibc's malloc for XLA's CPU buffers.
+it updates JAX's configuration.
+
+It also asks XLA's CPU backend for its loop emitters instead of its newer fusion emitters
+(``--xla_cpu_use_fusion_emitters=false`` added to ``XLA_FLAGS``, which XLA reads when JAX
+starts its first backend), unless ``XLA_FLAGS`` names that option already or JAX has started
+its backends. The programs are the same to rounding (2e-13 relative on a run's peaks); XLA
+compiles them in 50-66 % of the time (a C80 run on the paper path: 10.7 s against 16.2 s on
+a 2-core CPU) with half the peak memory, and they run no slower (benchmarks/README.md).
+It changes nothing else in the process; `keep_freed_memory` (which the ``nonholo`` command
+calls) tunes glibc's malloc for XLA's CPU buffers.
 """
 
 import importlib
@@ -36,6 +44,16 @@ if "JAX_ENABLE_X64" not in os.environ:
         sys.modules["jax"].config.update("jax_enable_x64", True)
     else:  # read by JAX when it is imported; importing JAX here would cost a second
         os.environ["JAX_ENABLE_X64"] = "1"
+
+
+def _backends_started() -> bool:
+    bridge = sys.modules.get("jax._src.xla_bridge")
+    return bridge is not None and bridge.backends_are_initialized()
+
+
+_XLA_FLAGS = os.environ.get("XLA_FLAGS", "")
+if "xla_cpu_use_fusion_emitters" not in _XLA_FLAGS and not _backends_started():
+    os.environ["XLA_FLAGS"] = (_XLA_FLAGS + " --xla_cpu_use_fusion_emitters=false").strip()
 
 #: Each public name and the private module that defines it.
 _API = {
