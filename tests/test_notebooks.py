@@ -48,9 +48,9 @@ def test_pair_in_sync_and_stripped(name):
         )
 
 
-#: Executed by the heavy checks only (~2-4 min each on 2 cores); the paper reproduction runs
-#: in the slow suite, so in CI, and every notebook is checked in sync with its script above.
-HEAVY: set[str] = {"02_parameter_sweep", "03_speed_envelope", "04_design_sensitivities"}
+#: Notebooks executed by the heavy checks only: none. Each runs in the slow suite, so in CI
+#: (0.5-2.5 min each on 2 cores), and is checked in sync with its script above.
+HEAVY: set[str] = set()
 
 
 @pytest.mark.parametrize("name", [

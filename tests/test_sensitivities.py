@@ -4,8 +4,9 @@ differences of an independent evaluation (`nonholo.run` and, for v*,
 `nonholo.params.apply`, jitted on their own), the elasticity against a central
 difference in log space, and bad names refused before any compile.
 
-The gradient checks (one reverse-mode compile through the geometry solve per robot, 3-4 min
-each here with their references) carry the `heavy` marker; the default suite runs the
+The gradient checks of both robots (one forward-mode program through the geometry solve per
+robot and its reference: ~2.5 min each on 2 cores) are slow checks, so CI runs them; forward
+against reverse mode and the design optimisations are heavy; the default suite runs the
 compile-free ones."""
 
 import subprocess
@@ -107,7 +108,7 @@ RTOL = 1e-5
 RTOL_V_STAR = 1e-4
 
 
-@pytest.mark.heavy
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", list(CASES))
 def test_gradients_match_central_differences(kind):
     make, params, metrics = CASES[kind]
