@@ -56,29 +56,72 @@ def test_scaled_runs_equal_runs_from_scratch(kind):
 
     solo, fast = both(scales, factors)
     assert np.all(np.asarray(solo.status) == 0) and np.all(np.asarray(fast.status) == 0)
-    worst = 0.0
+    diffs = {}
     for name in solo.__dataclass_fields__:
         a, b = getattr(solo, name), getattr(fast, name)
         if not (eqx.is_array(a) and jnp.issubdtype(a.dtype, jnp.floating)):
             continue
-        if name in ("stop_s_E",):  # NaN for a feasible run
+        if name in ("stop_s_E", "peak_slip_time", "peak_slip_s_E"):  # NaN; the slip's: below
             continue
         a, b = np.asarray(a), np.asarray(b)
         if name == "regularised_fraction":  # a count: one sample may sit on the band's edge
             assert np.all(np.abs(a - b) <= 1.0 / n + 1e-12), name
             continue
-        rel = np.max(np.abs(a - b) / np.maximum(np.abs(a), 1e-300))
-        # measured: 2e-15 (three_wheel, rsf config), rounding of t / c against c t. A peak's
-        # location (time, s_E) is looser: where the maximum is nearly flat (wheel 4 at scale
-        # 1.7: the times differ by 9e-8 s, 6-7e-9 relative, s_E by 1.1e-8 relative, while the
-        # peak values agree to 1e-12) it follows the values' rounding, which the XLA LU
-        # (`nonholo._model.linalg`) does differently from LAPACK (2e-15 before it).
-        if name.startswith("peak_") and name.endswith(("_time", "_s_E")):
-            assert rel < 2e-7, f"{name}: relative difference {rel:.3e}"
-            continue
-        worst = max(worst, rel)
-        assert rel < 1e-12, f"{name}: relative difference {rel:.3e}"
+        diffs[name] = float(np.max(np.abs(a - b) / np.maximum(np.abs(a), 1e-300)))
+    print(f"{kind}: " + ", ".join(f"{k} {v:.1e}" for k, v in diffs.items()))
+    # Values: rounding (t / c against c t; measured <= 1.6e-15, three_wheel). The integrals:
+    # the summary rule's accuracy, not rounding, since the scaled run integrates over the
+    # family's points mapped to its time (chosen for scale 1: where the smoothed signs' layers
+    # lie, for one) and
+    # the solo run over its own (measured 4.3e-10, the C80's RMS steering motor torque).
+    # Locations of a minimum or of a peak other than the slip's (below): where the extremum
+    # is nearly flat they follow the values' last bits (measured 4.8e-8, the Pioneer's
+    # min_load_time; 2.5e-11 the C80's peak_torque_time).
+    integrals = ("energy", "rms_motor_torque", "rms_drive_motor_torque")
+    locations = ("peak_torque_time", "min_load_time")
+    tol = {k: 1e-8 if k in integrals else 1e-6 if k in locations else 1e-12 for k in diffs}
+    bad = {k: f"{v:.2e} > {tol[k]:g}" for k, v in diffs.items() if not v <= tol[k]}
+    assert not bad, f"{kind}: relative differences {bad}"
     assert np.array_equal(
         np.asarray(solo.peak_slip_component), np.asarray(fast.peak_slip_component)
     )
-    print(f"{kind}: worst relative difference {worst:.2e}")
+
+    # The peak slip's location: at a nearly flat maximum (the C80's wheel 4 at scale 1.7) it
+    # follows the last bits of the values, at two maxima equal to rounding it may be either
+    # one (the Pioneer's: 3e-3 relative apart, measured). What both evaluations must agree on
+    # is that it is a maximiser: evaluated again at each one's instant (a grid point there;
+    # on an event, both of its sides), each contact's slip ratio reaches the peak, and E's
+    # path parameter there is the peak's s_E.
+    @jax.jit
+    def at(scales, factors, when):
+        def one(c, f, tt):
+            sc = eqx.tree_at(lambda x: x.profile, scenario,
+                             TimeScaledProfile(scenario.profile, c))  # fmt: skip
+            geometry = solve_path_geometry(
+                robot, scenario.path,
+                scenario.profile.distance(scenario.profile.duration) * (1 + 1e-12),
+                SolverSettings(1e-8, 1e-8))  # fmt: skip
+            r = run_on_geometry(variant(c, f), sc, geometry, tt)
+            return r.samples.t, r.loads.slip_ratio, r.motion.s_E
+
+        return jax.vmap(one)(scales, factors, when)
+
+    nw = solo.peak_slip_ratio.shape[-1]
+    # Grid of each run: both runs' instants of every contact's peak (sorted: a grid ascends).
+    when = jnp.sort(jnp.concatenate([solo.peak_slip_time, fast.peak_slip_time], axis=1), axis=1)
+    t_at, ratio, s_E = (np.asarray(x) for x in at(scales, factors, when))
+    worst = [0.0, 0.0]
+    for src, summary in (("solo", solo), ("scaled", fast)):
+        for i in range(len(scales)):
+            for w in range(nw):
+                there = np.abs(t_at[i] - float(summary.peak_slip_time[i, w])) <= 1e-9
+                peak = float(solo.peak_slip_ratio[i, w])
+                got = float(np.max(ratio[i, there, w]))
+                where = f"{src}, scale {float(scales[i])}, contact {w}"
+                err = float(np.max(np.abs(s_E[i, there] - float(summary.peak_slip_s_E[i, w]))))
+                worst = [max(worst[0], abs(got - peak) / peak), max(worst[1], err)]
+                assert abs(got - peak) <= 1e-13 * peak, (  # measured 1.6e-15
+                    f"{where}: slip ratio {got!r} at its peak instant, peak {peak!r}"
+                )
+                assert err <= 1e-10, f"{where}: s_E {err:.2e} m from E's there"  # 6.6e-12
+    print(f"{kind}: slip ratio at the peak instants {worst[0]:.1e} relative, s_E {worst[1]:.1e} m")

@@ -405,10 +405,9 @@ def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
     """(Heavy: two real-kernel sweeps, 1.5-3 min, beyond CI's 30 minutes; the fake-kernel
     two-device test runs in the default suite.)
     Chunks sharded over two host devices: the same statuses, flags and labels, and the
-    same numbers to rounding (each device compiles the chunk for half the batch, and XLA
-    vectorises another batch width differently in the last bits: measured <= 5e-16
-    relative before the geometry was solved in E's arc length, 2.3e-14 since, in the RMS
-    steering moment: the last bits of each state's Newton inversion differ). This hung
+    same numbers to the solve's tolerance (each device compiles the chunk for half the
+    batch, and XLA vectorises another batch width differently in the last bits, which the
+    run's discrete choices follow: below). This hung
     before the runs lost their LAPACK calls (`nonholo._model.linalg`).
     The sharded run's chunks hold one geometry each (``chunk = 6``: 3 evaluations of 2
     friction values), which two devices cannot split evenly: the run axis is padded.
@@ -430,12 +429,26 @@ def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
 
     assert "chunk = 6" in two.attrs["config"] and two.attrs["chunks_total"] == 3
     assert drop(two.attrs) == drop(local.attrs) and set(two.data_vars) == set(local.data_vars)
+    diffs = {}
     for name, var in local.data_vars.items():
         if np.issubdtype(var.dtype, np.floating):
-            np.testing.assert_allclose(two[name].values, var.values, rtol=1e-12, atol=0,
-                                       equal_nan=True, err_msg=name)  # fmt: skip
+            a, b = two[name].values, var.values
+            np.testing.assert_array_equal(np.isnan(a), np.isnan(b), err_msg=name)
+            rel = np.abs(a - b) / np.maximum(np.abs(b), 1e-300)
+            diffs[name] = float(np.max(np.where(np.isnan(b), 0.0, rel)))
         else:
             np.testing.assert_array_equal(two[name].values, var.values, err_msg=name)
+    print(", ".join(f"{k} {v:.1e}" for k, v in diffs.items()))
+    # Not to rounding: the two batch widths round differently in the last bits, and the
+    # discrete choices of a run follow them (the summary rule's layer cuts: the regularised
+    # fraction moves by 3.6e-8; where Brent's search stops). So the integrals and peaks agree
+    # to what this config's solve (rtol 1e-6) knows them, not better: measured 3.6e-9 (the
+    # RMS steering motor torque), 1.6e-10 (peak steering moment), 9.8e-8 (binding_s_E: the
+    # instant of a nearly flat peak). A run computed in another's slot or a padded run kept
+    # would be off by O(1).
+    tol = dict.fromkeys(diffs, 1e-6)
+    bad = {k: f"{v:.2e} > {tol[k]:g}" for k, v in diffs.items() if not v <= tol[k]}
+    assert not bad, f"relative differences {bad}"
     xr.testing.assert_identical(strip(two.coords.to_dataset()), strip(local.coords.to_dataset()))
     series = _series(tmp_path / "local")
     assert series.sizes["series_run"] == 3 and list(series.run_index.values) == [0, 6, 11]
@@ -444,7 +457,20 @@ def test_real_kernel_two_forced_host_devices_equal_local(tmp_path):
     np.testing.assert_array_equal(series.R1.values, [1.5, 3.0, 5.0])
     peak = local.peak_drive_motor_torque.values.reshape(-1)[series.run_index.values]
     assert np.all(np.max(np.abs(series.drive_motor_torque.values), axis=1) <= peak * (1 + 1e-12))
-    xr.testing.assert_identical(strip(_series(tmp_path / "two")), strip(series))  # one device
+    # The series: the same runs, their geometries solved in batches of other widths, equal
+    # to the solve's tolerance (rtol 1e-6) as above: v_A to rounding (2e-16, it does not
+    # depend on the solve), the drive motor moment (from second derivatives of the dense
+    # solution) within 4.9e-7 of each run's largest (measured; 2.4e-6 N m).
+    other = _series(tmp_path / "two")
+    xr.testing.assert_identical(strip(other.coords.to_dataset()), strip(series.coords.to_dataset()))
+    assert strip(other).attrs == strip(series).attrs and set(other) == set(series)
+    for name in ("v_A", "drive_motor_torque"):
+        a, b = other[name].values, series[name].values
+        err = float(np.max(np.abs(a - b) / np.max(np.abs(b), axis=1, keepdims=True)))
+        print(name, err)
+        assert other[name].attrs == series[name].attrs
+        assert err <= 1e-5, f"{name}: {err:.2e} of the run's largest value"
+    np.testing.assert_array_equal(other.status.values, series.status.values)
 
 
 SMALL_CONFIG = """[robot]
