@@ -276,6 +276,7 @@ def test_the_shipped_sweeps_widths_on_a_cpu():
         "radius_speed_friction": ((9, 9, 20), 3),
         "clothoid_path": ((9, 9, 20), 3),
         "two_wheel_design": ((64, 2, 1), 64),
+        "three_wheel_design": ((64, 2, 1), 64),
         "paper": ((1, 1, 1), 1),
         "million": ((1, 1, 100), 100),
         "notebook_small": ((4, 4, 4), 1),

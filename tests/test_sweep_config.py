@@ -49,6 +49,13 @@ TimeScaledProfile = profiles.TimeScaledProfile
             ("l1", "l2", "R1"),
             ("geometry", "geometry", "geometry"),
         ),
+        (
+            "three_wheel_design",
+            "three_wheel",
+            (16, 16, 16),
+            ("l", "k", "R1"),
+            ("geometry", "geometry", "geometry"),
+        ),
         ("paper", "three_wheel", (1,), ("run",), ()),
     ],
 )
@@ -87,8 +94,9 @@ def test_radius_speed_friction_values_and_order():
     assert runs["robot.mu"][k] == mu.values[11]
 
 
-def test_two_wheel_design_distinct_geometries():
-    plan = load_sweep(SWEEPS / "two_wheel_design.toml")
+@pytest.mark.parametrize("name", ["two_wheel_design", "three_wheel_design"])
+def test_design_sweeps_distinct_geometries(name):
+    plan = load_sweep(SWEEPS / f"{name}.toml")
     runs = np.stack(list(plan.run_values().values()), axis=1)
     assert len(np.unique(runs, axis=0)) == 4096
 
