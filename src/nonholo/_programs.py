@@ -169,3 +169,21 @@ def cached_program(fn: Callable, args: tuple, key: str | None) -> tuple[Callable
         except OSError:  # a read-only or full cache folder: go on without keeping it
             source = "traced (the cache folder is not writable)"
     return jax.jit(exported.call), source
+
+
+def compile_together(calls: list[tuple[Callable, tuple]]) -> list[Callable]:
+    """Each ``(fn, args)`` of ``calls`` (``fn`` a jitted function, `cached_program`'s) compiled
+    for its ``args`` (ahead of time: the compiled callable takes arrays of the same shapes and
+    dtypes only), all at once, one thread each: XLA's compile of a program is one thread's
+    work and releases the GIL, so two programs compile in about the time of the longer one
+    on two cores (an envelope's values and derivatives). JAX's persistent cache
+    serves each as it would a call."""
+    if len(calls) < 2:
+        return [fn.lower(*args).compile() for fn, args in calls]
+    from concurrent.futures import ThreadPoolExecutor
+
+    # Lowering traces in Python (GIL-bound): done here, one after the other; the threads
+    # only compile.
+    lowered = [fn.lower(*args) for fn, args in calls]
+    with ThreadPoolExecutor(len(lowered), thread_name_prefix="nonholo-compile") as pool:
+        return list(pool.map(lambda low: low.compile(), lowered))

@@ -193,7 +193,7 @@ def compute_envelopes(plan, opts, *, progress=None, info: dict | None = None):
     from .._evaluation.runs import run_scaled, speed_family
     from .._model.geometry import solve_path_geometry
     from .._model.scenario import Scenario
-    from .programs import cached_program, path_rows, program_key, structure_key
+    from .programs import cached_program, compile_together, path_rows, program_key, structure_key
 
     lay = Layout(plan, opts)
     robot0, scenario0, settings = plan.robot, plan.scenario, plan.settings
@@ -330,21 +330,25 @@ def compute_envelopes(plan, opts, *, progress=None, info: dict | None = None):
                                        program_key("envelope values", structure, static))  # fmt: skip
     if info is not None:
         info.update(geometries=G, points_per_call=P, values_program=source)
-    derivative_fn = None
+    calls = [(values_fn, (leaves0, ev0, mu0, set_leaves, limits))]
     if ders:
-        c0 = jnp.ones(P)
+        derivative_args = (leaves0, ev0, mu0, set_leaves, jnp.ones(P), tangents_of(0))
         derivative_fn, source = cached_program(
-            derivative_program, (leaves0, ev0, mu0, set_leaves, c0, tangents_of(0)),
+            derivative_program, derivative_args,
             program_key("envelope derivatives", structure, static, f"p={p}"),
-        )
+        )  # fmt: skip
+        calls.append((derivative_fn, derivative_args))
         if info is not None:
             info["derivative_program"] = source
+    # Both programs compiled at once (every block's inputs have these shapes: `block_inputs`);
+    # the compile time reported is theirs and the first block's, as when a call compiled.
+    start = time.perf_counter()
+    values_fn, *rest = compile_together(calls)
+    derivative_fn = rest[0] if rest else None
 
     results: dict[str, np.ndarray] = {}
     compile_s = None
-    start = time.perf_counter()
     for g, idx in lay.blocks:
-        t0 = time.perf_counter()
         leaves, ev, mu, _ = block_inputs(g, idx)
         out = {k: np.asarray(v) for k, v in values_fn(leaves, ev, mu, set_leaves, limits).items()}
         if derivative_fn is not None:
@@ -354,7 +358,7 @@ def compute_envelopes(plan, opts, *, progress=None, info: dict | None = None):
             for j, name in enumerate(ders):  # a found root's derivative only (NaN else)
                 out[f"d_v_star_d_{_label(name)}"] = np.where(root, dv[j], np.nan)
         if compile_s is None:
-            compile_s = time.perf_counter() - t0
+            compile_s = time.perf_counter() - start
         for k, v in out.items():
             if k not in results:
                 results[k] = np.zeros((lay.num_runs,) + v.shape[1:], v.dtype)

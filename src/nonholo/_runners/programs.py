@@ -12,6 +12,7 @@ import jax
 from .._programs import (
     PATH_ROWS as PATH_ROWS,
     cached_program as cached_program,
+    compile_together as compile_together,
     path_rows as path_rows,
     program_key as program_key,
     source_digest as source_digest,
